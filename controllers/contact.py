@@ -1,0 +1,250 @@
+"""Contact metrics from Tac3D force fields (the paper's F_n, F_t and contact coefficient cf).
+
+Input is one sensor's arrays as the Tac3D SDK delivers them: ``3D_Forces`` and ``3D_Normals``
+(N x 3, N = 400 for a 20 x 20 sensor), forces in newtons per sensing point, normals unit
+(or near-unit) vectors of the elastomer surface. For point i::
+
+    f_n,i = (f_i . n_i) n_i          normal part
+    f_t,i = f_i - f_n,i              tangential part
+    F_n   = sum_i |f_n,i| dA         integral of magnitudes (not of vectors)
+    F_t   = sum_i |f_t,i| dA
+    cf    = 1 - F_t / (mu F_n)       0 = every point sliding, 1 = no shear
+
+Tac3D reports a force per sensing point, not a pressure, so the integral is a plain sum
+(``point_area`` = 1 by default); a sensor that reports pressures would pass its cell area.
+
+"No contact" (F_n at or below a small threshold) is an explicit state: its ``cf`` is ``None``
+and nothing downstream ever sees a NaN or inf, because a frame holding either is rejected with
+:class:`~controllers.errors.InvalidFrameError` before any arithmetic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from controllers.errors import ConfigError, InvalidFrameError
+
+__all__ = [
+    "DEFAULT_CONTACT_THRESHOLD_N",
+    "ContactState",
+    "GraspContact",
+    "SensorContact",
+    "contact_coefficient",
+    "grasp_contact",
+    "sensor_contact",
+    "split_normal_tangential",
+]
+
+#: Resultant normal force below which a sensor is "not in contact". The Tac3D SDK's own
+#: per-point presets are 0.02-0.03 N; for the integral over 400 points 0.05 N sits just above
+#: the noise floor of a zeroed sensor and far below any grasp.
+DEFAULT_CONTACT_THRESHOLD_N = 0.05
+
+_NORMAL_MIN_NORM = 1e-6
+
+
+class ContactState(Enum):
+    NO_CONTACT = "no_contact"
+    CONTACT = "contact"
+
+
+def _as_points(name: str, value: ArrayLike) -> NDArray[np.float64]:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != 3 or arr.shape[0] == 0:
+        raise InvalidFrameError(f"{name} must have shape (N, 3) with N >= 1, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.count_nonzero(~np.isfinite(arr).all(axis=1)))
+        raise InvalidFrameError(f"{name} holds NaN or inf at {bad} point(s)")
+    return arr
+
+
+def split_normal_tangential(
+    forces: ArrayLike, normals: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per-point normal and tangential force vectors, each N x 3, in the sensor frame.
+
+    Normals are re-normalised (the SDK's are unit to a few 1e-4); a zero-length normal is an
+    :class:`InvalidFrameError` because the split would be undefined.
+    """
+    f = _as_points("forces", forces)
+    n = _as_points("normals", normals)
+    if f.shape != n.shape:
+        raise InvalidFrameError(f"forces {f.shape} and normals {n.shape} differ in shape")
+    f_normal, f_tangential, _ = _split(f, n)
+    return f_normal, f_tangential
+
+
+def _split(
+    f: NDArray[np.float64], n: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """(normal part, tangential part, |normal part|) of finite, same-shape f and n."""
+    nn = np.einsum("ij,ij->i", n, n)
+    if np.any(nn < _NORMAL_MIN_NORM**2):
+        raise InvalidFrameError(
+            f"normals has {int(np.count_nonzero(nn < _NORMAL_MIN_NORM**2))} zero-length vector(s)"
+        )
+    fdn = np.einsum("ij,ij->i", f, n)
+    f_normal = (fdn / nn)[:, None] * n
+    return f_normal, f - f_normal, np.abs(fdn) / np.sqrt(nn)
+
+
+def contact_coefficient(tangential_force_n: float, normal_force_n: float, mu: float) -> float:
+    """cf = 1 - F_t / (mu F_n), clipped to the paper's range [0, 1].
+
+    Raises :class:`ConfigError` for mu <= 0 and for F_n <= 0: callers decide contact first
+    (see :class:`SensorContact`), so a zero normal force here is a programming error.
+    """
+    if not 0.0 < mu < np.inf:
+        raise ConfigError(f"mu must be a positive finite number, got {mu!r}")
+    if not normal_force_n > 0.0:
+        raise ConfigError(f"normal_force_n must be > 0 to form cf, got {normal_force_n!r}")
+    return min(1.0, max(0.0, 1.0 - tangential_force_n / (mu * normal_force_n)))
+
+
+@dataclass(frozen=True, slots=True)
+class SensorContact:
+    """Metrics of one tactile sensor for one frame.
+
+    Attributes:
+        normal_force_n: F_n, the integral of the per-point normal magnitudes [N].
+        tangential_force_n: F_t, the integral of the per-point tangential magnitudes [N].
+        state: CONTACT when F_n exceeds the contact threshold, else NO_CONTACT.
+        point_normal_n: per-point |f_n,i| [N], shape (N,).
+        point_tangential_n: per-point |f_t,i| [N], shape (N,).
+    """
+
+    normal_force_n: float
+    tangential_force_n: float
+    state: ContactState
+    point_normal_n: NDArray[np.float64]
+    point_tangential_n: NDArray[np.float64]
+
+    @property
+    def in_contact(self) -> bool:
+        return self.state is ContactState.CONTACT
+
+    @property
+    def force_ratio(self) -> float | None:
+        """F_t / F_n, or None without contact."""
+        if not self.in_contact:
+            return None
+        return self.tangential_force_n / self.normal_force_n
+
+    def cf(self, mu: float) -> float | None:
+        """Contact coefficient for friction ``mu``; None without contact."""
+        if not self.in_contact:
+            return None
+        return contact_coefficient(self.tangential_force_n, self.normal_force_n, mu)
+
+
+def sensor_contact(
+    forces: ArrayLike,
+    normals: ArrayLike,
+    *,
+    contact_threshold_n: float = DEFAULT_CONTACT_THRESHOLD_N,
+    point_area: float = 1.0,
+) -> SensorContact:
+    """Contact metrics of one sensor frame (``3D_Forces``, ``3D_Normals``)."""
+    if not contact_threshold_n >= 0.0:
+        raise ConfigError(f"contact_threshold_n must be >= 0, got {contact_threshold_n!r}")
+    if not point_area > 0.0:
+        raise ConfigError(f"point_area must be > 0, got {point_area!r}")
+    f = _as_points("forces", forces)
+    n = _as_points("normals", normals)
+    if f.shape != n.shape:
+        raise InvalidFrameError(f"forces {f.shape} and normals {n.shape} differ in shape")
+    _, f_tangential, pn = _split(f, n)
+    pt = np.sqrt(np.einsum("ij,ij->i", f_tangential, f_tangential))
+    if point_area != 1.0:
+        pn *= point_area
+        pt *= point_area
+    fn = float(pn.sum())
+    ft = float(pt.sum())
+    state = ContactState.CONTACT if fn > contact_threshold_n else ContactState.NO_CONTACT
+    return SensorContact(fn, ft, state, pn, pt)
+
+
+@dataclass(frozen=True, slots=True)
+class GraspContact:
+    """Metrics of the two-sensor grasp.
+
+    The controller acts on the sensor closest to slip: the one with the lowest cf for the
+    current mu estimate. With a parallel gripper both pads carry the same normal force (the
+    object is in equilibrium between them), but the tangential load can split unevenly (an
+    off-centre grasp, a torque, one pad wetter than the other); the object starts to slide as
+    soon as either contact slides, so the smaller margin is the binding one, and acting on it
+    is the conservative choice. A sensor out of contact is skipped; with one pad in contact
+    that pad decides; with none the grasp is NO_CONTACT.
+    """
+
+    sensors: tuple[SensorContact, ...]
+
+    @property
+    def state(self) -> ContactState:
+        return ContactState.CONTACT if any(s.in_contact for s in self.sensors) else ContactState.NO_CONTACT
+
+    @property
+    def in_contact(self) -> bool:
+        return self.state is ContactState.CONTACT
+
+    @property
+    def n_in_contact(self) -> int:
+        return sum(1 for s in self.sensors if s.in_contact)
+
+    @property
+    def normal_force_n(self) -> float:
+        """Grip force: the mean F_n of the sensors in contact (0 without contact)."""
+        vals = [s.normal_force_n for s in self.sensors if s.in_contact]
+        return sum(vals) / len(vals) if vals else 0.0
+
+    @property
+    def max_normal_force_n(self) -> float:
+        return max((s.normal_force_n for s in self.sensors), default=0.0)
+
+    @property
+    def tangential_force_n(self) -> float:
+        """F_t of the pad with the highest force ratio (0 without contact)."""
+        idx = self.acting_sensor_by_ratio()
+        return 0.0 if idx is None else self.sensors[idx].tangential_force_n
+
+    def acting_sensor_by_ratio(self) -> int | None:
+        """Index of the in-contact sensor with the highest F_t / F_n (lowest cf for any mu)."""
+        best: int | None = None
+        best_ratio = -1.0
+        for i, s in enumerate(self.sensors):
+            r = s.force_ratio
+            if r is not None and r > best_ratio:
+                best, best_ratio = i, r
+        return best
+
+    def acting_sensor(self, mu: float) -> int | None:
+        """Index of the sensor the controller acts on for friction ``mu`` (lowest cf)."""
+        # cf = 1 - ratio / mu is monotone in the ratio for any mu > 0.
+        del mu
+        return self.acting_sensor_by_ratio()
+
+    def cf(self, mu: float) -> float | None:
+        """cf of the acting sensor; None without contact."""
+        idx = self.acting_sensor(mu)
+        return None if idx is None else self.sensors[idx].cf(mu)
+
+
+def grasp_contact(
+    frames: list[tuple[ArrayLike, ArrayLike]] | tuple[tuple[ArrayLike, ArrayLike], ...],
+    *,
+    contact_threshold_n: float = DEFAULT_CONTACT_THRESHOLD_N,
+    point_area: float = 1.0,
+) -> GraspContact:
+    """Grasp metrics from ``[(forces, normals), ...]``, one pair per sensor."""
+    if len(frames) == 0:
+        raise InvalidFrameError("a grasp needs at least one sensor frame")
+    return GraspContact(
+        tuple(
+            sensor_contact(f, n, contact_threshold_n=contact_threshold_n, point_area=point_area)
+            for f, n in frames
+        )
+    )

@@ -1,0 +1,279 @@
+"""The paper's grasp controller (Algorithm 2) as a seven-phase machine.
+
+Phases (Johansson's): reach, load, lift, hold, replace, unload, release.
+
+* **reach** closes by ``reach_step_mm`` per tick until the largest sensor normal force exceeds
+  ``contact_threshold_n`` (the paper's F_n_thr, set per object weight), then enters load.
+* **load, lift, hold, replace**: every tick, with cf from the current mu estimate, the
+  proportional law ``dx_g = K_p (cf_target - cf)`` acts when ``|cf - cf_target| > delta_cf`` and
+  holds inside the band; x_g is the closing travel, so a positive dx_g narrows the fingers.
+  Load ends when cf is inside the band, or when the law wants to open but the contact floor
+  (below) stops it: the grasp is then as gentle as this object's threshold allows.
+* **unload** opens by ``unload_step_mm`` per tick; **release** opens to ``release_width_mm``.
+
+Lift, hold, replace, unload and release are requested by a task sequencer (a scenario or an
+operator) through :meth:`GraspController.request`. A lift requested before load has ended is
+kept and taken as soon as it ends. Release may be requested from any phase (an abort).
+
+Safety, applied every tick whatever the phase:
+
+* every step is bounded by ``max_step_mm``; the width command stays in
+  [min_width_mm, max_width_mm] and within ``max_lead_mm`` of the measured width, so the
+  command cannot wind up far inside an object;
+* force cap: no closing step is commanded while the largest sensor normal force is at or above
+  ``force_cap_n``, and the gripper's own force register (FOR) is set from the same cap;
+* contact floor: in the holding phases no opening step is commanded while the grip normal force
+  is at or below ``contact_threshold_n``; if contact is lost altogether the controller closes by
+  ``reach_step_mm`` to take the object again;
+* no fresh tactile frame (``contact is None``): the width command is held.
+
+What happened is reported in :attr:`ControllerOutput.events` so that it can be recorded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+from controllers.contact import GraspContact
+from controllers.errors import ConfigError, PhaseError
+from controllers.robotiq_units import (
+    FORCE_RANGE_N,
+    STROKE_MM,
+    force_to_register,
+    speed_to_register,
+    width_mm_to_position,
+)
+
+__all__ = ["ControllerOutput", "GraspConfig", "GraspController", "GripperCommand", "Phase"]
+
+
+class Phase(Enum):
+    REACH = "reach"
+    LOAD = "load"
+    LIFT = "lift"
+    HOLD = "hold"
+    REPLACE = "replace"
+    UNLOAD = "unload"
+    RELEASE = "release"
+
+
+_ORDER = list(Phase)
+_REGULATED = frozenset({Phase.LOAD, Phase.LIFT, Phase.HOLD, Phase.REPLACE})
+#: phase -> phases a sequencer may request from it (release is allowed from anywhere).
+_REQUESTABLE: dict[Phase, frozenset[Phase]] = {
+    Phase.REACH: frozenset({Phase.LIFT}),  # kept until reach and load have ended
+    Phase.LOAD: frozenset({Phase.LIFT}),
+    Phase.LIFT: frozenset({Phase.HOLD, Phase.REPLACE}),
+    Phase.HOLD: frozenset({Phase.REPLACE}),
+    Phase.REPLACE: frozenset({Phase.UNLOAD}),
+    Phase.UNLOAD: frozenset(),
+    Phase.RELEASE: frozenset(),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class GraspConfig:
+    """Controller parameters; lengths in mm, forces in N, one step = one control tick."""
+
+    cf_target: float = 0.25
+    delta_cf: float = 0.05
+    kp_mm: float = 2.0
+    contact_threshold_n: float = 0.5
+    reach_step_mm: float = 0.5
+    unload_step_mm: float = 0.5
+    max_step_mm: float = 1.0
+    max_lead_mm: float = 5.0
+    min_width_mm: float = 0.0
+    max_width_mm: float = STROKE_MM
+    release_width_mm: float = STROKE_MM
+    force_cap_n: float = 25.0
+    speed_mm_s: float = 50.0
+
+    def __post_init__(self) -> None:
+        def need(cond: bool, key: str, what: str) -> None:
+            if not cond:
+                raise ConfigError(f"{key} must be {what}, got {getattr(self, key)!r}")
+
+        need(0.0 < self.cf_target < 1.0, "cf_target", "in (0, 1)")
+        need(
+            0.0 <= self.delta_cf < min(self.cf_target, 1.0 - self.cf_target),
+            "delta_cf",
+            "in [0, min(cf_target, 1 - cf_target))",
+        )
+        need(self.kp_mm > 0.0, "kp_mm", "> 0")
+        need(self.contact_threshold_n > 0.0, "contact_threshold_n", "> 0")
+        need(self.max_step_mm > 0.0, "max_step_mm", "> 0")
+        need(0.0 < self.reach_step_mm <= self.max_step_mm, "reach_step_mm", "in (0, max_step_mm]")
+        need(0.0 < self.unload_step_mm <= self.max_step_mm, "unload_step_mm", "in (0, max_step_mm]")
+        need(self.max_lead_mm >= self.max_step_mm, "max_lead_mm", ">= max_step_mm")
+        need(
+            0.0 <= self.min_width_mm < self.max_width_mm <= STROKE_MM,
+            "max_width_mm",
+            f"in (min_width_mm, {STROKE_MM}]",
+        )
+        need(
+            self.min_width_mm <= self.release_width_mm <= self.max_width_mm,
+            "release_width_mm",
+            "in [min_width_mm, max_width_mm]",
+        )
+        need(self.force_cap_n > self.contact_threshold_n, "force_cap_n", "> contact_threshold_n")
+        need(self.speed_mm_s > 0.0, "speed_mm_s", "> 0")
+
+    def replace(self, **changes: float) -> GraspConfig:
+        """A copy with some fields changed (validated again)."""
+        from dataclasses import replace as _replace
+
+        return _replace(self, **changes)
+
+
+@dataclass(frozen=True, slots=True)
+class GripperCommand:
+    """A Robotiq request: registers POS, SPE, FOR (0-255) and the same position in mm."""
+
+    position: int
+    speed: int
+    force: int
+    width_mm: float
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerOutput:
+    command: GripperCommand
+    phase: Phase
+    cf: float | None
+    mu_used: float
+    acting_sensor: int | None
+    dx_mm: float
+    load_done: bool
+    events: tuple[str, ...]
+
+
+class GraspController:
+    """Seven-phase grasp controller; call :meth:`start`, then :meth:`step` once per tick."""
+
+    def __init__(self, config: GraspConfig | None = None) -> None:
+        self.config = config or GraspConfig()
+        self.phase = Phase.REACH
+        self.width_cmd_mm = self.config.max_width_mm
+        self.load_done = False
+        self._lift_requested = False
+        self._started = False
+
+    # -- sequencing -------------------------------------------------------------------------
+    def start(self, width_mm: float) -> None:
+        """Begin a grasp at reach from the measured opening ``width_mm``."""
+        c = self.config
+        self.phase = Phase.REACH
+        self.width_cmd_mm = min(c.max_width_mm, max(c.min_width_mm, float(width_mm)))
+        self.load_done = False
+        self._lift_requested = False
+        self._started = True
+
+    def set_config(self, config: GraspConfig) -> None:
+        """Swap parameters (e.g. cf_target or K_p from the dashboard) without resetting the phase."""
+        self.config = config
+
+    def request(self, phase: Phase) -> None:
+        """A sequencer's request to move on to ``phase``.
+
+        Raises :class:`PhaseError` for a transition the machine does not allow.
+        """
+        if phase is Phase.RELEASE:
+            self.phase = Phase.RELEASE
+            return
+        if phase not in _REQUESTABLE[self.phase]:
+            allowed = sorted(p.value for p in _REQUESTABLE[self.phase] | {Phase.RELEASE})
+            raise PhaseError(
+                f"cannot request {phase.value!r} in phase {self.phase.value!r}; allowed: {', '.join(allowed)}"
+            )
+        if phase is Phase.LIFT and not (self.phase is Phase.LOAD and self.load_done):
+            self._lift_requested = True
+            return
+        self.phase = phase
+
+    # -- control ----------------------------------------------------------------------------
+    def step(self, contact: GraspContact | None, mu_hat: float, width_mm: float) -> ControllerOutput:
+        """One control tick.
+
+        Args:
+            contact: metrics of this tick's tactile frames, or None when no fresh valid frame.
+            mu_hat: the friction value the controller forms cf with (the filter's estimate).
+            width_mm: the gripper's measured opening [mm].
+        """
+        if not self._started:
+            self.start(width_mm)
+        c = self.config
+        events: list[str] = []
+        cf: float | None = None
+        acting: int | None = None
+        dx = 0.0  # closing travel this tick (positive narrows)
+
+        if contact is None:
+            events.append("no_frame_hold")
+        elif self.phase is Phase.REACH:
+            if contact.max_normal_force_n > c.contact_threshold_n:
+                self.phase = Phase.LOAD
+                events.append("contact")
+            elif self.width_cmd_mm <= c.min_width_mm:
+                events.append("reach_failed")
+            else:
+                dx = c.reach_step_mm
+        if contact is not None and self.phase in _REGULATED:
+            dx, cf, acting = self._regulate(contact, mu_hat, events)
+        elif contact is not None and self.phase is Phase.UNLOAD:
+            dx = -c.unload_step_mm
+            if not contact.in_contact:
+                events.append("unloaded")
+        if self.phase is Phase.RELEASE:
+            dx = -c.max_step_mm
+
+        if self.phase is Phase.LOAD and self.load_done and self._lift_requested:
+            self.phase = Phase.LIFT
+            self._lift_requested = False
+            events.append("lift")
+
+        if abs(dx) > c.max_step_mm:
+            dx = c.max_step_mm if dx > 0 else -c.max_step_mm
+            events.append("step_limited")
+        target = self.width_cmd_mm - dx
+        lo = max(c.min_width_mm, width_mm - c.max_lead_mm)
+        hi = min(c.max_width_mm, width_mm + c.max_lead_mm)
+        if self.phase is Phase.RELEASE:
+            hi = min(hi, c.release_width_mm)
+        if lo <= hi and not lo <= target <= hi:
+            target = min(hi, max(lo, target))
+            events.append("range_limited")
+        dx = self.width_cmd_mm - target
+        self.width_cmd_mm = target
+        cmd = GripperCommand(
+            position=width_mm_to_position(target),
+            speed=speed_to_register(c.speed_mm_s),
+            force=force_to_register(max(c.force_cap_n, FORCE_RANGE_N[0])),
+            width_mm=target,
+        )
+        return ControllerOutput(cmd, self.phase, cf, mu_hat, acting, dx, self.load_done, tuple(events))
+
+    def _regulate(
+        self, contact: GraspContact, mu_hat: float, events: list[str]
+    ) -> tuple[float, float | None, int | None]:
+        c = self.config
+        if not contact.in_contact:
+            events.append("contact_lost")
+            return c.reach_step_mm, None, None
+        acting = contact.acting_sensor(mu_hat)
+        cf = contact.cf(mu_hat)
+        assert cf is not None  # in contact
+        err = c.cf_target - cf
+        dx = c.kp_mm * err if abs(err) > c.delta_cf else 0.0
+        if dx > 0.0 and contact.max_normal_force_n >= c.force_cap_n:
+            events.append("force_cap")
+            dx = 0.0
+        floor_blocked = dx < 0.0 and contact.normal_force_n <= c.contact_threshold_n
+        if floor_blocked:
+            events.append("contact_floor")
+            dx = 0.0
+        if self.phase is Phase.LOAD and not self.load_done and (abs(err) < c.delta_cf or floor_blocked):
+            self.load_done = True
+            events.append("load_done")
+        return dx, cf, acting

@@ -1,0 +1,32 @@
+"""Synthetic Tac3D-shaped force fields for the controller tests (no simulator involved)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+GRID = 20
+
+
+def flat_normals(n: int = GRID * GRID) -> np.ndarray:
+    out = np.zeros((n, 3))
+    out[:, 2] = 1.0
+    return out
+
+
+def press(normal_loads_n: np.ndarray, shear_n: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(forces, normals) of a flat sensor: per-point normal loads (pressing = -z) and x shear."""
+    p = np.asarray(normal_loads_n, dtype=float).ravel()
+    normals = flat_normals(len(p))
+    forces = np.zeros((len(p), 3))
+    forces[:, 2] = -p
+    if shear_n is not None:
+        forces[:, 0] = np.asarray(shear_n, dtype=float).ravel()
+    return forces, normals
+
+
+def uniform_grip(normal_force_n: float, tangential_force_n: float) -> tuple[np.ndarray, np.ndarray]:
+    """A flat field whose integrals are exactly F_n and F_t (shear spread in proportion to load)."""
+    n = GRID * GRID
+    p = np.full(n, normal_force_n / n)
+    s = np.full(n, tangential_force_n / n)
+    return press(p, s)

@@ -1,0 +1,240 @@
+"""The seven-phase machine and the control law on scripted inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from frames import uniform_grip
+
+from controllers import (
+    ConfigError,
+    FilterConfig,
+    GraspConfig,
+    GraspController,
+    PaperObservationModel,
+    ParticleFilter,
+    Phase,
+    PhaseError,
+    grasp_contact,
+)
+from controllers import robotiq_units as ru
+
+MU = 0.5
+
+
+def grip(fn: float, ft: float = 0.0):
+    return grasp_contact([uniform_grip(fn, ft), uniform_grip(fn, ft)])
+
+
+def test_robotiq_mapping_follows_the_driver_formula():
+    assert ru.position_to_width_mm(230) == pytest.approx(0.0)
+    assert ru.position_to_width_mm(3) == pytest.approx(85.0)
+    assert ru.position_to_width_mm(0) == pytest.approx(85.0)  # clamped
+    assert ru.width_mm_to_position(85.0) == 3
+    assert ru.width_mm_to_position(0.0) == 230
+    for n in range(3, 231):
+        assert ru.width_mm_to_position(ru.position_to_width_mm(n)) == n
+    assert ru.MM_PER_COUNT == pytest.approx(0.374, abs=1e-3)
+    assert ru.speed_to_register(20) == 0 and ru.speed_to_register(150) == 255
+    assert ru.force_to_register(20) == 0 and ru.force_to_register(235) == 255
+    assert ru.force_from_register(ru.force_to_register(100.0)) == pytest.approx(100.0, abs=0.5)
+    assert ru.speed_to_register(1000) == 255 and ru.force_to_register(0) == 0
+
+
+def test_reach_closes_by_a_step_per_tick_until_the_threshold():
+    cfg = GraspConfig(contact_threshold_n=0.5, reach_step_mm=0.5)
+    c = GraspController(cfg)
+    c.start(60.0)
+    widths = []
+    for _ in range(4):
+        out = c.step(grip(0.0), MU, 60.0)
+        assert out.phase is Phase.REACH
+        widths.append(out.command.width_mm)
+    np.testing.assert_allclose(widths, [59.5, 59.0, 58.5, 58.0])
+    out = c.step(grip(0.4), MU, 58.0)  # below the threshold: keep closing
+    assert out.phase is Phase.REACH and out.dx_mm == pytest.approx(0.5)
+    out = c.step(grip(0.6), MU, 57.5)
+    assert out.phase is Phase.LOAD and "contact" in out.events
+    assert out.command.position == ru.width_mm_to_position(out.command.width_mm)
+
+
+def _in_load(cfg: GraspConfig | None = None) -> GraspController:
+    c = GraspController(cfg or GraspConfig())
+    c.start(40.0)
+    c.step(grip(1.0, 0.0), MU, 40.0)
+    assert c.phase is Phase.LOAD
+    return c
+
+
+def test_proportional_law_outside_the_band_and_hold_inside():
+    cfg = GraspConfig(kp_mm=2.0, delta_cf=0.05, cf_target=0.25, max_step_mm=1.0)
+    c = _in_load(cfg)
+    w = c.width_cmd_mm
+    # cf = 1 - 0.4/0.5 = 0.2? no: F_t/F_n = 1.8/4 = 0.45 -> cf = 0.1: close by 2 * 0.15 = 0.3 mm
+    out = c.step(grip(4.0, 1.8), MU, w)
+    assert out.cf == pytest.approx(0.1)
+    assert out.dx_mm == pytest.approx(0.3)
+    assert out.command.width_mm == pytest.approx(w - 0.3)
+    # inside the band (cf = 0.28): hold
+    w = out.command.width_mm
+    out = c.step(grip(4.0, 1.44), MU, w)
+    assert out.cf == pytest.approx(0.28)
+    assert out.dx_mm == 0.0 and out.command.width_mm == pytest.approx(w)
+    # far above target (cf = 0.8): open by 2 * 0.55 = 1.1, bounded to 1.0
+    out = c.step(grip(4.0, 0.4), MU, w)
+    assert out.dx_mm == pytest.approx(-1.0)
+    assert "step_limited" in out.events
+
+
+def test_load_ends_in_the_band_and_a_lift_requested_early_waits_for_it():
+    c = _in_load()
+    c.request(Phase.LIFT)  # sequencer asks early
+    out = c.step(grip(4.0, 1.8), MU, c.width_cmd_mm)  # cf 0.1: not yet
+    assert out.phase is Phase.LOAD and not out.load_done
+    out = c.step(grip(4.0, 1.5), MU, c.width_cmd_mm)  # cf 0.25: in the band
+    assert out.load_done and out.phase is Phase.LIFT and "lift" in out.events
+    c.request(Phase.HOLD)
+    assert c.phase is Phase.HOLD
+    c.request(Phase.REPLACE)
+    c.request(Phase.UNLOAD)
+    assert c.phase is Phase.UNLOAD
+
+
+def test_load_also_ends_when_the_contact_floor_stops_opening():
+    c = _in_load(GraspConfig(contact_threshold_n=0.5))
+    out = c.step(grip(0.45, 0.0), MU, c.width_cmd_mm)  # cf = 1 wants to open, but F_n is at the floor
+    assert "contact_floor" in out.events and out.dx_mm == 0.0
+    assert out.load_done
+
+
+def test_force_cap_blocks_closing_and_sets_the_force_register():
+    cfg = GraspConfig(force_cap_n=10.0)
+    c = _in_load(cfg)
+    out = c.step(grip(10.5, 5.0), MU, c.width_cmd_mm)  # cf 0: would close hard
+    assert "force_cap" in out.events and out.dx_mm == 0.0
+    assert out.command.force == ru.force_to_register(20.0)  # FOR cannot go below the 20 N minimum
+    out = c.step(grip(10.5, 0.5), MU, c.width_cmd_mm)  # opening is still allowed at the cap
+    assert out.dx_mm < 0
+    assert GraspController(GraspConfig(force_cap_n=100.0)).step(grip(0), MU, 50).command.force == (
+        ru.force_to_register(100.0)
+    )
+
+
+def test_contact_lost_in_hold_closes_again_and_stale_frames_hold():
+    c = _in_load()
+    c.step(grip(4.0, 1.5), MU, c.width_cmd_mm)
+    c.request(Phase.LIFT)
+    c.request(Phase.HOLD)
+    w = c.width_cmd_mm
+    out = c.step(grip(0.0), MU, w)
+    assert "contact_lost" in out.events and out.dx_mm == pytest.approx(c.config.reach_step_mm)
+    w = out.command.width_mm
+    out = c.step(None, MU, w)
+    assert "no_frame_hold" in out.events and out.dx_mm == 0.0 and out.command.width_mm == w
+
+
+def test_unload_and_release_open_with_bounded_steps():
+    cfg = GraspConfig(unload_step_mm=0.5, max_step_mm=1.0, release_width_mm=70.0)
+    c = _in_load(cfg)
+    c.step(grip(4.0, 1.5), MU, c.width_cmd_mm)
+    for p in (Phase.LIFT, Phase.HOLD, Phase.REPLACE, Phase.UNLOAD):
+        c.request(p)
+    w = c.width_cmd_mm
+    out = c.step(grip(2.0, 0.1), MU, w)
+    assert out.phase is Phase.UNLOAD and out.dx_mm == pytest.approx(-0.5)
+    out = c.step(grip(0.0), MU, out.command.width_mm)
+    assert "unloaded" in out.events
+    c.request(Phase.RELEASE)
+    width = out.command.width_mm
+    for _ in range(200):
+        out = c.step(grip(0.0), MU, width)
+        assert abs(out.dx_mm) <= 1.0 + 1e-12
+        width = out.command.width_mm
+    assert width == pytest.approx(70.0)
+
+
+def test_command_never_leads_the_measured_width_by_more_than_max_lead():
+    cfg = GraspConfig(max_lead_mm=3.0)
+    c = _in_load(cfg)
+    measured = c.width_cmd_mm  # the fingers are blocked by a rigid object: width stays put
+    for _ in range(50):
+        out = c.step(grip(4.0, 3.0), MU, measured)  # cf 0: keeps asking to close
+    assert out.command.width_mm == pytest.approx(measured - 3.0)
+
+
+def test_invalid_requests_name_the_allowed_ones():
+    c = GraspController()
+    c.start(50.0)
+    with pytest.raises(PhaseError, match="allowed: lift, release"):
+        c.request(Phase.HOLD)
+    c.request(Phase.RELEASE)  # abort is always allowed
+    assert c.phase is Phase.RELEASE
+    with pytest.raises(PhaseError):
+        c.request(Phase.LOAD)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "key"),
+    [
+        ({"cf_target": 1.0}, "cf_target"),
+        ({"delta_cf": 0.3}, "delta_cf"),
+        ({"kp_mm": 0.0}, "kp_mm"),
+        ({"reach_step_mm": 2.0}, "reach_step_mm"),
+        ({"force_cap_n": 0.1}, "force_cap_n"),
+        ({"max_width_mm": 90.0}, "max_width_mm"),
+    ],
+)
+def test_bad_controller_config_names_the_key(kwargs, key):
+    with pytest.raises(ConfigError, match=key):
+        GraspConfig(**kwargs)
+
+
+class ScriptedGrip:
+    """A scripted plant: F_n = k (w0 - width) per pad on a compliant object, F_t = load / 2."""
+
+    def __init__(self, w0: float = 40.0, k_n_per_mm: float = 2.0, weight_n: float = 2.0) -> None:
+        self.w0, self.k, self.weight = w0, k_n_per_mm, weight_n
+
+    def contact(self, width: float, load_fraction: float):
+        fn = max(0.0, self.k * (self.w0 - width))
+        ft = min(load_fraction * self.weight / 2, MU * fn)
+        return grip(fn, ft) if fn > 0 else grip(0.0)
+
+
+def test_closed_loop_on_a_scripted_plant_settles_at_the_target_margin():
+    """With the true mu the loop settles where F_n = F_t / (mu (1 - cf_target)) within the band."""
+    plant = ScriptedGrip()
+    cfg = GraspConfig(contact_threshold_n=0.3, kp_mm=1.0)
+    c = GraspController(cfg)
+    width = 50.0
+    c.start(width)
+    c.request(Phase.LIFT)
+    phases, events = [], []
+    for tick in range(300):
+        load = min(1.0, tick / 60)  # the arm lifts: the tangential load ramps up to the weight
+        out = c.step(plant.contact(width, load), MU, width)
+        width = out.command.width_mm  # an ideal position servo
+        phases.append(out.phase)
+        events += out.events
+        if tick == 200:
+            c.request(Phase.HOLD)
+    assert "contact" in events and "load_done" in events and "lift" in events
+    assert phases[0] is Phase.REACH and phases[-1] is Phase.HOLD
+    final = plant.contact(width, 1.0)
+    assert final.cf(MU) == pytest.approx(0.25, abs=cfg.delta_cf + 0.01)
+    f_min = plant.weight / 2 / MU
+    assert 1.2 < final.normal_force_n / f_min < 1.45  # 1/(1 - 0.25) = 1.33x the least force
+
+
+def test_paper_filter_and_controller_in_one_tick_loop_run_without_nan():
+    plant = ScriptedGrip()
+    pf = ParticleFilter(PaperObservationModel(), FilterConfig(), rng=np.random.default_rng(0))
+    c = GraspController(GraspConfig(contact_threshold_n=0.3))
+    width = 45.0
+    c.start(width)
+    for tick in range(120):
+        contact = plant.contact(width, min(1.0, tick / 30))
+        est = pf.update(contact)
+        out = c.step(contact, est.mean, width)
+        assert np.isfinite(out.command.width_mm) and 0 <= out.command.position <= 255
+        width = out.command.width_mm

@@ -1,0 +1,39 @@
+"""controllers/ is pure: importing it pulls in no simulator, GUI or twin code."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+BLOCKER = r"""
+import importlib.abc, sys
+BLOCKED = ("pybullet", "pybullet_data", "viser", "twin", "playwright", "rtde_control", "rtde_receive", "PyTac3D")
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in BLOCKED:
+            raise ImportError(f"controllers imported {name}")
+        return None
+sys.meta_path.insert(0, Block())
+import pkgutil, importlib, controllers
+for m in pkgutil.walk_packages(controllers.__path__, "controllers."):
+    importlib.import_module(m.name)
+leaked = sorted(n for n in sys.modules if n.split(".")[0] in BLOCKED)
+assert not leaked, leaked
+print("ok", len([n for n in sys.modules if n.startswith("controllers")]))
+"""
+
+
+def test_controllers_imports_without_pybullet_viser_or_twin():
+    r = subprocess.run([sys.executable, "-c", BLOCKER], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("ok")
+
+
+def test_controllers_source_never_names_twin():
+    for path in (ROOT / "controllers").rglob("*.py"):
+        text = path.read_text()
+        assert "import twin" not in text and "from twin" not in text, path
+        assert "pybullet" not in text.replace("no pybullet", ""), path

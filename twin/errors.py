@@ -1,0 +1,31 @@
+"""Exception tree of the ``twin`` package: one root, one class per kind of failure."""
+
+from __future__ import annotations
+
+
+class TwinError(Exception):
+    """Root of every error raised by :mod:`twin`."""
+
+
+class TwinConfigError(TwinError, ValueError):
+    """A configuration file or value is malformed; the message names the key."""
+
+
+class UnknownBackendError(TwinError, KeyError):
+    """A backend name nobody registered; the message lists the known ones."""
+
+    def __init__(self, name: str, known: list[str]) -> None:
+        self.name = name
+        self.known = sorted(known)
+        super().__init__(f"unknown backend {name!r}; known: {', '.join(self.known) or '(none)'}")
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+class BackendStateError(TwinError, RuntimeError):
+    """A lifecycle call out of order, e.g. a command written to a backend that is not active."""
+
+
+class SensorTimeoutError(TwinError, TimeoutError):
+    """No fresh tactile frame arrived within the watchdog period."""

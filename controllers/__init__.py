@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from controllers.contact import (
     DEFAULT_CONTACT_THRESHOLD_N,
+    DEFAULT_POINT_THRESHOLD_N,
     ContactState,
     GraspContact,
     SensorContact,
@@ -39,6 +40,7 @@ from controllers.resampling import RESAMPLERS, get_resampler
 
 __all__ = [
     "DEFAULT_CONTACT_THRESHOLD_N",
+    "DEFAULT_POINT_THRESHOLD_N",
     "OBSERVATION_MODELS",
     "RESAMPLERS",
     "ConfigError",

@@ -6,12 +6,20 @@ Input is one sensor's arrays as the Tac3D SDK delivers them: ``3D_Forces`` and `
 
     f_n,i = (f_i . n_i) n_i          normal part
     f_t,i = f_i - f_n,i              tangential part
-    F_n   = sum_i |f_n,i| dA         integral of magnitudes (not of vectors)
-    F_t   = sum_i |f_t,i| dA
+    F_n   = sum_{i in C} |f_n,i|     integral of magnitudes (not of vectors) over the contact area C
+    F_t   = sum_{i in C} |f_t,i|
     cf    = 1 - F_t / (mu F_n)       0 = every point sliding, 1 = no shear
 
-Tac3D reports a force per sensing point, not a pressure, so the integral is a plain sum
-(``point_area`` = 1 by default); a sensor that reports pressures would pass its cell area.
+Tac3D reports a force per sensing point, not a pressure, so the integral is a plain sum.
+
+The contact area C is the set of points that press on the elastomer with more than
+``point_threshold_n`` (pressing = the force points into the surface, f . n < 0, as Tac3D's
+negative z when pressed). The integrals are of magnitudes, so sensor noise on the ~400 points
+outside the contact would otherwise add up: with 0.002 N of noise per component, an untouched
+sensor would read F_n of about 0.6 N and F_t of about 1 N. Restricting to points that press
+above the noise keeps an untouched sensor at zero (as the vendor SDK does with its per-point
+contact threshold, whose presets are 0.02-0.03 N; the default here, 0.005 N, is lower so that
+light grasps of a few hundredths of a newton per point still count).
 
 "No contact" (F_n at or below a small threshold) is an explicit state: its ``cf`` is ``None``
 and nothing downstream ever sees a NaN or inf, because a frame holding either is rejected with
@@ -30,6 +38,7 @@ from controllers.errors import ConfigError, InvalidFrameError
 
 __all__ = [
     "DEFAULT_CONTACT_THRESHOLD_N",
+    "DEFAULT_POINT_THRESHOLD_N",
     "ContactState",
     "GraspContact",
     "SensorContact",
@@ -38,6 +47,9 @@ __all__ = [
     "sensor_contact",
     "split_normal_tangential",
 ]
+
+#: Per-point pressing force above which a point belongs to the contact area [N].
+DEFAULT_POINT_THRESHOLD_N = 0.005
 
 #: Resultant normal force below which a sensor is "not in contact". The Tac3D SDK's own
 #: per-point presets are 0.02-0.03 N; for the integral over 400 points 0.05 N sits just above
@@ -81,7 +93,7 @@ def split_normal_tangential(
 def _split(
     f: NDArray[np.float64], n: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """(normal part, tangential part, |normal part|) of finite, same-shape f and n."""
+    """(normal part, tangential part, pressing component -f.n/|n|) of finite, same-shape f and n."""
     nn = np.einsum("ij,ij->i", n, n)
     if np.any(nn < _NORMAL_MIN_NORM**2):
         raise InvalidFrameError(
@@ -89,7 +101,7 @@ def _split(
         )
     fdn = np.einsum("ij,ij->i", f, n)
     f_normal = (fdn / nn)[:, None] * n
-    return f_normal, f - f_normal, np.abs(fdn) / np.sqrt(nn)
+    return f_normal, f - f_normal, -fdn / np.sqrt(nn)
 
 
 def contact_coefficient(tangential_force_n: float, normal_force_n: float, mu: float) -> float:
@@ -113,8 +125,8 @@ class SensorContact:
         normal_force_n: F_n, the integral of the per-point normal magnitudes [N].
         tangential_force_n: F_t, the integral of the per-point tangential magnitudes [N].
         state: CONTACT when F_n exceeds the contact threshold, else NO_CONTACT.
-        point_normal_n: per-point |f_n,i| [N], shape (N,).
-        point_tangential_n: per-point |f_t,i| [N], shape (N,).
+        point_normal_n: per-point |f_n,i| [N], shape (N,), 0 outside the contact area.
+        point_tangential_n: per-point |f_t,i| [N], shape (N,), 0 outside the contact area.
     """
 
     normal_force_n: float
@@ -146,22 +158,27 @@ def sensor_contact(
     normals: ArrayLike,
     *,
     contact_threshold_n: float = DEFAULT_CONTACT_THRESHOLD_N,
-    point_area: float = 1.0,
+    point_threshold_n: float = DEFAULT_POINT_THRESHOLD_N,
 ) -> SensorContact:
-    """Contact metrics of one sensor frame (``3D_Forces``, ``3D_Normals``)."""
+    """Contact metrics of one sensor frame (``3D_Forces``, ``3D_Normals``).
+
+    Args:
+        contact_threshold_n: F_n above which the sensor is in contact.
+        point_threshold_n: pressing force above which a point is in the contact area (0 counts
+            every pressing point).
+    """
     if not contact_threshold_n >= 0.0:
         raise ConfigError(f"contact_threshold_n must be >= 0, got {contact_threshold_n!r}")
-    if not point_area > 0.0:
-        raise ConfigError(f"point_area must be > 0, got {point_area!r}")
+    if not point_threshold_n >= 0.0:
+        raise ConfigError(f"point_threshold_n must be >= 0, got {point_threshold_n!r}")
     f = _as_points("forces", forces)
     n = _as_points("normals", normals)
     if f.shape != n.shape:
         raise InvalidFrameError(f"forces {f.shape} and normals {n.shape} differ in shape")
-    _, f_tangential, pn = _split(f, n)
-    pt = np.sqrt(np.einsum("ij,ij->i", f_tangential, f_tangential))
-    if point_area != 1.0:
-        pn *= point_area
-        pt *= point_area
+    _, f_tangential, press = _split(f, n)
+    area = press > point_threshold_n
+    pn = np.where(area, press, 0.0)
+    pt = np.where(area, np.sqrt(np.einsum("ij,ij->i", f_tangential, f_tangential)), 0.0)
     fn = float(pn.sum())
     ft = float(pt.sum())
     state = ContactState.CONTACT if fn > contact_threshold_n else ContactState.NO_CONTACT
@@ -237,14 +254,14 @@ def grasp_contact(
     frames: list[tuple[ArrayLike, ArrayLike]] | tuple[tuple[ArrayLike, ArrayLike], ...],
     *,
     contact_threshold_n: float = DEFAULT_CONTACT_THRESHOLD_N,
-    point_area: float = 1.0,
+    point_threshold_n: float = DEFAULT_POINT_THRESHOLD_N,
 ) -> GraspContact:
     """Grasp metrics from ``[(forces, normals), ...]``, one pair per sensor."""
     if len(frames) == 0:
         raise InvalidFrameError("a grasp needs at least one sensor frame")
     return GraspContact(
         tuple(
-            sensor_contact(f, n, contact_threshold_n=contact_threshold_n, point_area=point_area)
+            sensor_contact(f, n, contact_threshold_n=contact_threshold_n, point_threshold_n=point_threshold_n)
             for f, n in frames
         )
     )

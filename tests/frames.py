@@ -24,9 +24,17 @@ def press(normal_loads_n: np.ndarray, shear_n: np.ndarray | None = None) -> tupl
     return forces, normals
 
 
+#: the central 6 x 6 points of the grid: a small contact whose points all press well above the
+#: per-point contact threshold for the loads used in the tests
+CENTRE = np.zeros((GRID, GRID), dtype=bool)
+CENTRE[7:13, 7:13] = True
+CENTRE = CENTRE.ravel()
+
+
 def uniform_grip(normal_force_n: float, tangential_force_n: float) -> tuple[np.ndarray, np.ndarray]:
-    """A flat field whose integrals are exactly F_n and F_t (shear spread in proportion to load)."""
-    n = GRID * GRID
-    p = np.full(n, normal_force_n / n)
-    s = np.full(n, tangential_force_n / n)
+    """A flat field whose integrals are exactly F_n and F_t, spread evenly over the central
+    6 x 6 points (shear in proportion to load), zero elsewhere."""
+    k = int(CENTRE.sum())
+    p = np.where(CENTRE, normal_force_n / k, 0.0)
+    s = np.where(CENTRE, tangential_force_n / k, 0.0)
     return press(p, s)

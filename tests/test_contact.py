@@ -28,7 +28,7 @@ def _dome_loads() -> np.ndarray:
 
 def test_pure_press_has_no_shear_and_cf_one():
     loads = _dome_loads()
-    s = sensor_contact(*press(loads))
+    s = sensor_contact(*press(loads), point_threshold_n=0.0)
     assert s.state is ContactState.CONTACT
     assert s.normal_force_n == pytest.approx(loads.sum(), rel=1e-12)
     assert s.tangential_force_n == pytest.approx(0.0, abs=1e-12)
@@ -43,7 +43,7 @@ def test_every_point_at_the_friction_limit_gives_cf_zero(mu):
     forces[:, 0] = mu * loads * np.cos(angle)
     forces[:, 1] = mu * loads * np.sin(angle)
     forces[:, 2] = -loads
-    s = sensor_contact(forces, flat_normals())
+    s = sensor_contact(forces, flat_normals(), point_threshold_n=0.0)
     assert s.tangential_force_n == pytest.approx(mu * s.normal_force_n, rel=1e-12)
     assert s.cf(mu) == pytest.approx(0.0, abs=1e-12)
 
@@ -75,6 +75,7 @@ def test_tilted_normals_split_by_hand():
 def test_unnormalised_normals_are_renormalised():
     forces = np.array([[0.3, 0.0, -1.0]])
     s1 = sensor_contact(forces, np.array([[0.0, 0.0, 1.0]]))
+    assert s1.normal_force_n == pytest.approx(1.0)
     s2 = sensor_contact(forces, np.array([[0.0, 0.0, 2.5]]))
     assert s1.normal_force_n == pytest.approx(s2.normal_force_n)
     assert s1.tangential_force_n == pytest.approx(s2.tangential_force_n)
@@ -95,8 +96,31 @@ def test_no_contact_is_explicit_and_never_nan():
 
 def test_contact_threshold_is_on_the_integral():
     f, n = uniform_grip(0.04, 0.0)
-    assert not sensor_contact(f, n, contact_threshold_n=0.05).in_contact
-    assert sensor_contact(f, n, contact_threshold_n=0.03).in_contact
+    assert not sensor_contact(f, n, contact_threshold_n=0.05, point_threshold_n=0.0).in_contact
+    assert sensor_contact(f, n, contact_threshold_n=0.03, point_threshold_n=0.0).in_contact
+
+
+def test_noise_outside_the_contact_does_not_add_up():
+    """Magnitude integrals of pure noise would read ~0.6 N / ~1 N; the contact-area mask keeps 0."""
+    rng = np.random.default_rng(0)
+    noise = rng.normal(0.0, 0.002, (N, 3))
+    raw = sensor_contact(noise, flat_normals(), point_threshold_n=0.0)
+    assert raw.normal_force_n > 0.2 and raw.tangential_force_n > 0.4  # why the mask exists
+    masked = sensor_contact(noise, flat_normals())
+    assert masked.normal_force_n < 0.05 and not masked.in_contact
+    # a real 2 N press over the centre plus the same noise: F_n is recovered within the noise
+    f, n = uniform_grip(2.0, 0.0)
+    s = sensor_contact(f + noise, n)
+    assert s.normal_force_n == pytest.approx(2.0, abs=0.06)
+    assert s.tangential_force_n < 0.15
+
+
+def test_points_that_pull_are_not_in_the_contact_area():
+    forces = np.array([[0.0, 0.0, -0.5], [0.2, 0.0, +0.5]])  # the second point pulls (adhesion/noise)
+    s = sensor_contact(forces, flat_normals(2))
+    assert s.normal_force_n == pytest.approx(0.5)
+    assert s.tangential_force_n == 0.0
+    np.testing.assert_array_equal(s.point_normal_n, [0.5, 0.0])
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])

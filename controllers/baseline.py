@@ -1,0 +1,64 @@
+"""A fixed-force baseline: the same seven phases, but the holding phases regulate the grip
+normal force to a set value instead of cf. It uses no friction estimate at all, so it is the
+reference the adaptive controller is compared against: too little force drops a wet cup, too
+much crushes a chip.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from controllers.contact import GraspContact
+from controllers.errors import ConfigError
+from controllers.grasp import GraspConfig, GraspController, Phase
+
+__all__ = ["FixedForceConfig", "FixedForceController"]
+
+
+@dataclass(frozen=True, slots=True)
+class FixedForceConfig:
+    """Set-point and gain of the force loop: dx_g = k (F_set - F_n) outside +-tolerance."""
+
+    force_set_n: float = 4.0
+    gain_mm_per_n: float = 0.3
+    tolerance_n: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not self.force_set_n > 0.0:
+            raise ConfigError(f"force_set_n must be > 0, got {self.force_set_n!r}")
+        if not self.gain_mm_per_n > 0.0:
+            raise ConfigError(f"gain_mm_per_n must be > 0, got {self.gain_mm_per_n!r}")
+        if not self.tolerance_n >= 0.0:
+            raise ConfigError(f"tolerance_n must be >= 0, got {self.tolerance_n!r}")
+
+
+class FixedForceController(GraspController):
+    """Closes to a set normal force and holds it; cf is reported (for logging) but not used."""
+
+    def __init__(self, config: GraspConfig | None = None, force: FixedForceConfig | None = None) -> None:
+        super().__init__(config)
+        self.force = force or FixedForceConfig()
+        if self.force.force_set_n >= self.config.force_cap_n:
+            raise ConfigError(
+                f"force_set_n ({self.force.force_set_n}) must be below "
+                f"force_cap_n ({self.config.force_cap_n})"
+            )
+
+    def _regulate(
+        self, contact: GraspContact, mu_hat: float, events: list[str]
+    ) -> tuple[float, float | None, int | None]:
+        c = self.config
+        if not contact.in_contact:
+            events.append("contact_lost")
+            return c.reach_step_mm, None, None
+        acting = contact.acting_sensor(mu_hat)
+        cf = contact.cf(mu_hat)
+        err = self.force.force_set_n - contact.normal_force_n
+        dx = self.force.gain_mm_per_n * err if abs(err) > self.force.tolerance_n else 0.0
+        if dx > 0.0 and contact.max_normal_force_n >= c.force_cap_n:
+            events.append("force_cap")
+            dx = 0.0
+        if self.phase is Phase.LOAD and not self.load_done and abs(err) <= self.force.tolerance_n:
+            self.load_done = True
+            events.append("load_done")
+        return dx, cf, acting

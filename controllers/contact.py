@@ -18,8 +18,9 @@ negative z when pressed). The integrals are of magnitudes, so sensor noise on th
 outside the contact would otherwise add up: with 0.002 N of noise per component, an untouched
 sensor would read F_n of about 0.6 N and F_t of about 1 N. Restricting to points that press
 above the noise keeps an untouched sensor at zero (as the vendor SDK does with its per-point
-contact threshold, whose presets are 0.02-0.03 N; the default here, 0.005 N, is lower so that
-light grasps of a few hundredths of a newton per point still count).
+contact threshold, whose presets are 0.02-0.03 N). The default here, 0.002 N, is four times the
+per-point noise assumed for the sensor (0.0005 N per component): the lightly loaded rim of a
+contact is where a slip ring starts, and a field-aware estimator needs it.
 
 "No contact" (F_n at or below a small threshold) is an explicit state: its ``cf`` is ``None``
 and nothing downstream ever sees a NaN or inf, because a frame holding either is rejected with
@@ -49,7 +50,7 @@ __all__ = [
 ]
 
 #: Per-point pressing force above which a point belongs to the contact area [N].
-DEFAULT_POINT_THRESHOLD_N = 0.005
+DEFAULT_POINT_THRESHOLD_N = 0.002
 
 #: Resultant normal force below which a sensor is "not in contact". The Tac3D SDK's own
 #: per-point presets are 0.02-0.03 N; for the integral over 400 points 0.05 N sits just above

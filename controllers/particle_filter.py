@@ -88,7 +88,14 @@ OBSERVATION_MODELS: dict[str, Callable[..., ObservationModel]] = {
 }
 
 
+def _register_builtin_models() -> None:
+    from controllers.field_model import FieldObservationModel
+
+    OBSERVATION_MODELS.setdefault("field", FieldObservationModel)
+
+
 def make_observation_model(name: str, **params: float) -> ObservationModel:
+    _register_builtin_models()
     try:
         factory = OBSERVATION_MODELS[name]
     except KeyError:

@@ -101,18 +101,18 @@ def test_contact_threshold_is_on_the_integral():
 
 
 def test_noise_outside_the_contact_does_not_add_up():
-    """Magnitude integrals of pure noise would read ~0.6 N / ~1 N; the contact-area mask keeps 0."""
+    """Magnitude integrals of pure noise would read ~0.15 N / ~0.25 N; the contact-area mask keeps 0."""
     rng = np.random.default_rng(0)
-    noise = rng.normal(0.0, 0.002, (N, 3))
+    noise = rng.normal(0.0, 0.0005, (N, 3))
     raw = sensor_contact(noise, flat_normals(), point_threshold_n=0.0)
-    assert raw.normal_force_n > 0.2 and raw.tangential_force_n > 0.4  # why the mask exists
+    assert raw.normal_force_n > 0.05 and raw.tangential_force_n > 0.1  # why the mask exists
     masked = sensor_contact(noise, flat_normals())
-    assert masked.normal_force_n < 0.05 and not masked.in_contact
+    assert masked.normal_force_n < 0.01 and not masked.in_contact
     # a real 2 N press over the centre plus the same noise: F_n is recovered within the noise
     f, n = uniform_grip(2.0, 0.0)
     s = sensor_contact(f + noise, n)
-    assert s.normal_force_n == pytest.approx(2.0, abs=0.06)
-    assert s.tangential_force_n < 0.15
+    assert s.normal_force_n == pytest.approx(2.0, abs=0.02)
+    assert s.tangential_force_n < 0.05
 
 
 def test_points_that_pull_are_not_in_the_contact_area():

@@ -1,0 +1,593 @@
+"""SimBackend: the PyBullet twin behind the backend interface, registered as ``"sim"``.
+
+Construct and drive::
+
+    from twin.backend import make_backend, Command, GripperRequest, ArmMotion
+    be = make_backend("sim")
+    be.configure({"object": "cup", "mu": {"schedule": [[0, 0.8], [5, 0.8], [8, 0.5]]}, "seed": 0})
+    be.activate()
+    obs = be.read()                    # advances the physics to the next 30 Hz tactile frame
+    be.write(Command(gripper=GripperRequest(POS=200, SPE=50, FOR=0)))
+    truth = be.ground_truth()          # never in the Observation
+
+Config keys (all optional):
+
+==========================  ======================================================================
+``object``                  catalogue name (default ``cup``); ``catalogue``: another YAML file
+``mu``, ``mass_kg``         number or ``{schedule: [[t_s, v], ...]}``, overriding the catalogue
+``compliance_mm_per_n``     object surface compliance per point (overrides the catalogue)
+``sensor_noise_n``          Gaussian sigma per point force component (default 0.0005 N)
+``displacement_noise_mm``   Gaussian sigma per displacement component (default 0.001 mm)
+``seed``                    seed of the injected ``numpy.random.Generator`` (default 0); or ``rng``
+``physics_hz``              physics rate (default 240 Hz)
+``frame_hz``                tactile frame clock (default 30 Hz), independent of the physics rate
+``read_advances``           ``"frame"`` (default: read() runs the physics until a new frame is out,
+                            like the real rig's loop that waits for the sensor) or ``"none"``
+                            (read() does not advance; call :meth:`SimBackend.step`)
+``object_xy_m``             object position on the table (default [0.45, 0.0]); ``object_yaw_rad``
+``tcp_start_pose``          [x, y, z, rx, ry, rz]; default: pointing down, pads level with the
+                            object's centre (a grasp pose), fingers open
+``gripper_start_width_mm``  default 85
+``table_mu``                object-table friction (default 0.5)
+``pad``                     mapping of :class:`~twin.sim.patch.PadParams` fields
+``implicit``                implicit patch/object integration (default True)
+``multirate``               between full per-point steps, one step on the last linearisation when
+                            the object is nearly at rest in the grip and no frame is due (default
+                            True; the per-point model then runs at half the physics rate)
+``update_arm_ik``           compute ArmState.q by IK on every read (default True)
+``gui``                     pybullet GUI instead of DIRECT (default False)
+==========================  ======================================================================
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controllers.robotiq_units import STROKE_MM
+from twin.backend import (
+    ArmMotion,
+    ArmState,
+    BackendBase,
+    Command,
+    GripperState,
+    LifecycleState,
+    Observation,
+    TactileFrame,
+    register_backend,
+)
+from twin.errors import BackendStateError, TwinConfigError
+from twin.objects import ObjectSpec, Schedule, get_object, load_catalogue, parse_schedule
+from twin.sim.kinematics import GripperServo, TcpTrajectory, matrix_to_rotvec
+from twin.sim.patch import ObjectGeometry, PadParams, PatchModel, _sum_cross
+from twin.sim.world import GRAVITY_M_S2, TABLE_CENTRE_XY_M, TCP_OFFSET_M, SimWorld
+
+__all__ = ["SENSOR_SERIALS", "GroundTruth", "SimBackend"]
+
+F64 = NDArray[np.float64]
+SENSOR_SERIALS = ("AD2-0001L", "AD2-0002R")
+_GRAVITY = np.array([0.0, 0.0, -GRAVITY_M_S2])
+#: sensor-to-gripper rotations (columns: sensor x, y, z in the gripper frame); gripper y = closing axis
+_R_PAD_G = np.array(
+    [
+        [[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]],  # left: z = -y_G, x = z_G
+        [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]],  # right: z = +y_G, x = z_G
+    ]
+)
+_SIDE_SIGN = np.array([1.0, -1.0])  # left finger at +y_G
+_KNOWN_KEYS = {
+    "object",
+    "catalogue",
+    "mu",
+    "mass_kg",
+    "compliance_mm_per_n",
+    "sensor_noise_n",
+    "displacement_noise_mm",
+    "seed",
+    "rng",
+    "physics_hz",
+    "frame_hz",
+    "read_advances",
+    "object_xy_m",
+    "object_yaw_rad",
+    "tcp_start_pose",
+    "gripper_start_width_mm",
+    "table_mu",
+    "pad",
+    "implicit",
+    "update_arm_ik",
+    "multirate",
+    "gui",
+}
+
+
+#: per-point force noise of the twin's sensors [N per component]: a vision-based sensor's
+#: displacement resolution (a few um) times the elastomer's per-point stiffness (0.1-0.2 N/mm)
+#: is of this order; the controllers' defaults (the contact-area mask at 4 sigma, the field
+#: model's point_noise_n) assume the same value
+DEFAULT_SENSOR_NOISE_N = 0.0005
+
+
+@dataclass(frozen=True, slots=True)
+class GroundTruth:
+    """What the simulator knows and the sensors do not (for scoring and logging).
+
+    Attributes:
+        time_s: simulated time.
+        mu: true friction coefficient now.
+        mass_kg: true object mass now.
+        slip_mm: per pad, tangential displacement of the object relative to the pad since the grasp
+            was established (both pads in contact), in mm (0 before).
+        stick_fraction: per pad, fraction of the contact points that stick (1 without contact).
+        normal_force_n, tangential_force_n: per pad F_n = sum |f_n,i| and F_t = sum |f_t,i| (noise-free).
+        held: the object is off the table and carried by both pads.
+        dropped: it was held and then slid out or fell (latched until a new grasp).
+        min_normal_force_n: least per-pad normal force that would hold it now,
+            m |(a - g) tangential to the pads| / (2 mu), a the TCP's acceleration.
+        object_pos_m, object_lin_vel_m_s: object centre of mass pose/velocity (world).
+        patch_force_on_object_n: sum of the per-point forces on the object over the last step (world).
+        patch_force_on_pads_n: per pad, the opposite forces on the pads (world), 2 x 3.
+    """
+
+    time_s: float
+    mu: float
+    mass_kg: float
+    slip_mm: tuple[float, float]
+    stick_fraction: tuple[float, float]
+    normal_force_n: tuple[float, float]
+    tangential_force_n: tuple[float, float]
+    held: bool
+    dropped: bool
+    min_normal_force_n: float
+    object_pos_m: tuple[float, float, float]
+    object_lin_vel_m_s: tuple[float, float, float]
+    patch_force_on_object_n: tuple[float, float, float]
+    patch_force_on_pads_n: tuple[tuple[float, float, float], tuple[float, float, float]]
+
+
+def _num(
+    cfg: Mapping[str, Any], key: str, default: float, *, lo: float | None = None, strict: bool = True
+) -> float:
+    v = cfg.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise TwinConfigError(f"{key} must be a finite number, got {v!r}")
+    if lo is not None and ((strict and not v > lo) or (not strict and not v >= lo)):
+        raise TwinConfigError(f"{key} must be {'>' if strict else '>='} {lo}, got {v!r}")
+    return float(v)
+
+
+def _vec(cfg: Mapping[str, Any], key: str, n: int) -> tuple[float, ...] | None:
+    if key not in cfg:
+        return None
+    v = cfg[key]
+    try:
+        arr = tuple(float(x) for x in v)
+    except (TypeError, ValueError):
+        raise TwinConfigError(f"{key} must be a list of {n} numbers, got {v!r}") from None
+    if len(arr) != n or not all(math.isfinite(x) for x in arr):
+        raise TwinConfigError(f"{key} must be a list of {n} finite numbers, got {v!r}")
+    return arr
+
+
+@register_backend("sim")
+class SimBackend(BackendBase):
+    """The PyBullet twin. See the module docstring for config keys."""
+
+    def __init__(self, name: str = "sim") -> None:
+        super().__init__(name=name, state=LifecycleState.UNCONFIGURED)
+        self._world: SimWorld | None = None
+
+    # -- lifecycle hooks ----------------------------------------------------------------------------
+    def _on_configure(self, config: dict[str, Any]) -> None:
+        unknown = set(config) - _KNOWN_KEYS
+        if unknown:
+            raise TwinConfigError(
+                f"unknown sim config key(s) {sorted(unknown)}; known: {', '.join(sorted(_KNOWN_KEYS))}"
+            )
+        cat = load_catalogue(config["catalogue"]) if "catalogue" in config else None
+        name = config.get("object", "cup")
+        if not isinstance(name, str):
+            raise TwinConfigError(f"object must be a catalogue name (str), got {name!r}")
+        spec = get_object(name, catalogue=cat, mu=config.get("mu"), mass_kg=config.get("mass_kg"))
+        compliance = _num(config, "compliance_mm_per_n", spec.compliance_mm_per_n, lo=0.0, strict=False)
+        self.physics_hz = _num(config, "physics_hz", 240.0, lo=0.0)
+        self.frame_hz = _num(config, "frame_hz", 30.0, lo=0.0)
+        if self.frame_hz > self.physics_hz:
+            raise TwinConfigError(
+                f"frame_hz ({self.frame_hz}) must not exceed physics_hz ({self.physics_hz})"
+            )
+        self.sensor_noise_n = _num(config, "sensor_noise_n", DEFAULT_SENSOR_NOISE_N, lo=0.0, strict=False)
+        self.displacement_noise_mm = _num(config, "displacement_noise_mm", 0.001, lo=0.0, strict=False)
+        if "rng" in config:
+            if not isinstance(config["rng"], np.random.Generator):
+                raise TwinConfigError("rng must be a numpy.random.Generator")
+            self._rng = config["rng"]
+        else:
+            seed = config.get("seed", 0)
+            if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+                raise TwinConfigError(f"seed must be an int, got {seed!r}")
+            self._rng = np.random.default_rng(int(seed))
+        ra = config.get("read_advances", "frame")
+        if ra not in ("frame", "none"):
+            raise TwinConfigError(f"read_advances must be one of frame, none; got {ra!r}")
+        self.read_advances = ra
+        pad_cfg = config.get("pad", {})
+        if not isinstance(pad_cfg, Mapping):
+            raise TwinConfigError("pad must be a mapping of PadParams fields")
+        known_pad = {f.name for f in fields(PadParams)}
+        if set(pad_cfg) - known_pad:
+            raise TwinConfigError(
+                f"unknown pad key(s) {sorted(set(pad_cfg) - known_pad)}; known: {sorted(known_pad)}"
+            )
+        self.pad = PadParams(**pad_cfg)
+        self.implicit = bool(config.get("implicit", True))
+        self.multirate = bool(config.get("multirate", True)) and self.implicit
+        self.update_arm_ik = bool(config.get("update_arm_ik", True))
+        xy = _vec(config, "object_xy_m", 2) or TABLE_CENTRE_XY_M
+        yaw = _num(config, "object_yaw_rad", 0.0)
+        table_mu = _num(config, "table_mu", 0.5, lo=0.0, strict=False)
+        width0 = _num(config, "gripper_start_width_mm", STROKE_MM, lo=0.0, strict=False)
+        if width0 > STROKE_MM:
+            raise TwinConfigError(f"gripper_start_width_mm must be <= {STROKE_MM}, got {width0}")
+        start = _vec(config, "tcp_start_pose", 6) or (xy[0], xy[1], spec.half_extent_z_m, math.pi, 0.0, 0.0)
+
+        if self._world is not None:
+            self._world.close()
+        self.spec: ObjectSpec = spec
+        self._mu: Schedule = spec.mu
+        self._mass: Schedule = spec.mass_kg
+        self._world = SimWorld(
+            spec,
+            physics_hz=self.physics_hz,
+            object_xy_m=xy,
+            object_yaw_rad=yaw,
+            table_mu=table_mu,
+            gui=bool(config.get("gui", False)),
+        )
+        self.patch = PatchModel(
+            self.pad, ObjectGeometry(spec.shape, spec.size), object_compliance_mm_per_n=compliance
+        )
+        self.patch.set_pad_layout(_R_PAD_G, self.pad.apex_height_mm * 1e-3)
+        self.tcp = TcpTrajectory(start)
+        self.servo = GripperServo(width_mm=width0, target_mm=width0)
+        self.servo.requested_pos = self.servo.position_register
+        self._dt = 1.0 / self.physics_hz
+        self._frame_period = 1.0 / self.frame_hz
+        self.time_s = 0.0
+        self._step_count = 0
+        self._next_frame_step = 0
+        self._frame_index = -1
+        self._frames: tuple[TactileFrame, ...] = ()
+        self._delivered_index = -1
+        self._q = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
+        self._grip_force_n = 0.0
+        self._last_ext = np.zeros(6)
+        self._grasp_ref: F64 | None = None
+        self._ever_held = False
+        self._dropped = False
+        self._held = False
+        self._z_let_go: float | None = None
+        self._cur_mu = self._mu(0.0)
+        self._world.set_mass(self._mass(0.0))
+        self._update_display()
+
+    def _on_activate(self) -> None:
+        self.servo.active = True
+        if self._frame_index < 0:
+            self._physics_prepare()
+            self._emit_frame()
+
+    def _on_read(self) -> Observation:
+        if self.read_advances == "frame" and self.state is LifecycleState.ACTIVE:
+            while self._frame_index <= self._delivered_index:
+                self._physics_step()
+        if not self._frames:
+            self._physics_prepare()
+            self._emit_frame()
+        fresh = self._frame_index > self._delivered_index
+        self._delivered_index = self._frame_index
+        self._update_display()
+        return Observation(
+            time_s=self.time_s,
+            tactile=self._frames,
+            gripper=self._gripper_state(),
+            arm=self._arm_state(),
+            tactile_fresh=(fresh, fresh),
+        )
+
+    def _on_write(self, command: Command) -> None:
+        g = command.gripper
+        if g is not None:
+            self.servo.request(int(g.POS), int(g.SPE), int(g.FOR))
+        a = command.arm
+        if a is not None:
+            self._arm_request(a)
+
+    def _on_deactivate(self) -> None:
+        self.servo.active = False
+        self.tcp.stop(10.0)
+
+    def _on_close(self) -> None:
+        if self._world is not None:
+            self._world.close()
+            self._world = None
+
+    # -- public extras ------------------------------------------------------------------------------
+    def step(self, duration_s: float) -> None:
+        """Advance the simulation by ``duration_s`` (whole physics steps); only while active."""
+        if self.state is not LifecycleState.ACTIVE:
+            raise BackendStateError(
+                f"{self.name}: step() refused in state {self.state.value!r} (needs active)"
+            )
+        n = max(1, round(duration_s * self.physics_hz))
+        for _ in range(n):
+            self._physics_step()
+
+    def set_schedules(self, *, mu: Any = None, mass_kg: Any = None) -> None:
+        """Replace the mu(t) and/or mass(t) schedules (numbers or ``{schedule: ...}``), times in sim s."""
+        if mu is not None:
+            self._mu = parse_schedule(mu, "mu", minimum=0.0, strict_min=True)
+        if mass_kg is not None:
+            self._mass = parse_schedule(mass_kg, "mass_kg", minimum=0.0, strict_min=True)
+
+    @property
+    def world(self) -> SimWorld:
+        if self._world is None:
+            raise BackendStateError(f"{self.name}: not configured")
+        return self._world
+
+    def ground_truth(self) -> GroundTruth:
+        w = self.world
+        st = w.object_state()
+        fn, ft = self._pad_fn_ft()
+        mu = self._cur_mu
+        m = w.mass_kg
+        a = self.tcp.lin_acc if self._held else np.zeros(3)
+        load = m * (a - _GRAVITY)
+        y_g = self.tcp.rot[:, 1]
+        load_t = load - (load @ y_g) * y_g
+        last = self.patch.last
+        f_obj = last.wrench_on_object[:3] if last is not None else np.zeros(3)
+        f_pads = last.pad_force_n if last is not None else np.zeros((2, 3))
+        return GroundTruth(
+            time_s=self.time_s,
+            mu=mu,
+            mass_kg=m,
+            slip_mm=self._slip_mm(st.pos),
+            stick_fraction=self.patch.stick_fraction(),
+            normal_force_n=fn,
+            tangential_force_n=ft,
+            held=self._held,
+            dropped=self._dropped,
+            min_normal_force_n=float(np.linalg.norm(load_t) / (2.0 * mu)),
+            object_pos_m=tuple(map(float, st.pos)),
+            object_lin_vel_m_s=tuple(map(float, st.lin_vel)),
+            patch_force_on_object_n=tuple(map(float, f_obj)),
+            patch_force_on_pads_n=(tuple(map(float, f_pads[0])), tuple(map(float, f_pads[1]))),
+        )  # type: ignore[arg-type]
+
+    # -- physics ------------------------------------------------------------------------------------
+    def _pad_frames(self) -> tuple[F64, F64, F64, F64]:
+        """(rot 2x3x3, pos 2x3, lin vel 2x3, ang vel 2x3) of the sensor frames in the world."""
+        R = self.tcp.rot
+        half = self.servo.width_mm * 5e-4 + self.pad.apex_height_mm * 1e-3
+        y = R[:, 1]
+        pos = self.tcp.pos + np.outer(_SIDE_SIGN * half, y)
+        rot = R @ _R_PAD_G
+        w = self.tcp.ang_vel
+        v = (
+            self.tcp.lin_vel
+            + np.cross(w, pos - self.tcp.pos)
+            + np.outer(_SIDE_SIGN * self.servo.velocity_mm_s * 5e-4, y)
+        )
+        return rot, pos, v, np.stack([w, w])
+
+    def _patch_step(self, st: Any, mu: float, ext: F64 | None, implicit: bool) -> Any:
+        w = self.world
+        tcp = self.tcp
+        return self.patch.step_gripper(
+            grip_rot=tcp.rot,
+            grip_pos=tcp.pos,
+            grip_lin_vel=tcp.lin_vel,
+            grip_ang_vel=tcp.ang_vel,
+            half_width_m=self.servo.width_mm * 5e-4,
+            finger_speed_m_s=self.servo.velocity_mm_s * 5e-4,
+            obj_pos=st.pos,
+            obj_rot=st.rot,
+            obj_lin_vel=st.lin_vel,
+            obj_ang_vel=st.ang_vel,
+            mu=mu,
+            dt_s=self._dt,
+            mass_kg=w.mass_kg,
+            inertia_diag=w.inertia_diag,
+            external_wrench=ext,
+            implicit=implicit,
+        )
+
+    def _physics_prepare(self) -> None:
+        """Evaluate the patch at the current state without stepping (for the first frame)."""
+        self._patch_step(self.world.object_state(), self._cur_mu, None, False)
+
+    def _physics_step(self) -> None:
+        w = self.world
+        t = self.time_s
+        mu = self._mu(t)
+        self._cur_mu = mu
+        m = self._mass(t)
+        if m != w.mass_kg and abs(m - w.mass_kg) > 1e-6 * m:
+            w.set_mass(m)
+        st = w.object_state()
+        # known forces over the step for the implicit solve: gravity and the table's last reaction
+        near_table = st.pos[2] - w.bounding_radius_m < 0.01
+        ext = self._last_ext
+        ext[:] = 0.0
+        ext[2] = -m * GRAVITY_M_S2
+        on_table = False
+        if near_table:
+            f_table, on_table = w.table_force()
+            ext[:3] += f_table
+        res = None
+        if (
+            self.multirate
+            and self.servo.velocity_mm_s == 0.0
+            and self._step_count + 1 < self._next_frame_step
+        ):
+            tcp = self.tcp
+            res = self.patch.step_linear(
+                grip_rot=tcp.rot,
+                grip_pos=tcp.pos,
+                grip_lin_vel=tcp.lin_vel,
+                grip_ang_vel=tcp.ang_vel,
+                obj_pos=st.pos,
+                obj_rot=st.rot,
+                obj_lin_vel=st.lin_vel,
+                obj_ang_vel=st.ang_vel,
+                dt_s=self._dt,
+                external_wrench=ext,
+            )
+        if res is None:
+            res = self._patch_step(st, mu, ext, self.implicit)
+        if len(res.idx):
+            w.apply_wrench(res.wrench_on_object, st.pos)
+            # grip force: the pads' normal reaction along the closing axis
+            pf = res.pad_force_n
+            y = self.tcp.rot[:, 1]
+            self._grip_force_n = 0.5 * float((pf[0] - pf[1]) @ y)
+        else:
+            self._grip_force_n = 0.0
+        w.step()
+        self.tcp.update(self._dt)
+        if self.servo.active:
+            self.servo.update(self._dt, self._grip_force_n)
+        self._step_count += 1
+        self.time_s = self._step_count * self._dt
+        self._update_grasp_state(res, on_table)
+        if self._step_count >= self._next_frame_step:
+            self._emit_frame()
+
+    def _update_grasp_state(self, res: Any, on_table: bool) -> None:
+        """held: off the table and carried by both pads. dropped (latched until the next grasp): after
+        being held the object slid more than 20 mm in the grip, or left the pads and fell more than
+        10 mm below where it was let go (a deliberate release on the table is not a drop)."""
+        n = self.patch.n_per_pad
+        idx = res.idx
+        both = len(idx) > 0 and idx[0] < n <= idx[-1]  # idx is sorted, pad 0 first
+        if both and self._grasp_ref is None:
+            self._grasp_ref = self._object_in_pads(self.world.object_state().pos)
+            self._dropped = False
+        held = both and not on_table
+        if held:
+            self._ever_held = True
+            self._z_let_go = None
+        elif self._ever_held and not self._dropped:
+            if both:
+                if max(self._slip_mm(self.world.object_state().pos)) > 20.0:
+                    self._dropped = True
+            else:
+                z = float(self.world.object_state().pos[2])
+                if self._z_let_go is None:
+                    self._z_let_go = z
+                elif self._z_let_go - z > 0.01:
+                    self._dropped = True
+        if len(idx) == 0:
+            self._grasp_ref = None
+            if on_table and self._z_let_go is not None:
+                self._ever_held = False
+                self._z_let_go = None
+        self._held = held
+
+    def _object_in_pads(self, obj_pos: F64) -> F64:
+        rot, pos, _, _ = self._pad_frames()
+        return np.einsum("kji,kj->ki", rot, obj_pos - pos)
+
+    def _slip_mm(self, obj_pos: F64) -> tuple[float, float]:
+        if self._grasp_ref is None:
+            return (0.0, 0.0)
+        d = (self._object_in_pads(obj_pos) - self._grasp_ref)[:, :2] * 1e3
+        s = np.linalg.norm(d, axis=1)
+        return (float(s[0]), float(s[1]))
+
+    def _pad_fn_ft(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        return self.patch.pad_normal_tangential_n()
+
+    # -- sensors --------------------------------------------------------------------------------------
+    def _emit_frame(self) -> None:
+        self._frame_index += 1
+        self._next_frame_step = round((self._frame_index + 1) * self._frame_period * self.physics_hz)
+        arrays = self.patch.sensor_arrays()
+        frames = []
+        rng = self._rng
+        for k in range(2):
+            force, disp, normals = arrays[k]
+            if self.sensor_noise_n > 0:
+                force = force + rng.normal(0.0, self.sensor_noise_n, size=force.shape)
+            if self.displacement_noise_mm > 0:
+                disp = disp + rng.normal(0.0, self.displacement_noise_mm, size=disp.shape)
+            positions = self.patch.ref_mm + disp
+            frames.append(
+                {
+                    "SN": SENSOR_SERIALS[k],
+                    "index": self._frame_index,
+                    "sendTimestamp": self.time_s,
+                    "recvTimestamp": self.time_s + 0.001,
+                    "message": "",
+                    "3D_Positions": positions,
+                    "3D_Displacements": disp,
+                    "3D_Normals": normals,
+                    "3D_Forces": force,
+                    "3D_ResultantForce": force.sum(axis=0, keepdims=True),
+                    "3D_ResultantMoment": _sum_cross(positions, force)[None, :],
+                }
+            )
+        self._frames = tuple(frames)
+
+    # -- arm and gripper ------------------------------------------------------------------------------
+    def _arm_request(self, a: ArmMotion) -> None:
+        if a.kind == "moveL":
+            self.tcp.move_l(a.target, a.speed, a.acceleration)
+        elif a.kind == "servoL":
+            self.tcp.servo_l(a.target, a.speed, a.acceleration, a.lookahead_time)
+        elif a.kind == "speedL":
+            self.tcp.speed_l(a.target, a.acceleration, a.time)
+        else:
+            self.tcp.stop(a.acceleration)
+
+    def _flange(self) -> tuple[F64, tuple[float, ...]]:
+        R = self.tcp.rot
+        pos = self.tcp.pos - R[:, 2] * TCP_OFFSET_M
+        rv = matrix_to_rotvec(R)
+        th = float(np.linalg.norm(rv))
+        axis = rv / th if th > 1e-12 else np.array([1.0, 0.0, 0.0])
+        quat = (*(axis * math.sin(th / 2)), math.cos(th / 2))
+        return pos, quat
+
+    def _update_display(self) -> None:
+        pos, quat = self._flange()
+        self.world.set_gripper(pos, quat, self.servo.width_mm * 5e-4)
+        if self.update_arm_ik:
+            self._q = self.world.arm_ik(pos, quat, self._q)
+
+    def _gripper_state(self) -> GripperState:
+        s = self.servo
+        active = self.state is LifecycleState.ACTIVE
+        return GripperState(
+            POS=s.position_register,
+            PRE=s.requested_pos,
+            OBJ=s.obj if active else 3,
+            STA=3 if active else 0,
+            FLT=0,
+            width_mm=float(s.width_mm),
+        )
+
+    def _arm_state(self) -> ArmState:
+        return ArmState(
+            tcp_pose=self.tcp.pose(),
+            tcp_speed=self.tcp.twist(),
+            q=tuple(map(float, self._q)),
+            timestamp_s=self.time_s,
+        )  # type: ignore[arg-type]

@@ -1,0 +1,288 @@
+"""Kinematic drives of the twin (pure python/numpy): the TCP trajectory generator and the gripper servo.
+
+The arm is driven kinematically along the commanded TCP trajectory (the UR5e's own controller
+tracks Cartesian moves closely; what matters for the grasp is the TCP motion, its speed and
+acceleration). Supported ur_rtde requests:
+
+* ``moveL``: straight line to a pose with a trapezoidal speed profile (``speed`` m/s, ``acceleration``
+  m/s^2; a pure rotation uses rad/s, rad/s^2), orientation slerped along the same profile; it starts
+  from the current speed along the new path.
+* ``servoL``: track a pose; the velocity demand is the pose error over ``lookahead_time``, limited
+  by ``speed`` (if > 0) and changed at most by ``acceleration`` per second.
+* ``speedL``: reach a TCP twist at ``acceleration``; after ``time`` s (if > 0) it stops (stopL).
+* ``stop``: decelerate to rest at ``acceleration``.
+
+Limits: |v| <= 3 m/s (the paper's shake scenario needs 3.0 m/s and 3.0 m/s^2), |omega| <= pi rad/s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controllers.robotiq_units import (
+    STROKE_MM,
+    force_from_register,
+    position_to_width_mm,
+    speed_from_register,
+    width_mm_to_position,
+)
+
+__all__ = ["GripperServo", "TcpTrajectory", "matrix_to_rotvec", "rotvec_to_matrix", "trapezoid"]
+
+F64 = NDArray[np.float64]
+MAX_LIN_SPEED_M_S = 3.0
+MAX_ANG_SPEED_RAD_S = math.pi
+
+
+def rotvec_to_matrix(rv: F64) -> F64:
+    th = float(np.linalg.norm(rv))
+    if th < 1e-12:
+        return np.eye(3)
+    k = np.asarray(rv, dtype=np.float64) / th
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(th) * K + (1.0 - math.cos(th)) * (K @ K)
+
+
+def matrix_to_rotvec(R: F64) -> F64:
+    c = (np.trace(R) - 1.0) / 2.0
+    th = math.acos(max(-1.0, min(1.0, c)))
+    if th < 1e-9:
+        return np.zeros(3)
+    if th > math.pi - 1e-6:
+        # axis from the symmetric part
+        M = (R + np.eye(3)) / 2.0
+        i = int(np.argmax(np.diag(M)))
+        k = M[:, i] / math.sqrt(max(M[i, i], 1e-300))
+        return k * th
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / (2.0 * math.sin(th))
+    return w * th
+
+
+def trapezoid(length: float, v0: float, vmax: float, amax: float) -> tuple[float, float, float, float]:
+    """(t_acc, t_cruise, t_dec, v_peak) of a profile covering ``length`` from speed v0 (>= 0) to rest."""
+    vmax = max(vmax, 1e-9)
+    amax = max(amax, 1e-9)
+    v0 = min(max(v0, 0.0), vmax)
+    # distance to accelerate v0 -> vmax and stop
+    d_full = (vmax**2 - v0**2) / (2 * amax) + vmax**2 / (2 * amax)
+    if d_full <= length:
+        t_acc = (vmax - v0) / amax
+        t_dec = vmax / amax
+        t_cr = (length - d_full) / vmax
+        return t_acc, t_cr, t_dec, vmax
+    vp2 = amax * length + v0**2 / 2.0
+    vp = math.sqrt(max(vp2, v0**2))
+    return (vp - v0) / amax, 0.0, vp / amax, vp
+
+
+class TcpTrajectory:
+    """TCP pose, twist and linear acceleration of the kinematically driven arm (world = robot base)."""
+
+    def __init__(self, pose: tuple[float, ...] | F64) -> None:
+        pose = np.asarray(pose, dtype=np.float64)
+        self.pos = pose[:3].copy()
+        self.rot = rotvec_to_matrix(pose[3:])
+        self.lin_vel = np.zeros(3)
+        self.ang_vel = np.zeros(3)
+        self.lin_acc = np.zeros(3)
+        self._mode = "idle"
+        self._p = None  # mode parameters
+
+    @property
+    def mode(self) -> str:
+        return self._mode
+
+    def pose(self) -> tuple[float, float, float, float, float, float]:
+        rv = matrix_to_rotvec(self.rot)
+        return (*map(float, self.pos), *map(float, rv))  # type: ignore[return-value]
+
+    def twist(self) -> tuple[float, float, float, float, float, float]:
+        return (*map(float, self.lin_vel), *map(float, self.ang_vel))  # type: ignore[return-value]
+
+    # -- requests ---------------------------------------------------------------------------------
+    def move_l(self, target: tuple[float, ...], speed: float, acceleration: float) -> None:
+        tgt = np.asarray(target, dtype=np.float64)
+        p1, R1 = tgt[:3], rotvec_to_matrix(tgt[3:])
+        dp = p1 - self.pos
+        lin = float(np.linalg.norm(dp))
+        drv = matrix_to_rotvec(R1 @ self.rot.T)
+        ang = float(np.linalg.norm(drv))
+        speed = min(abs(speed), MAX_LIN_SPEED_M_S)
+        acceleration = abs(acceleration)
+        if lin > 1e-7:
+            length, direction = lin, dp / lin
+            v0 = max(float(self.lin_vel @ direction), 0.0)
+        elif ang > 1e-7:
+            length, direction = ang, np.zeros(3)
+            speed = min(speed, MAX_ANG_SPEED_RAD_S)
+            v0 = max(float(self.ang_vel @ (drv / ang)), 0.0)
+        else:
+            self._mode = "idle"
+            self.lin_vel[:] = 0.0
+            self.ang_vel[:] = 0.0
+            return
+        prof = trapezoid(length, v0, speed, acceleration)
+        self._mode = "moveL"
+        self._p = dict(
+            p0=self.pos.copy(),
+            R0=self.rot.copy(),
+            dir=direction,
+            L=length,
+            drv=drv,
+            prof=prof,
+            v0=min(v0, speed),
+            a=acceleration,
+            t=0.0,
+        )
+
+    def servo_l(
+        self, target: tuple[float, ...], speed: float, acceleration: float, lookahead_time: float
+    ) -> None:
+        tgt = np.asarray(target, dtype=np.float64)
+        self._mode = "servoL"
+        self._p = dict(
+            p=tgt[:3].copy(),
+            R=rotvec_to_matrix(tgt[3:]),
+            vmax=abs(speed) if speed > 0 else MAX_LIN_SPEED_M_S,
+            a=abs(acceleration),
+            T=max(lookahead_time, 0.03),
+        )
+
+    def speed_l(self, twist: tuple[float, ...], acceleration: float, time_s: float) -> None:
+        xd = np.asarray(twist, dtype=np.float64)
+        v = xd[:3]
+        n = float(np.linalg.norm(v))
+        if n > MAX_LIN_SPEED_M_S:
+            v = v * (MAX_LIN_SPEED_M_S / n)
+        self._mode = "speedL"
+        self._p = dict(v=v, w=xd[3:].copy(), a=abs(acceleration), left=time_s if time_s > 0 else math.inf)
+
+    def stop(self, acceleration: float) -> None:
+        self._mode = "stop"
+        self._p = dict(a=abs(acceleration) if acceleration > 0 else 10.0)
+
+    # -- integration ----------------------------------------------------------------------------
+    def update(self, dt: float) -> None:
+        m = self._mode
+        if m == "idle":
+            if self.lin_acc.any():
+                self.lin_acc = np.zeros(3)
+            return
+        v_old = self.lin_vel.copy()
+        if m == "moveL":
+            self._update_move(dt)
+        elif m == "servoL":
+            p = self._p
+            v_des = (p["p"] - self.pos) / p["T"]
+            w_des = matrix_to_rotvec(p["R"] @ self.rot.T) / p["T"]
+            self._track(_clip_norm(v_des, p["vmax"]), _clip_norm(w_des, MAX_ANG_SPEED_RAD_S), p["a"], dt)
+        elif m == "speedL":
+            p = self._p
+            self._track(p["v"], p["w"], p["a"], dt)
+            p["left"] -= dt
+            if p["left"] <= 0.0:
+                self.stop(p["a"])
+        elif m == "stop":
+            self._track(np.zeros(3), np.zeros(3), self._p["a"], dt)
+            if not self.lin_vel.any() and not self.ang_vel.any():
+                self._mode = "idle"
+        if m != "moveL":
+            self.pos = self.pos + self.lin_vel * dt
+            self.rot = rotvec_to_matrix(self.ang_vel * dt) @ self.rot
+        self.lin_acc = (self.lin_vel - v_old) / dt
+
+    def _track(self, v_des: F64, w_des: F64, acc: float, dt: float) -> None:
+        self.lin_vel = self.lin_vel + _clip_norm(v_des - self.lin_vel, acc * dt)
+        self.ang_vel = self.ang_vel + _clip_norm(w_des - self.ang_vel, max(acc, 1.0) * dt)
+
+    def _update_move(self, dt: float) -> None:
+        p = self._p
+        p["t"] += dt
+        t = p["t"]
+        t_acc, t_cr, t_dec, vp = p["prof"]
+        v0, a, L = p["v0"], p["a"], p["L"]
+        if t < t_acc:
+            s, sd = v0 * t + 0.5 * a * t * t, v0 + a * t
+        elif t < t_acc + t_cr:
+            s, sd = v0 * t_acc + 0.5 * a * t_acc**2 + vp * (t - t_acc), vp
+        elif t < t_acc + t_cr + t_dec:
+            s1 = v0 * t_acc + 0.5 * a * t_acc**2 + vp * t_cr
+            tt = t - t_acc - t_cr
+            s, sd = s1 + vp * tt - 0.5 * a * tt * tt, vp - a * tt
+        else:
+            s, sd = L, 0.0
+        s = min(s, L)
+        frac = s / L
+        self.pos = p["p0"] + p["dir"] * (frac * L if p["dir"].any() else 0.0)
+        self.rot = rotvec_to_matrix(p["drv"] * frac) @ p["R0"]
+        self.lin_vel = p["dir"] * sd
+        self.ang_vel = p["drv"] * (sd / L)
+        if s >= L:
+            self._mode = "idle"
+            self.lin_vel = np.zeros(3)
+            self.ang_vel = np.zeros(3)
+
+
+def _clip_norm(v: F64, n: float) -> F64:
+    m = float(np.linalg.norm(v))
+    return v if m <= n or m == 0.0 else v * (n / m)
+
+
+@dataclass
+class GripperServo:
+    """Position servo of a 2F-85-like gripper with the Robotiq speed and force limits.
+
+    The two fingers mirror each other about the TCP. The opening moves towards the request at the
+    SPE speed (20-150 mm/s); while closing it stalls when the grip force reaches the FOR force
+    (20-235 N), otherwise the position servo is stiff: the grip force comes from the pad (and
+    object) compliance at the commanded position.
+    """
+
+    width_mm: float = STROKE_MM
+    target_mm: float = STROKE_MM
+    speed_mm_s: float = 150.0
+    force_limit_n: float = 125.0
+    requested_pos: int = 0
+    active: bool = False
+    velocity_mm_s: float = 0.0
+    _obj: int = 3
+
+    def request(self, pos: int, spe: int, force: int) -> None:
+        self.requested_pos = int(pos)
+        self.target_mm = position_to_width_mm(pos)
+        self.speed_mm_s = speed_from_register(spe)
+        self.force_limit_n = force_from_register(force)
+        self._obj = 0
+
+    def update(self, dt: float, grip_force_n: float) -> None:
+        err = self.target_mm - self.width_mm
+        if abs(err) < 1e-9:
+            self.velocity_mm_s = 0.0
+            self._obj = 3
+            return
+        if err < 0.0 and grip_force_n >= self.force_limit_n:
+            # stalled on the object while closing; the motor's current limit yields a little when the
+            # force overshoots (the last step of a fast close), so the grip settles at the limit
+            back = 0.0
+            if grip_force_n > 1.02 * self.force_limit_n:
+                back = min(self.speed_mm_s * dt, 0.02)
+            self.width_mm += back
+            self.velocity_mm_s = back / dt
+            self._obj = 2
+            return
+        step = math.copysign(min(abs(err), self.speed_mm_s * dt), err)
+        self.width_mm += step
+        self.velocity_mm_s = step / dt
+        self._obj = 3 if abs(self.target_mm - self.width_mm) < 1e-9 else 0
+
+    @property
+    def obj(self) -> int:
+        return self._obj
+
+    @property
+    def position_register(self) -> int:
+        return width_mm_to_position(self.width_mm)

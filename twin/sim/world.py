@@ -1,0 +1,238 @@
+"""The PyBullet scene of the twin: a table, the object, the UR5e and the gripper.
+
+Only the object is dynamic. The arm and the gripper are kinematic (moved to the commanded
+trajectory; their links collide with nothing), and the pads act on the object only through the
+tactile patch model's forces (:mod:`twin.sim.patch`): PyBullet would keep only a few contact points
+per body pair, so the 20 x 20 field is synthesised. The object collides with the table normally.
+Every pybullet call passes ``physicsClientId``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import pybullet as pb
+from numpy.typing import NDArray
+
+from twin.errors import TwinConfigError
+from twin.objects import ObjectSpec
+
+__all__ = ["URDF_DIR", "BodyState", "SimWorld"]
+
+F64 = NDArray[np.float64]
+URDF_DIR = Path(__file__).resolve().parents[2] / "urdf"
+GRAVITY_M_S2 = 9.81
+#: flange (tool0) -> TCP (pad centre) along the tool z axis
+TCP_OFFSET_M = 0.15
+TABLE_CENTRE_XY_M = (0.45, 0.0)
+
+
+class BodyState(NamedTuple):
+    """Base pose and twist of a body (world frame): position m, rotation 3x3, velocities m/s, rad/s."""
+
+    pos: F64
+    rot: F64
+    lin_vel: F64
+    ang_vel: F64
+
+
+def _ellipsoid_vertices(
+    semi_axes: tuple[float, float, float], n_lat: int = 9, n_lon: int = 16
+) -> list[list[float]]:
+    verts = []
+    for i in range(n_lat + 1):
+        th = math.pi * i / n_lat
+        for j in range(n_lon if 0 < i < n_lat else 1):
+            ph = 2 * math.pi * j / n_lon
+            verts.append(
+                [
+                    semi_axes[0] * math.sin(th) * math.cos(ph),
+                    semi_axes[1] * math.sin(th) * math.sin(ph),
+                    semi_axes[2] * math.cos(th),
+                ]
+            )
+    return verts
+
+
+class SimWorld:
+    """Owns one pybullet DIRECT (or GUI) client and the scene's bodies."""
+
+    def __init__(
+        self,
+        spec: ObjectSpec,
+        *,
+        physics_hz: float,
+        object_xy_m: tuple[float, float] = TABLE_CENTRE_XY_M,
+        object_yaw_rad: float = 0.0,
+        table_mu: float = 0.5,
+        gui: bool = False,
+        urdf_dir: Path = URDF_DIR,
+    ) -> None:
+        self.cid = pb.connect(pb.GUI if gui else pb.DIRECT)
+        if self.cid < 0:
+            raise TwinConfigError("pybullet could not connect (gui=True needs a display)")
+        c = self.cid
+        self.dt_s = 1.0 / physics_hz
+        pb.setGravity(0.0, 0.0, -GRAVITY_M_S2, physicsClientId=c)
+        pb.setTimeStep(self.dt_s, physicsClientId=c)
+        self.table = pb.loadURDF(
+            str(urdf_dir / "table.urdf"), [*TABLE_CENTRE_XY_M, 0.0], useFixedBase=True, physicsClientId=c
+        )
+        self.arm = pb.loadURDF(
+            str(urdf_dir / "ur5e.urdf"), [0.0, 0.0, 0.0], useFixedBase=True, physicsClientId=c
+        )
+        self.gripper = pb.loadURDF(
+            str(urdf_dir / "gripper_2f85_tac3d.urdf"), [0.0, 0.0, 1.0], useFixedBase=True, physicsClientId=c
+        )
+        for body in (self.arm, self.gripper):
+            for link in range(-1, pb.getNumJoints(body, physicsClientId=c)):
+                pb.setCollisionFilterGroupMask(body, link, 0, 0, physicsClientId=c)
+        self.arm_joints = list(range(6))
+        self.tool0_link = 6
+        self.spec = spec
+        self.object = self._make_object(spec, object_xy_m, object_yaw_rad)
+        # Bullet multiplies the two bodies' friction coefficients: the table's is 1, the pair's is table_mu.
+        pb.changeDynamics(self.table, -1, lateralFriction=1.0, physicsClientId=c)
+        pb.changeDynamics(
+            self.object,
+            -1,
+            lateralFriction=table_mu,
+            linearDamping=0.0,
+            angularDamping=0.0,
+            physicsClientId=c,
+        )
+        info = pb.getDynamicsInfo(self.object, -1, physicsClientId=c)
+        self._mass0 = float(info[0])
+        self._inertia0 = np.array(info[2], dtype=np.float64)
+        self.mass_kg = self._mass0
+        self.inertia_diag = self._inertia0.copy()
+        s = spec.size
+        self.bounding_radius_m = float(
+            s.get("radius_m", 0.0)
+            if spec.shape == "sphere"
+            else math.hypot(s["radius_m"], s["height_m"] / 2)
+            if spec.shape == "cylinder"
+            else float(np.linalg.norm(s["half_extents_m"]))
+            if spec.shape == "box"
+            else max(s["semi_axes_m"])
+        )
+
+    def _make_object(self, spec: ObjectSpec, xy: tuple[float, float], yaw: float) -> int:
+        c = self.cid
+        s = spec.size
+        if spec.shape == "sphere":
+            col = pb.createCollisionShape(pb.GEOM_SPHERE, radius=s["radius_m"], physicsClientId=c)
+            vis = pb.createVisualShape(pb.GEOM_SPHERE, radius=s["radius_m"], physicsClientId=c)
+        elif spec.shape == "cylinder":
+            col = pb.createCollisionShape(
+                pb.GEOM_CYLINDER, radius=s["radius_m"], height=s["height_m"], physicsClientId=c
+            )
+            vis = pb.createVisualShape(
+                pb.GEOM_CYLINDER, radius=s["radius_m"], length=s["height_m"], physicsClientId=c
+            )
+        elif spec.shape == "box":
+            col = pb.createCollisionShape(
+                pb.GEOM_BOX, halfExtents=list(s["half_extents_m"]), physicsClientId=c
+            )
+            vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=list(s["half_extents_m"]), physicsClientId=c)
+        else:
+            verts = _ellipsoid_vertices(s["semi_axes_m"])
+            col = pb.createCollisionShape(pb.GEOM_MESH, vertices=verts, physicsClientId=c)
+            vis = pb.createVisualShape(pb.GEOM_SPHERE, radius=max(s["semi_axes_m"]), physicsClientId=c)
+        z = spec.half_extent_z_m + 1e-4
+        return pb.createMultiBody(
+            baseMass=spec.mass_kg(0.0),
+            baseCollisionShapeIndex=col,
+            baseVisualShapeIndex=vis,
+            basePosition=[xy[0], xy[1], z],
+            baseOrientation=pb.getQuaternionFromEuler([0.0, 0.0, yaw]),
+            physicsClientId=c,
+        )
+
+    # -- hot path ------------------------------------------------------------------------------------
+    def object_state(self) -> BodyState:
+        c = self.cid
+        pos, orn = pb.getBasePositionAndOrientation(self.object, physicsClientId=c)
+        lin, ang = pb.getBaseVelocity(self.object, physicsClientId=c)
+        rot = np.array(pb.getMatrixFromQuaternion(orn, physicsClientId=c)).reshape(3, 3)
+        return BodyState(np.array(pos), rot, np.array(lin), np.array(ang))
+
+    def apply_wrench(self, wrench: F64, com: F64) -> None:
+        c = self.cid
+        pb.applyExternalForce(
+            self.object, -1, wrench[:3].tolist(), com.tolist(), pb.WORLD_FRAME, physicsClientId=c
+        )
+        pb.applyExternalTorque(self.object, -1, wrench[3:].tolist(), pb.WORLD_FRAME, physicsClientId=c)
+
+    def table_force(self) -> tuple[F64, bool]:
+        """(force of the table on the object at the last step (N, world), whether they touch)."""
+        f = np.zeros(3)
+        cps = pb.getContactPoints(self.object, self.table, physicsClientId=self.cid)
+        for cp in cps:
+            # normal on B (table) points towards A (object); friction forces are reported along the
+            # lateral directions as the force on A negated (checked in tests/test_sim_backend.py).
+            f += cp[9] * np.asarray(cp[7]) - cp[10] * np.asarray(cp[11]) - cp[12] * np.asarray(cp[13])
+        return f, len(cps) > 0
+
+    def object_on_table(self) -> bool:
+        return len(pb.getContactPoints(self.object, self.table, physicsClientId=self.cid)) > 0
+
+    def step(self) -> None:
+        pb.stepSimulation(physicsClientId=self.cid)
+
+    def set_mass(self, mass_kg: float) -> None:
+        scale = mass_kg / self._mass0
+        self.mass_kg = mass_kg
+        self.inertia_diag = self._inertia0 * scale
+        pb.changeDynamics(
+            self.object,
+            -1,
+            mass=mass_kg,
+            localInertiaDiagonal=self.inertia_diag.tolist(),
+            physicsClientId=self.cid,
+        )
+
+    # -- display -----------------------------------------------------------------------------------
+    def set_gripper(self, flange_pos: F64, flange_quat: tuple[float, ...], half_width_m: float) -> None:
+        c = self.cid
+        pb.resetBasePositionAndOrientation(self.gripper, flange_pos.tolist(), flange_quat, physicsClientId=c)
+        pb.resetJointState(self.gripper, 0, half_width_m, physicsClientId=c)
+        pb.resetJointState(self.gripper, 2, half_width_m, physicsClientId=c)
+
+    def arm_ik(self, flange_pos: F64, flange_quat: tuple[float, ...], q_seed: F64) -> F64:
+        """Joint angles (rad) putting tool0 at the flange pose; also sets the displayed arm."""
+        c = self.cid
+        for j, qj in zip(self.arm_joints, q_seed, strict=True):
+            pb.resetJointState(self.arm, j, float(qj), physicsClientId=c)
+        q = pb.calculateInverseKinematics(
+            self.arm,
+            self.tool0_link,
+            flange_pos.tolist(),
+            flange_quat,
+            maxNumIterations=30,
+            residualThreshold=1e-6,
+            physicsClientId=c,
+        )
+        q = np.array(q[:6])
+        for j, qj in zip(self.arm_joints, q, strict=True):
+            pb.resetJointState(self.arm, j, float(qj), physicsClientId=c)
+        return q
+
+    def tool0_pose(self) -> tuple[F64, F64]:
+        s = pb.getLinkState(
+            self.arm, self.tool0_link, computeForwardKinematics=True, physicsClientId=self.cid
+        )
+        return np.array(s[4]), np.array(pb.getMatrixFromQuaternion(s[5], physicsClientId=self.cid)).reshape(
+            3, 3
+        )
+
+    def close(self) -> None:
+        if self.cid >= 0:
+            try:
+                pb.disconnect(physicsClientId=self.cid)
+            except pb.error:
+                pass
+            self.cid = -1

@@ -202,7 +202,8 @@ def main() -> None:
     )
     res.update(grid_error())
     print(
-        f"filter vs exact grid posterior (M=1000, 60 ticks): mean |err| max {res['grid_mean_abs_err_max']:.4f} "
+        "filter vs exact grid posterior (M=1000, 60 ticks): "
+        f"mean |err| max {res['grid_mean_abs_err_max']:.4f} "
         f"(median {res['grid_mean_abs_err_median']:.4f}); std rel err max {res['grid_std_rel_err_max']:.2f} "
         f"(median {res['grid_std_rel_err_median']:.2f})"
     )

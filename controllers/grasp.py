@@ -7,8 +7,9 @@ Phases (Johansson's): reach, load, lift, hold, replace, unload, release.
 * **load, lift, hold, replace**: every tick, with cf from the current mu estimate, the
   proportional law ``dx_g = K_p (cf_target - cf)`` acts when ``|cf - cf_target| > delta_cf`` and
   holds inside the band; x_g is the closing travel, so a positive dx_g narrows the fingers.
-  Load ends when cf is inside the band, or when the law wants to open but the contact floor
-  (below) stops it: the grasp is then as gentle as this object's threshold allows.
+  Load ends when cf is inside the band, or when the law wants to open but the contact floor or
+  the quantization memory (below) stops it: the grasp is then as gentle as it can be. It never
+  ends on the first ``min_load_ticks`` frames of a contact.
 * **unload** opens by ``unload_step_mm`` per tick; **release** opens to ``release_width_mm``.
 
 Lift, hold, replace, unload and release are requested by a task sequencer (a scenario or an
@@ -17,7 +18,9 @@ kept and taken as soon as it ends. Release may be requested from any phase (an a
 
 Safety, applied every tick whatever the phase:
 
-* every step is bounded by ``max_step_mm``; the width command stays in
+* every step is bounded by ``max_step_mm`` (opening in the holding phases by
+  ``max_open_step_mm``, about one register count: loosening is the risky direction); the width
+  command stays in
   [min_width_mm, max_width_mm] and within ``max_lead_mm`` of the measured width, so the
   command cannot wind up far inside an object;
 * force cap: no closing step is commanded while the largest sensor normal force is at or above
@@ -27,6 +30,17 @@ Safety, applied every tick whatever the phase:
   ``reach_step_mm`` to take the object again;
 * no fresh tactile frame (``contact is None``): the width command is held.
 
+Quantization memory. The Robotiq position register moves the fingers in steps of about 0.37 mm,
+and on a stiff contact one step can change the grip force by more than the whole cf band: the
+law then cycles between a position that is too loose and one that is too firm, and dropping
+contact on the loose side loses the object. So the controller remembers positions found too
+loose in the current grasp: a position where cf stayed below the band for ``loose_ticks`` ticks
+(forgotten again after ``loose_memory_ticks``, so the grasp may relax when the load eases), and
+a position where the contact slid (cf under half the band's lower edge), barely touched or was
+lost (kept for the whole grasp). It never opens
+to a remembered loose position or wider ("quantization_hold"); the grasp then rests on the
+gentlest position that held.
+
 What happened is reported in :attr:`ControllerOutput.events` so that it can be recorded.
 """
 
@@ -34,6 +48,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
+from typing import Any
 
 from controllers.contact import GraspContact
 from controllers.errors import ConfigError, PhaseError
@@ -83,12 +98,16 @@ class GraspConfig:
     reach_step_mm: float = 0.5
     unload_step_mm: float = 0.5
     max_step_mm: float = 1.0
+    max_open_step_mm: float = 0.4
     max_lead_mm: float = 5.0
     min_width_mm: float = 0.0
     max_width_mm: float = STROKE_MM
     release_width_mm: float = STROKE_MM
     force_cap_n: float = 25.0
     speed_mm_s: float = 50.0
+    loose_ticks: int = 2
+    loose_memory_ticks: int = 90
+    min_load_ticks: int = 5
 
     def __post_init__(self) -> None:
         def need(cond: bool, key: str, what: str) -> None:
@@ -107,6 +126,10 @@ class GraspConfig:
         need(0.0 < self.reach_step_mm <= self.max_step_mm, "reach_step_mm", "in (0, max_step_mm]")
         need(0.0 < self.unload_step_mm <= self.max_step_mm, "unload_step_mm", "in (0, max_step_mm]")
         need(self.max_lead_mm >= self.max_step_mm, "max_lead_mm", ">= max_step_mm")
+        need(0.0 < self.max_open_step_mm <= self.max_step_mm, "max_open_step_mm", "in (0, max_step_mm]")
+        need(
+            isinstance(self.min_load_ticks, int) and self.min_load_ticks >= 1, "min_load_ticks", "an int >= 1"
+        )
         need(
             0.0 <= self.min_width_mm < self.max_width_mm <= STROKE_MM,
             "max_width_mm",
@@ -119,8 +142,14 @@ class GraspConfig:
         )
         need(self.force_cap_n > self.contact_threshold_n, "force_cap_n", "> contact_threshold_n")
         need(self.speed_mm_s > 0.0, "speed_mm_s", "> 0")
+        need(isinstance(self.loose_ticks, int) and self.loose_ticks >= 1, "loose_ticks", "an int >= 1")
+        need(
+            isinstance(self.loose_memory_ticks, int) and self.loose_memory_ticks >= 0,
+            "loose_memory_ticks",
+            "an int >= 0",
+        )
 
-    def replace(self, **changes: float) -> GraspConfig:
+    def replace(self, **changes: Any) -> GraspConfig:
         """A copy with some fields changed (validated again)."""
         from dataclasses import replace as _replace
 
@@ -159,6 +188,14 @@ class GraspController:
         self.load_done = False
         self._lift_requested = False
         self._started = False
+        self._reset_memory()
+
+    def _reset_memory(self) -> None:
+        self._tick = 0
+        self._load_ticks = 0
+        self._loose_run = 0  # consecutive loose ticks at the current position
+        self._loose_run_pos = -1
+        self._loose_until: dict[int, float] = {}  # POS register -> tick the mark expires (inf: kept)
 
     # -- sequencing -------------------------------------------------------------------------
     def start(self, width_mm: float) -> None:
@@ -169,15 +206,18 @@ class GraspController:
         self.load_done = False
         self._lift_requested = False
         self._started = True
+        self._reset_memory()
 
     def set_config(self, config: GraspConfig) -> None:
         """Swap parameters (e.g. cf_target or K_p from the dashboard) without resetting the phase."""
         self.config = config
 
-    def request(self, phase: Phase) -> None:
+    def request(self, phase: Phase, *, force: bool = False) -> None:
         """A sequencer's request to move on to ``phase``.
 
-        Raises :class:`PhaseError` for a transition the machine does not allow.
+        A lift requested before load has ended waits for it, unless ``force`` (the sequencer's
+        load step timed out: the grasp is as settled as it will get). Raises
+        :class:`PhaseError` for a transition the machine does not allow.
         """
         if phase is Phase.RELEASE:
             self.phase = Phase.RELEASE
@@ -187,7 +227,7 @@ class GraspController:
             raise PhaseError(
                 f"cannot request {phase.value!r} in phase {self.phase.value!r}; allowed: {', '.join(allowed)}"
             )
-        if phase is Phase.LIFT and not (self.phase is Phase.LOAD and self.load_done):
+        if phase is Phase.LIFT and not (self.phase is Phase.LOAD and (self.load_done or force)):
             self._lift_requested = True
             return
         self.phase = phase
@@ -233,9 +273,18 @@ class GraspController:
             self._lift_requested = False
             events.append("lift")
 
-        if abs(dx) > c.max_step_mm:
-            dx = c.max_step_mm if dx > 0 else -c.max_step_mm
+        if dx > c.max_step_mm or (dx < -c.max_open_step_mm and self.phase in _REGULATED):
+            dx = c.max_step_mm if dx > 0 else -c.max_open_step_mm
             events.append("step_limited")
+        elif dx < -c.max_step_mm:
+            dx = -c.max_step_mm
+            events.append("step_limited")
+        if dx < 0.0 and self.phase in _REGULATED and self._opens_into_loose(self.width_cmd_mm - dx):
+            events.append("quantization_hold")
+            dx = 0.0
+            if self.phase is Phase.LOAD and not self.load_done and self._load_ticks >= c.min_load_ticks:
+                self.load_done = True  # as gentle as this contact allows
+                events.append("load_done")
         target = self.width_cmd_mm - dx
         lo = max(c.min_width_mm, width_mm - c.max_lead_mm)
         hi = min(c.max_width_mm, width_mm + c.max_lead_mm)
@@ -246,6 +295,7 @@ class GraspController:
             events.append("range_limited")
         dx = self.width_cmd_mm - target
         self.width_cmd_mm = target
+        self._tick += 1
         cmd = GripperCommand(
             position=width_mm_to_position(target),
             speed=speed_to_register(c.speed_mm_s),
@@ -260,11 +310,18 @@ class GraspController:
         c = self.config
         if not contact.in_contact:
             events.append("contact_lost")
+            self._mark_loose(permanent=True)
             return c.reach_step_mm, None, None
         acting = contact.acting_sensor(mu_hat)
         cf = contact.cf(mu_hat)
         assert cf is not None  # in contact
         err = c.cf_target - cf
+        if cf < 0.5 * (c.cf_target - c.delta_cf) or contact.normal_force_n <= c.contact_threshold_n:
+            self._mark_loose(permanent=True)  # sliding, or barely touching: never again this grasp
+        elif err > c.delta_cf:
+            self._mark_loose(permanent=False)
+        else:
+            self._loose_run = 0
         dx = c.kp_mm * err if abs(err) > c.delta_cf else 0.0
         if dx > 0.0 and contact.max_normal_force_n >= c.force_cap_n:
             events.append("force_cap")
@@ -273,7 +330,33 @@ class GraspController:
         if floor_blocked:
             events.append("contact_floor")
             dx = 0.0
-        if self.phase is Phase.LOAD and not self.load_done and (abs(err) < c.delta_cf or floor_blocked):
+        self._load_ticks += self.phase is Phase.LOAD
+        settled = self._load_ticks >= c.min_load_ticks  # a contact's first frames are no verdict
+        if (
+            self.phase is Phase.LOAD
+            and not self.load_done
+            and settled
+            and (abs(err) < c.delta_cf or floor_blocked)
+        ):
             self.load_done = True
             events.append("load_done")
         return dx, cf, acting
+
+    # -- quantization memory ---------------------------------------------------------------------
+    def _mark_loose(self, *, permanent: bool) -> None:
+        pos = width_mm_to_position(self.width_cmd_mm)
+        if permanent:
+            self._loose_until[pos] = float("inf")
+            return
+        self._loose_run = self._loose_run + 1 if pos == self._loose_run_pos else 1
+        self._loose_run_pos = pos
+        if self._loose_run >= self.config.loose_ticks:
+            keep = self._loose_until.get(pos, -1.0)
+            self._loose_until[pos] = max(keep, float(self._tick + self.config.loose_memory_ticks))
+
+    def _opens_into_loose(self, target_mm: float) -> bool:
+        """Would the command reach a position (register) found loose, or a wider one?"""
+        new = width_mm_to_position(target_mm)
+        if new >= width_mm_to_position(self.width_cmd_mm):
+            return False  # stays on the same register value: nothing changes at the fingers
+        return any(p >= new and until > self._tick for p, until in self._loose_until.items())

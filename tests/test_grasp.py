@@ -59,7 +59,8 @@ def test_reach_closes_by_a_step_per_tick_until_the_threshold():
 
 
 def _in_load(cfg: GraspConfig | None = None) -> GraspController:
-    c = GraspController(cfg or GraspConfig())
+    """A controller that has just made contact (load may end on its first regulated tick)."""
+    c = GraspController(cfg or GraspConfig(min_load_ticks=1))
     c.start(40.0)
     c.step(grip(1.0, 0.0), MU, 40.0)
     assert c.phase is Phase.LOAD
@@ -67,22 +68,22 @@ def _in_load(cfg: GraspConfig | None = None) -> GraspController:
 
 
 def test_proportional_law_outside_the_band_and_hold_inside():
-    cfg = GraspConfig(kp_mm=2.0, delta_cf=0.05, cf_target=0.25, max_step_mm=1.0)
+    cfg = GraspConfig(kp_mm=2.0, delta_cf=0.05, cf_target=0.25, max_step_mm=1.0, min_load_ticks=1)
     c = _in_load(cfg)
     w = c.width_cmd_mm
-    # cf = 1 - 0.4/0.5 = 0.2? no: F_t/F_n = 1.8/4 = 0.45 -> cf = 0.1: close by 2 * 0.15 = 0.3 mm
-    out = c.step(grip(4.0, 1.8), MU, w)
-    assert out.cf == pytest.approx(0.1)
-    assert out.dx_mm == pytest.approx(0.3)
-    assert out.command.width_mm == pytest.approx(w - 0.3)
+    # F_t / F_n = 1.7 / 4 = 0.425 -> cf = 1 - 0.425 / 0.5 = 0.15: close by 2 * (0.25 - 0.15) = 0.2 mm
+    out = c.step(grip(4.0, 1.7), MU, w)
+    assert out.cf == pytest.approx(0.15)
+    assert out.dx_mm == pytest.approx(0.2)
+    assert out.command.width_mm == pytest.approx(w - 0.2)
     # inside the band (cf = 0.28): hold
     w = out.command.width_mm
     out = c.step(grip(4.0, 1.44), MU, w)
     assert out.cf == pytest.approx(0.28)
     assert out.dx_mm == 0.0 and out.command.width_mm == pytest.approx(w)
-    # far above target (cf = 0.8): open by 2 * 0.55 = 1.1, bounded to 1.0
+    # far above target (cf = 0.8): open by 2 * 0.55 = 1.1, bounded to one count's worth
     out = c.step(grip(4.0, 0.4), MU, w)
-    assert out.dx_mm == pytest.approx(-1.0)
+    assert out.dx_mm == pytest.approx(-cfg.max_open_step_mm)
     assert "step_limited" in out.events
 
 
@@ -101,19 +102,20 @@ def test_load_ends_in_the_band_and_a_lift_requested_early_waits_for_it():
 
 
 def test_load_also_ends_when_the_contact_floor_stops_opening():
-    c = _in_load(GraspConfig(contact_threshold_n=0.5))
+    c = _in_load(GraspConfig(contact_threshold_n=0.5, min_load_ticks=1))
     out = c.step(grip(0.45, 0.0), MU, c.width_cmd_mm)  # cf = 1 wants to open, but F_n is at the floor
     assert "contact_floor" in out.events and out.dx_mm == 0.0
     assert out.load_done
 
 
 def test_force_cap_blocks_closing_and_sets_the_force_register():
-    cfg = GraspConfig(force_cap_n=10.0)
+    cfg = GraspConfig(force_cap_n=10.0, min_load_ticks=1)
     c = _in_load(cfg)
     out = c.step(grip(10.5, 5.0), MU, c.width_cmd_mm)  # cf 0: would close hard
     assert "force_cap" in out.events and out.dx_mm == 0.0
     assert out.command.force == ru.force_to_register(20.0)  # FOR cannot go below the 20 N minimum
-    out = c.step(grip(10.5, 0.5), MU, c.width_cmd_mm)  # opening is still allowed at the cap
+    c2 = _in_load(cfg)
+    out = c2.step(grip(10.5, 0.5), MU, c2.width_cmd_mm)  # opening is still allowed at the cap
     assert out.dx_mm < 0
     assert GraspController(GraspConfig(force_cap_n=100.0)).step(grip(0), MU, 50).command.force == (
         ru.force_to_register(100.0)
@@ -134,7 +136,7 @@ def test_contact_lost_in_hold_closes_again_and_stale_frames_hold():
 
 
 def test_unload_and_release_open_with_bounded_steps():
-    cfg = GraspConfig(unload_step_mm=0.5, max_step_mm=1.0, release_width_mm=70.0)
+    cfg = GraspConfig(unload_step_mm=0.5, max_step_mm=1.0, release_width_mm=70.0, min_load_ticks=1)
     c = _in_load(cfg)
     c.step(grip(4.0, 1.5), MU, c.width_cmd_mm)
     for p in (Phase.LIFT, Phase.HOLD, Phase.REPLACE, Phase.UNLOAD):
@@ -153,8 +155,39 @@ def test_unload_and_release_open_with_bounded_steps():
     assert width == pytest.approx(70.0)
 
 
+def test_load_does_not_end_on_the_first_frames_of_a_contact():
+    c = GraspController(GraspConfig(min_load_ticks=5))
+    c.start(40.0)
+    c.request(Phase.LIFT)
+    outs = [c.step(grip(4.0, 1.5), MU, 40.0) for _ in range(6)]  # cf = 0.25 from the first touch
+    assert [o.load_done for o in outs] == [False] * 4 + [True, True]
+    assert outs[4].phase is Phase.LIFT
+
+
+def test_quantization_memory_stops_a_limit_cycle_between_two_counts():
+    """A stiff contact: one register count more is too firm, one less lets the object slide.
+    The law alone would cycle; the controller settles on the count that held."""
+    cfg = GraspConfig(kp_mm=2.0, min_load_ticks=1)
+    c = GraspController(cfg)
+    c.start(41.0)
+    firm_pos = ru.width_mm_to_position(40.0)
+
+    def plant(width_mm):  # F_n jumps by a whole count's worth: 0.3 N (slides) or 3 N (cf 0.9)
+        return grip(3.0, 0.15) if ru.width_mm_to_position(width_mm) >= firm_pos else grip(0.3, 0.15)
+
+    width = 41.0
+    positions = []
+    for _ in range(120):
+        out = c.step(plant(width), MU, width)
+        width = out.command.width_mm
+        positions.append(out.command.position)
+    tail = positions[-60:]
+    assert min(tail) >= firm_pos, "opened back into the count where the object slid"
+    assert any("quantization_hold" in e for e in [out.events])  # still being held off
+
+
 def test_command_never_leads_the_measured_width_by_more_than_max_lead():
-    cfg = GraspConfig(max_lead_mm=3.0)
+    cfg = GraspConfig(max_lead_mm=3.0, min_load_ticks=1)
     c = _in_load(cfg)
     measured = c.width_cmd_mm  # the fingers are blocked by a rigid object: width stays put
     for _ in range(50):

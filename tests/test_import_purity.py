@@ -10,7 +10,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 BLOCKER = r"""
 import importlib.abc, sys
-BLOCKED = ("pybullet", "pybullet_data", "viser", "twin", "playwright", "rtde_control", "rtde_receive", "PyTac3D")
+BLOCKED = ("pybullet", "pybullet_data", "viser", "twin", "playwright", "rtde_control", "rtde_receive",
+           "PyTac3D")
 class Block(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
         if name.split(".")[0] in BLOCKED:

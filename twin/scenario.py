@@ -1,0 +1,325 @@
+"""Scenarios: a YAML file that says what object is grasped, how its friction and mass change, how
+the arm moves, and which phase the grasp is in when. Anyone can write one without code.
+
+Schema (every key is checked; an unknown key or a bad value is a :class:`TwinConfigError` that
+names it)::
+
+    name: cup_watering                 # required, str
+    description: ...                   # optional, str
+    object: cup                        # required: a name from twin/data/objects.yaml
+    mu: 0.8                            # optional: number or {schedule: [[t_s, mu], ...]}
+    mass_kg: {schedule: [[0, 0.05], [5, 0.05], [8, 0.16]]}   # optional, same forms
+    sensor_noise_n: 0.002              # optional: tactile noise per point component [N]
+    duration_s: 30                     # optional: hard stop of the run [s] (default 60)
+    control_hz: 30                     # optional: control rate [Hz] (default 30)
+    seed: 0                            # optional: default seed (the CLI's --seed wins)
+    start:                             # optional
+      gripper_width_mm: 80             #   opening at the start
+    grasp: {cf_target: 0.25, ...}      # optional: any GraspConfig field
+    estimator:                         # optional: FilterConfig fields, and per observation model
+      n_particles: 1000                #   its own parameters:
+      paper: {sigma_o: 0.05}
+      field: {point_noise_n: 0.0005}
+    fixed_force: {force_set_n: 3.0}    # optional: FixedForceConfig fields (the baseline)
+    risk: {mu_quantile: 0.1}           # optional: the risk-aware controller's posterior quantile
+    steps:                             # required, non-empty list, run in order
+      - phase: reach                   # reach | load | lift | hold | replace | unload | release
+        until: contact                 # contact | load_done | arm_done | duration | unloaded
+        timeout_s: 5                   # optional: give up waiting (recorded as an event)
+        duration_s: 8                  # for until: duration
+        arm:                           # optional: arm moves started when the step begins
+          moves:                       #   moveL targets as offsets [dx, dy, dz] in m from the
+            - {to: [0, 0, 0.10], speed: 0.1, acceleration: 0.5}   # scenario's start pose
+          repeat: 1                    #   run the list this many times
+
+Each step's ``until`` has a default: reach -> contact, load -> load_done, unload -> unloaded,
+a step with arm moves -> arm_done, otherwise duration. ``phase`` is requested from the controller
+when the step begins (reach starts the grasp; load follows contact by itself).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from controllers import ControllerError, FilterConfig, GraspConfig, Phase
+from controllers.baseline import FixedForceConfig
+from twin.errors import TwinConfigError
+from twin.objects import Schedule, load_catalogue, parse_schedule
+
+__all__ = [
+    "SCENARIO_DIR",
+    "UNTIL",
+    "ArmMove",
+    "Scenario",
+    "Step",
+    "list_scenarios",
+    "load_scenario",
+    "parse_scenario",
+]
+
+SCENARIO_DIR = Path(__file__).with_name("scenarios")
+UNTIL = ("contact", "load_done", "arm_done", "duration", "unloaded")
+#: the risk-aware controller forms cf with this posterior quantile of mu unless a scenario says
+DEFAULT_MU_QUANTILE = 0.1
+#: observation models whose parameters a scenario may set under ``estimator.<name>``
+_ESTIMATOR_MODEL_KEYS = ("paper", "field")
+
+
+@dataclass(frozen=True, slots=True)
+class ArmMove:
+    """A moveL to ``start pose + offset_m`` at ``speed`` [m/s] and ``acceleration`` [m/s^2]."""
+
+    offset_m: tuple[float, float, float]
+    speed: float = 0.1
+    acceleration: float = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class Step:
+    phase: Phase
+    until: str
+    duration_s: float | None = None
+    timeout_s: float | None = None
+    moves: tuple[ArmMove, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    name: str
+    object: str
+    steps: tuple[Step, ...]
+    description: str = ""
+    mu: Schedule | None = None
+    mass_kg: Schedule | None = None
+    sensor_noise_n: float | None = None
+    duration_s: float = 60.0
+    control_hz: float = 30.0
+    seed: int = 0
+    gripper_width_mm: float = 80.0
+    grasp: dict[str, Any] = field(default_factory=dict)
+    estimator: dict[str, Any] = field(default_factory=dict)
+    fixed_force: dict[str, Any] = field(default_factory=dict)
+    risk: dict[str, Any] = field(default_factory=dict)
+    source: str = ""
+
+    def grasp_config(self, contact_threshold_n: float, **overrides: Any) -> GraspConfig:
+        """GraspConfig: defaults, then the object's contact threshold, then the scenario's, then overrides."""
+        params = {"contact_threshold_n": contact_threshold_n, **self.grasp, **overrides}
+        return GraspConfig(**params)
+
+    def filter_config(self) -> FilterConfig:
+        return FilterConfig(**{k: v for k, v in self.estimator.items() if k not in _ESTIMATOR_MODEL_KEYS})
+
+    def model_params(self, estimator: str) -> dict[str, Any]:
+        """Parameters of observation model ``estimator`` (``estimator.<name>`` in the YAML)."""
+        return dict(self.estimator.get(estimator, {}))
+
+    def fixed_force_config(self) -> FixedForceConfig:
+        return FixedForceConfig(**self.fixed_force)
+
+    def risk_quantile(self) -> float:
+        return float(self.risk.get("mu_quantile", DEFAULT_MU_QUANTILE))
+
+
+def _number(v: Any, key: str, *, minimum: float | None = None, strict: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise TwinConfigError(f"{key} must be a finite number, got {v!r}")
+    if minimum is not None and (v <= minimum if strict else v < minimum):
+        raise TwinConfigError(f"{key} must be {'>' if strict else '>='} {minimum}, got {v!r}")
+    return float(v)
+
+
+def _mapping(v: Any, key: str) -> Mapping[str, Any]:
+    if not isinstance(v, Mapping):
+        raise TwinConfigError(f"{key} must be a mapping, got {type(v).__name__}")
+    return v
+
+
+def _check_keys(raw: Mapping[str, Any], key: str, allowed: set[str] | tuple[str, ...]) -> None:
+    unknown = sorted(set(raw) - set(allowed))
+    if unknown:
+        where = f"{key}: " if key else ""
+        raise TwinConfigError(
+            f"{where}unknown key(s) {', '.join(map(repr, unknown))}; allowed: {', '.join(sorted(allowed))}"
+        )
+
+
+def _dataclass_params(raw: Any, key: str, cls: type, extra: tuple[str, ...] = ()) -> dict[str, Any]:
+    m = _mapping(raw, key)
+    allowed = {f.name for f in fields(cls)} | set(extra)
+    _check_keys(m, key, allowed)
+    params = dict(m)
+    try:  # validate now, so that a bad value is an error at load time, naming the key
+        cls(**{k: v for k, v in params.items() if k not in extra})
+    except (TypeError, ValueError, ControllerError) as e:
+        raise TwinConfigError(f"{key}: {e}") from None
+    return params
+
+
+def _parse_estimator(raw: Any) -> dict[str, Any]:
+    params = _dataclass_params(raw, "estimator", FilterConfig, _ESTIMATOR_MODEL_KEYS)
+    from controllers import make_observation_model
+
+    for name in _ESTIMATOR_MODEL_KEYS:
+        if name in params:
+            sub = _mapping(params[name], f"estimator.{name}")
+            try:
+                make_observation_model(name, **sub)
+            except (TypeError, ValueError, ControllerError) as e:
+                raise TwinConfigError(f"estimator.{name}: {e}") from None
+            params[name] = dict(sub)
+    return params
+
+
+def _parse_risk(raw: Any) -> dict[str, Any]:
+    m = _mapping(raw, "risk")
+    _check_keys(m, "risk", {"mu_quantile"})
+    if "mu_quantile" in m:
+        q = _number(m["mu_quantile"], "risk.mu_quantile", minimum=0.0)
+        if not q < 1.0:
+            raise TwinConfigError(f"risk.mu_quantile must be in [0, 1), got {q!r}")
+    return dict(m)
+
+
+def _parse_moves(raw: Any, key: str) -> tuple[ArmMove, ...]:
+    m = _mapping(raw, key)
+    _check_keys(m, key, {"moves", "repeat"})
+    moves_raw = m.get("moves")
+    if not isinstance(moves_raw, list) or not moves_raw:
+        raise TwinConfigError(
+            f"{key}.moves must be a non-empty list of {{to: [dx, dy, dz], speed, acceleration}}"
+        )
+    repeat = m.get("repeat", 1)
+    if isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 1:
+        raise TwinConfigError(f"{key}.repeat must be an int >= 1, got {repeat!r}")
+    moves = []
+    for i, mv in enumerate(moves_raw):
+        k = f"{key}.moves[{i}]"
+        mm = _mapping(mv, k)
+        _check_keys(mm, k, {"to", "speed", "acceleration"})
+        to = mm.get("to")
+        if not isinstance(to, list | tuple) or len(to) != 3:
+            raise TwinConfigError(f"{k}.to must be [dx, dy, dz] in m, got {to!r}")
+        off = tuple(_number(x, f"{k}.to[{j}]") for j, x in enumerate(to))
+        moves.append(
+            ArmMove(
+                (off[0], off[1], off[2]),
+                _number(mm.get("speed", 0.1), f"{k}.speed", minimum=0.0, strict=True),
+                _number(mm.get("acceleration", 0.5), f"{k}.acceleration", minimum=0.0, strict=True),
+            )
+        )
+    return tuple(moves) * repeat
+
+
+def _parse_step(raw: Any, i: int) -> Step:
+    key = f"steps[{i}]"
+    m = _mapping(raw, key)
+    _check_keys(m, key, {"phase", "until", "duration_s", "timeout_s", "arm"})
+    try:
+        phase = Phase(m.get("phase"))
+    except ValueError:
+        raise TwinConfigError(
+            f"{key}.phase must be one of {', '.join(p.value for p in Phase)}; got {m.get('phase')!r}"
+        ) from None
+    moves = _parse_moves(m["arm"], f"{key}.arm") if "arm" in m else ()
+    default_until = {Phase.REACH: "contact", Phase.LOAD: "load_done", Phase.UNLOAD: "unloaded"}.get(
+        phase, "arm_done" if moves else "duration"
+    )
+    until = m.get("until", default_until)
+    if until not in UNTIL:
+        raise TwinConfigError(f"{key}.until must be one of {', '.join(UNTIL)}; got {until!r}")
+    duration = m.get("duration_s")
+    if duration is not None:
+        duration = _number(duration, f"{key}.duration_s", minimum=0.0)
+    if until == "duration" and duration is None:
+        raise TwinConfigError(f"{key}.duration_s is required with until: duration")
+    if until == "arm_done" and not moves:
+        raise TwinConfigError(f"{key}: until: arm_done needs arm moves")
+    timeout = m.get("timeout_s")
+    if timeout is not None:
+        timeout = _number(timeout, f"{key}.timeout_s", minimum=0.0, strict=True)
+    return Step(phase, until, duration, timeout, moves)
+
+
+_TOP_KEYS = {
+    "name", "description", "object", "mu", "mass_kg", "sensor_noise_n", "duration_s", "control_hz",
+    "seed", "start", "grasp", "estimator", "fixed_force", "risk", "steps",
+}  # fmt: skip
+
+
+def parse_scenario(raw: Any, *, source: str = "") -> Scenario:
+    """Validate a scenario mapping (as loaded from YAML)."""
+    m = _mapping(raw, "scenario")
+    _check_keys(m, "", _TOP_KEYS)
+    name = m.get("name")
+    if not isinstance(name, str) or not name:
+        raise TwinConfigError("name is required and must be a non-empty string")
+    obj = m.get("object")
+    catalogue = load_catalogue()
+    if obj not in catalogue:
+        raise TwinConfigError(f"object must be one of {', '.join(sorted(catalogue))}; got {obj!r}")
+    steps_raw = m.get("steps")
+    if not isinstance(steps_raw, list) or not steps_raw:
+        raise TwinConfigError("steps is required and must be a non-empty list")
+    steps = tuple(_parse_step(s, i) for i, s in enumerate(steps_raw))
+    if steps[0].phase is not Phase.REACH:
+        raise TwinConfigError(f"steps[0].phase must be reach, got {steps[0].phase.value!r}")
+    start = _mapping(m.get("start", {}), "start")
+    _check_keys(start, "start", {"gripper_width_mm"})
+    seed = m.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise TwinConfigError(f"seed must be an int >= 0, got {seed!r}")
+    noise = m.get("sensor_noise_n")
+    return Scenario(
+        name=name,
+        object=str(obj),
+        steps=steps,
+        description=str(m.get("description", "")),
+        mu=parse_schedule(m["mu"], "mu", minimum=0.0, strict_min=True) if "mu" in m else None,
+        mass_kg=parse_schedule(m["mass_kg"], "mass_kg", minimum=0.0, strict_min=True)
+        if "mass_kg" in m
+        else None,
+        sensor_noise_n=None if noise is None else _number(noise, "sensor_noise_n", minimum=0.0),
+        duration_s=_number(m.get("duration_s", 60.0), "duration_s", minimum=0.0, strict=True),
+        control_hz=_number(m.get("control_hz", 30.0), "control_hz", minimum=0.0, strict=True),
+        seed=seed,
+        gripper_width_mm=_number(start.get("gripper_width_mm", 80.0), "start.gripper_width_mm", minimum=0.0),
+        grasp=_dataclass_params(m.get("grasp", {}), "grasp", GraspConfig),
+        estimator=_parse_estimator(m.get("estimator", {})),
+        fixed_force=_dataclass_params(m.get("fixed_force", {}), "fixed_force", FixedForceConfig),
+        risk=_parse_risk(m.get("risk", {})),
+        source=source,
+    )
+
+
+def list_scenarios() -> list[str]:
+    """Names of the packaged scenarios."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A packaged scenario by name, or a YAML file by path."""
+    p = Path(name_or_path)
+    if p.suffix not in (".yaml", ".yml") and not p.exists():
+        p = SCENARIO_DIR / f"{name_or_path}.yaml"
+        if not p.exists():
+            raise TwinConfigError(
+                f"unknown scenario {str(name_or_path)!r}; known: {', '.join(list_scenarios())} "
+                "(or a path to a YAML file)"
+            )
+    try:
+        raw = yaml.safe_load(p.read_text())
+    except FileNotFoundError:
+        raise TwinConfigError(f"scenario file {str(p)!r} not found") from None
+    except yaml.YAMLError as e:
+        raise TwinConfigError(f"scenario file {str(p)!r} is not valid YAML: {e}") from None
+    try:
+        return parse_scenario(raw, source=str(p))
+    except TwinConfigError as e:
+        raise TwinConfigError(f"{p.name}: {e}") from None

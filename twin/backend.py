@@ -257,7 +257,7 @@ def _load_builtin_backends() -> None:
     # Importing the modules registers them; each imports its heavy dependencies lazily.
     import importlib
 
-    for mod in ("twin.sim.backend",):
+    for mod in ("twin.sim.backend", "twin.replay"):
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as e:  # a backend whose module is not there yet is simply unknown

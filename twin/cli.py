@@ -1,0 +1,428 @@
+"""Command line: ``python -m twin run ...`` (also installed as ``gentle-grasp``).
+
+python -m twin run --scenario cup_watering --fast --headless --summary s.json
+python -m twin run --scenario shake --realtime --dashboard
+python -m twin list
+python -m twin run --scenario cup_watering --record run.mcap   # issue 8: record, replay, plot
+python -m twin replay run.mcap --estimator paper --summary replay.json
+python -m twin plot run.mcap --out run.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from controllers import ControllerError
+from twin.errors import TwinError
+
+__all__ = ["backend_config", "main"]
+
+log = logging.getLogger("twin")
+
+
+def backend_config(scenario: Any, *, seed: int, headless: bool) -> dict[str, Any]:
+    """The backend configuration a scenario implies (the object and its schedules for the twin)."""
+    cfg: dict[str, Any] = {
+        "object": scenario.object,
+        "seed": seed,
+        "frame_hz": scenario.control_hz,
+        "gui": not headless,
+        "gripper_start_width_mm": scenario.gripper_width_mm,
+    }
+    if scenario.mu is not None:
+        cfg["mu"] = scenario.mu
+    if scenario.mass_kg is not None:
+        cfg["mass_kg"] = scenario.mass_kg
+    if scenario.sensor_noise_n is not None:
+        cfg["sensor_noise_n"] = scenario.sensor_noise_n
+    return cfg
+
+
+class Progress:
+    """One status line on stderr, refreshed at most twice a second."""
+
+    def __init__(self, label: str, enabled: bool) -> None:
+        self.label = label
+        self.enabled = enabled
+        self._last = 0.0
+        self._tty = sys.stderr.isatty()
+
+    def __call__(self, t_s: float, total_s: float) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now - self._last < 0.5:
+            return
+        self._last = now
+        frac = min(1.0, t_s / total_s) if total_s > 0 else 1.0
+        bar = "#" * int(frac * 30)
+        msg = f"[{self.label}] [{bar:<30}] {t_s:6.1f}/{total_s:.1f} s"
+        if self._tty:
+            sys.stderr.write("\r" + msg)
+        else:
+            sys.stderr.write(msg + "\n")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled and self._tty:
+            sys.stderr.write("\n")
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if hasattr(x, "item"):
+        return x.item()
+    return x
+
+
+def write_trace(rows: list[dict[str, Any]], path: Path) -> None:
+    """Every tick as one CSV row (the union of the rows' keys, in first-seen order)."""
+    import csv
+
+    keys: dict[str, None] = {}
+    for r in rows:
+        keys.update(dict.fromkeys(r))
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(keys))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from twin.backend import make_backend
+    from twin.runner import Runner
+    from twin.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    seed = args.seed if args.seed is not None else scenario.seed
+    # --- recording (issue 8): open the file first, so a bad path fails before the run starts
+    recorder = None
+    if args.record:
+        import atexit
+
+        from twin.recorder import Recorder
+
+        recorder = Recorder(args.record, metadata=_run_metadata(args, scenario, seed))
+        atexit.register(recorder.close)  # a valid file even if the backend fails to start (idempotent)
+    # --- end recording
+    backend = make_backend(args.backend)
+    cfg = backend_config(scenario, seed=seed, headless=not args.gui)
+    if args.backend_config:
+        import yaml
+
+        try:
+            extra = yaml.safe_load(Path(args.backend_config).read_text()) or {}
+        except OSError as e:
+            raise TwinError(f"--backend-config {args.backend_config}: {e.strerror}") from None
+        except yaml.YAMLError as e:
+            raise TwinError(f"--backend-config {args.backend_config}: not valid YAML: {e}") from None
+        if not isinstance(extra, dict):
+            raise TwinError(f"--backend-config {args.backend_config}: must hold a mapping")
+        cfg.update(extra)
+    backend.configure(cfg)
+    sinks: list[Any] = []
+    commands = None
+    dashboard = None
+    if recorder is not None:  # recording (issue 8)
+        sinks.append(recorder)
+    if args.dashboard:
+        try:
+            from twin.dashboard import Dashboard
+        except ModuleNotFoundError as e:
+            raise TwinError(f"--dashboard: the dashboard is not available ({e})") from None
+        dashboard = Dashboard(host=args.host, port=args.port, read_only=args.read_only)
+        sinks.append(dashboard.publish)
+        commands = dashboard.commands
+        print(f"dashboard: {dashboard.url}", flush=True)
+    pacing = "realtime" if args.realtime else "fast"
+    progress = Progress(
+        scenario.name, enabled=not args.quiet and (pacing == "realtime" or sys.stderr.isatty())
+    )
+    estimator = args.estimator
+    try:
+        while True:
+            runner = Runner(
+                backend,
+                scenario,
+                estimator=estimator,
+                controller=args.controller,
+                seed=seed,
+                pacing=pacing,
+                duration_s=args.duration,
+                sinks=sinks,
+                commands=commands,
+                progress=progress,
+            )
+            result = runner.run()
+            progress.close()
+            estimator = runner.estimator_name
+            summary = _jsonable(result.summary)
+            if args.summary:
+                Path(args.summary).write_text(json.dumps(summary, indent=2) + "\n")
+            if args.trace:
+                write_trace(result.rows, Path(args.trace))
+            if recorder is not None and not recorder.closed:  # recording (issue 8): the first run only
+                recorder.add_metadata("summary", summary)
+                recorder.close()
+                sinks.remove(recorder)
+                _report_recording(recorder, quiet=args.quiet)
+            if not args.quiet:
+                brief = {k: v for k, v in summary.items() if k not in ("events", "counters")}
+                print(json.dumps(brief, indent=2), flush=True)
+            if dashboard is None:
+                break
+            if not runner.reset_requested:
+                if not args.linger:
+                    break
+                print(
+                    f"run ended; dashboard still at {dashboard.url}: press start or reset (Ctrl-C quits)",
+                    flush=True,
+                )
+                chosen = _wait_for_start(dashboard, estimator)
+                if chosen is None:
+                    break
+                estimator = chosen
+            backend.configure(cfg)  # a fresh twin for the next run
+    finally:
+        progress.close()
+        backend.close()
+        if dashboard is not None:
+            dashboard.close()
+        if recorder is not None and not recorder.closed:  # recording (issue 8): interrupted
+            recorder.close()
+            _report_recording(recorder, quiet=args.quiet)
+    return 0
+
+
+# --- recording, replay and plot (issue 8) ---------------------------------------------------------------
+def _run_metadata(args: argparse.Namespace, scenario: Any, seed: int) -> dict[str, Any]:
+    """What a replay needs to rebuild the run: scenario (name and the --scenario given), seed, ..."""
+    return {
+        "scenario": scenario.name,
+        "scenario_arg": (
+            str(Path(args.scenario).resolve()) if Path(args.scenario).is_file() else args.scenario
+        ),
+        "seed": seed,
+        "estimator": args.estimator,
+        "controller": args.controller,
+        "backend": getattr(args, "backend", "replay"),
+        "duration_s": args.duration,
+        "control_hz": scenario.control_hz,
+        "object": scenario.object,
+        "pacing": "realtime" if getattr(args, "realtime", False) else "fast",
+        "argv": sys.argv[1:],
+    }
+
+
+def _report_recording(recorder: Any, *, quiet: bool) -> None:
+    if recorder.errors:
+        print(
+            f"recording {recorder.path}: {recorder.errors} error(s), first: {recorder.error}; "
+            f"{recorder.ticks_written} ticks kept",
+            file=sys.stderr,
+        )
+    elif not quiet:
+        print(
+            f"recorded {recorder.ticks_written} ticks to {recorder.path} "
+            f"({recorder.bytes_written / 2**20:.1f} MiB)",
+            flush=True,
+        )
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from twin.backend import make_backend
+    from twin.replay import compare_replay
+    from twin.runner import Runner
+    from twin.scenario import load_scenario
+
+    backend = make_backend("replay")
+    backend.configure({"path": args.recording})
+    rec = backend.recording  # type: ignore[attr-defined]
+    run = rec.run
+    scenario_arg = args.scenario or run.get("scenario_arg") or run.get("scenario")
+    if not scenario_arg:
+        raise TwinError(f"{args.recording}: no scenario in its metadata; pass --scenario")
+    scenario = load_scenario(scenario_arg)
+    seed = args.seed if args.seed is not None else int(run.get("seed", scenario.seed))
+    estimator = args.estimator or run.get("estimator", "paper")
+    controller = args.controller or run.get("controller", "paper")
+    n = backend.n_ticks  # type: ignore[attr-defined]
+    recorder = None
+    if args.record:
+        from twin.recorder import Recorder
+
+        meta_args = argparse.Namespace(
+            scenario=scenario_arg, estimator=estimator, controller=controller, duration=None
+        )
+        recorder = Recorder(
+            args.record,
+            metadata={**_run_metadata(meta_args, scenario, seed), "replay_of": str(args.recording)},
+        )
+    runner = Runner(
+        backend,
+        scenario,
+        estimator=estimator,
+        controller=controller,
+        seed=seed,
+        pacing="fast",
+        duration_s=(n - 0.5) / scenario.control_hz,  # exactly the recorded ticks
+        sinks=[recorder] if recorder is not None else [],
+    )
+    try:
+        result = runner.run()
+    finally:
+        backend.close()
+        if recorder is not None:
+            recorder.close()
+    summary = _jsonable(result.summary)
+    summary["replay"] = _jsonable(compare_replay(result.rows, rec))
+    recorded = rec.metadata.get("summary")
+    if recorded and "mu_hat_final" in recorded:
+        summary["replay"]["recorded_mu_hat_final"] = json.loads(recorded["mu_hat_final"])
+    if args.summary:
+        Path(args.summary).write_text(json.dumps(summary, indent=2) + "\n")
+    if args.trace:
+        write_trace(result.rows, Path(args.trace))
+    if recorder is not None:
+        _report_recording(recorder, quiet=args.quiet)
+    if not args.quiet:
+        brief = {k: v for k, v in summary.items() if k not in ("events", "counters")}
+        print(json.dumps(brief, indent=2), flush=True)
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from twin.plot import plot_recording
+
+    out = Path(args.out) if args.out else Path(args.recording).with_suffix(".png")
+    for p in plot_recording(args.recording, out):
+        print(f"wrote {p}", flush=True)
+    return 0
+
+
+# --- end recording, replay and plot
+
+
+def _wait_for_start(dashboard: Any, estimator: str) -> str | None:
+    """Block until the operator presses start or reset; the estimator to use, or None on Ctrl-C."""
+    import queue as _queue
+
+    from twin.estimators import ESTIMATORS
+
+    try:
+        while True:
+            try:
+                name, value = dashboard.commands.get(timeout=0.5)
+            except _queue.Empty:
+                continue
+            if name in ("start", "reset"):
+                return estimator
+            if name == "estimator" and value in ESTIMATORS:
+                estimator = str(value)
+    except KeyboardInterrupt:
+        return None
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from twin.backend import BACKENDS, _load_builtin_backends
+    from twin.estimators import CONTROLLERS, ESTIMATORS
+    from twin.objects import load_catalogue
+    from twin.scenario import list_scenarios
+
+    _load_builtin_backends()
+    print("backends:   ", ", ".join(sorted(BACKENDS)))
+    print("scenarios:  ", ", ".join(list_scenarios()))
+    print("estimators: ", ", ".join(sorted(ESTIMATORS)))
+    print("controllers:", ", ".join(sorted(CONTROLLERS)))
+    print("objects:    ", ", ".join(sorted(load_catalogue())))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m twin", description="Gentle grasp: twin, real rig, tools.")
+    p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="run a scenario in the closed loop")
+    r.add_argument("--backend", default="sim", help="backend name (see `list`); default sim")
+    r.add_argument(
+        "--backend-config", metavar="YAML", help="extra backend settings (merged over the scenario's)"
+    )
+    r.add_argument("--scenario", default="cup_watering", help="a packaged scenario name or a YAML path")
+    r.add_argument("--estimator", default="paper", help="observation model name; default paper")
+    r.add_argument("--controller", default="paper", help="controller name; default paper")
+    r.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
+    pace = r.add_mutually_exclusive_group()
+    pace.add_argument("--realtime", action="store_true", help="hold the control rate against the wall clock")
+    pace.add_argument("--fast", action="store_true", help="as fast as possible (default)")
+    view = r.add_mutually_exclusive_group()
+    view.add_argument("--headless", action="store_true", help="no PyBullet window (default)")
+    view.add_argument("--gui", action="store_true", help="open PyBullet's own window (needs a display)")
+    r.add_argument("--dashboard", action="store_true", help="serve the live dashboard (viser)")
+    r.add_argument("--host", default="127.0.0.1", help="dashboard bind address; default 127.0.0.1")
+    r.add_argument("--port", type=int, default=8080, help="dashboard port; default 8080")
+    r.add_argument("--read-only", action="store_true", help="dashboard without controls")
+    r.add_argument("--linger", action="store_true", help="keep the dashboard up after the run")
+    r.add_argument("--summary", metavar="PATH", help="write the summary JSON here")
+    r.add_argument(
+        "--trace", metavar="CSV", help="write every tick (measurements, estimate, command, truth) here"
+    )
+    r.add_argument("--duration", type=float, default=None, help="stop after this many seconds of run time")
+    r.add_argument("--record", metavar="MCAP", help="record every tick to this MCAP file (docs/recording.md)")
+    r.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    r.set_defaults(func=cmd_run)
+
+    # recording, replay and plot (issue 8)
+    rp = sub.add_parser("replay", help="re-run the estimator and controller on a recording (offline)")
+    rp.add_argument("recording", metavar="RUN.mcap", help="a recording made with run --record")
+    rp.add_argument("--scenario", default=None, help="override the scenario recorded in the file")
+    rp.add_argument("--estimator", default=None, help="observation model name (default: the recorded one)")
+    rp.add_argument("--controller", default=None, help="controller name (default: the recorded one)")
+    rp.add_argument("--seed", type=int, default=None, help="random seed (default: the recorded one)")
+    rp.add_argument("--summary", metavar="PATH", help="write the summary JSON (with the comparison) here")
+    rp.add_argument("--trace", metavar="CSV", help="write every replayed tick here")
+    rp.add_argument("--record", metavar="MCAP", help="record the replay too")
+    rp.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    rp.set_defaults(func=cmd_replay)
+
+    pl = sub.add_parser("plot", help="the paper's figures from a recording")
+    pl.add_argument("recording", metavar="RUN.mcap", help="a recording made with run --record")
+    pl.add_argument(
+        "--out", metavar="PNG", help="figure 1 here, figure 2 beside it as <stem>_cf.png (default: RUN.png)"
+    )
+    pl.set_defaults(func=cmd_plot)
+
+    ls = sub.add_parser("list", help="list backends, scenarios, estimators, controllers, objects")
+    ls.set_defaults(func=cmd_list)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
+    )
+    try:
+        return int(args.func(args))
+    except (TwinError, ControllerError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,10 +1,20 @@
 #!/usr/bin/env bash
 # The project's test command (README quick start, and what .ci/run calls):
-# set up .venv, lint (ruff), type-check (mypy on controllers/), run the test suite and a
-# quick benchmark smoke run. Extra arguments go to pytest.
+# set up .venv (and Debian's chromium for the browser tests, where this machine can install it),
+# lint (ruff), type-check (mypy on controllers/), run the test suite and a quick benchmark
+# smoke run. Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
+if ! command -v chromium >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "test.sh: installing Debian's chromium for the dashboard's browser tests" >&2
+    apt-get update -qq >/dev/null
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
+  else
+    echo "test.sh: no chromium and cannot install it here; the browser tests will be skipped" >&2
+  fi
+fi
 .venv/bin/ruff check .
 .venv/bin/ruff format --check controllers
 .venv/bin/mypy

@@ -29,6 +29,7 @@ and nothing downstream ever sees a NaN or inf, because a frame holding either is
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
 
@@ -128,6 +129,8 @@ class SensorContact:
         state: CONTACT when F_n exceeds the contact threshold, else NO_CONTACT.
         point_normal_n: per-point |f_n,i| [N], shape (N,), 0 outside the contact area.
         point_tangential_n: per-point |f_t,i| [N], shape (N,), 0 outside the contact area.
+        tangential_vectors: per-point f_t,i [N], shape (N, 3), sensor frame (all points).
+        positions_mm: the frame's ``3D_Positions`` [mm], shape (N, 3), when it was given.
     """
 
     normal_force_n: float
@@ -135,6 +138,8 @@ class SensorContact:
     state: ContactState
     point_normal_n: NDArray[np.float64]
     point_tangential_n: NDArray[np.float64]
+    tangential_vectors: NDArray[np.float64] | None = None
+    positions_mm: NDArray[np.float64] | None = None
 
     @property
     def in_contact(self) -> bool:
@@ -160,8 +165,10 @@ def sensor_contact(
     *,
     contact_threshold_n: float = DEFAULT_CONTACT_THRESHOLD_N,
     point_threshold_n: float = DEFAULT_POINT_THRESHOLD_N,
+    positions: ArrayLike | None = None,
 ) -> SensorContact:
-    """Contact metrics of one sensor frame (``3D_Forces``, ``3D_Normals``).
+    """Contact metrics of one sensor frame (``3D_Forces``, ``3D_Normals``, optionally
+    ``3D_Positions``, which field-aware estimators use).
 
     Args:
         contact_threshold_n: F_n above which the sensor is in contact.
@@ -183,7 +190,12 @@ def sensor_contact(
     fn = float(pn.sum())
     ft = float(pt.sum())
     state = ContactState.CONTACT if fn > contact_threshold_n else ContactState.NO_CONTACT
-    return SensorContact(fn, ft, state, pn, pt)
+    pos = None
+    if positions is not None:
+        pos = _as_points("positions", positions)
+        if pos.shape != f.shape:
+            raise InvalidFrameError(f"positions {pos.shape} and forces {f.shape} differ in shape")
+    return SensorContact(fn, ft, state, pn, pt, f_tangential, pos)
 
 
 @dataclass(frozen=True, slots=True)
@@ -252,17 +264,25 @@ class GraspContact:
 
 
 def grasp_contact(
-    frames: list[tuple[ArrayLike, ArrayLike]] | tuple[tuple[ArrayLike, ArrayLike], ...],
+    frames: Sequence[tuple[ArrayLike, ...]],
     *,
     contact_threshold_n: float = DEFAULT_CONTACT_THRESHOLD_N,
     point_threshold_n: float = DEFAULT_POINT_THRESHOLD_N,
 ) -> GraspContact:
-    """Grasp metrics from ``[(forces, normals), ...]``, one pair per sensor."""
+    """Grasp metrics from ``[(forces, normals[, positions]), ...]``, one tuple per sensor."""
     if len(frames) == 0:
         raise InvalidFrameError("a grasp needs at least one sensor frame")
-    return GraspContact(
-        tuple(
-            sensor_contact(f, n, contact_threshold_n=contact_threshold_n, point_threshold_n=point_threshold_n)
-            for f, n in frames
+    out = []
+    for fr in frames:
+        if len(fr) not in (2, 3):
+            raise InvalidFrameError(f"a sensor frame is (forces, normals[, positions]), got {len(fr)} arrays")
+        out.append(
+            sensor_contact(
+                fr[0],
+                fr[1],
+                contact_threshold_n=contact_threshold_n,
+                point_threshold_n=point_threshold_n,
+                positions=fr[2] if len(fr) == 3 else None,
+            )
         )
-    )
+    return GraspContact(tuple(out))

@@ -56,9 +56,13 @@ TACTILE_RESULTANT_KEYS = ("3D_ResultantForce", "3D_ResultantMoment")
 TactileFrame = dict[str, Any]
 
 
-def frame_forces_normals(frame: Mapping[str, Any]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(``3D_Forces``, ``3D_Normals``) of a frame, for :func:`controllers.grasp_contact`."""
-    return np.asarray(frame["3D_Forces"], dtype=np.float64), np.asarray(frame["3D_Normals"], dtype=np.float64)
+def frame_forces_normals(frame: Mapping[str, Any]) -> tuple[NDArray[np.float64], ...]:
+    """(``3D_Forces``, ``3D_Normals``, ``3D_Positions``) of a frame, for
+    :func:`controllers.grasp_contact` (positions only where the frame has them)."""
+    arrays = [np.asarray(frame[k], dtype=np.float64) for k in ("3D_Forces", "3D_Normals")]
+    if frame.get("3D_Positions") is not None:
+        arrays.append(np.asarray(frame["3D_Positions"], dtype=np.float64))
+    return tuple(arrays)
 
 
 @dataclass(frozen=True, slots=True)

@@ -406,7 +406,22 @@ def build_parser() -> argparse.ArgumentParser:
 
     ls = sub.add_parser("list", help="list backends, scenarios, estimators, controllers, objects")
     ls.set_defaults(func=cmd_list)
+    # subcommands that live in their own modules register themselves here
+    import importlib
+
+    for mod_name in _PLUGIN_COMMANDS:
+        try:
+            mod = importlib.import_module(mod_name)
+        except ModuleNotFoundError as e:
+            if e.name and mod_name.startswith(e.name):
+                continue  # that part is not installed / not there yet
+            raise
+        mod.register_cli(sub)
     return p
+
+
+#: modules with a ``register_cli(subparsers)`` function adding their own subcommands
+_PLUGIN_COMMANDS = ("twin.evaluate", "twin.real.cli")
 
 
 def main(argv: list[str] | None = None) -> int:

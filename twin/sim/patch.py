@@ -435,9 +435,14 @@ class PatchModel:
             vn = np.einsum("ij,ij->i", vrel, Nc)
         fn = self.kn * dc - self.cn * vn
         np.maximum(fn, 0.0, out=fn)
-        # tangential spring to the anchor
+        # tangential spring to the anchor. The grasp-axis (G y) part of the relative displacement
+        # is the squeeze itself: an incompressible elastomer pressed onto a much stiffer object
+        # carries no shear from normal loading (Dundurs beta = 0), so it does not stretch the
+        # springs; without this the dome's tilt turns the squeeze into a radial shear field with
+        # |f_t| / |f_n| of about 0.1 and no load at all.
         anchors = np.take(self.anchors_obj, idx, axis=0)
         u = anchors @ Ro.T + (x - Pc)
+        u[:, 1] = 0.0
         un = np.einsum("ij,ij->i", u, Nc)
         ut = u - un[:, None] * Nc
         ft = ut * (-self.kt)
@@ -452,10 +457,14 @@ class PatchModel:
             a_new = anchors + (ut * (scale - 1.0)[:, None]) @ Ro
             self.anchors_obj[idx] = a_new
         if self.ct > 0.0:
-            # shear damping of the sticking points (not capped: it is small next to the spring)
+            # shear damping of the sticking points (not capped: it is small next to the spring);
+            # like the springs, it ignores the squeeze's own motion along the grasp axis
             cs = self.ct * stick
-            ft -= cs[:, None] * vrel
-            ft += (cs * vn)[:, None] * Nc
+            v_sh = vrel.copy()
+            v_sh[:, 1] = 0.0
+            vn_sh = np.einsum("ij,ij->i", v_sh, Nc)
+            ft -= cs[:, None] * v_sh
+            ft += (cs * vn_sh)[:, None] * Nc
         f = fn[:, None] * Nc + ft
         if implicit:
             inertia = (Ro * inertia_diag) @ Ro.T

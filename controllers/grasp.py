@@ -2,8 +2,13 @@
 
 Phases (Johansson's): reach, load, lift, hold, replace, unload, release.
 
-* **reach** closes by ``reach_step_mm`` per tick until the largest sensor normal force exceeds
-  ``contact_threshold_n`` (the paper's F_n_thr, set per object weight), then enters load.
+* **reach** closes by ``reach_step_mm`` per tick until contact, then enters load. Contact is
+  either the paper's test, the largest sensor normal force above ``contact_threshold_n``
+  (F_n_thr, set per object weight), or, with ``contact_detection="field"``, a test on the field
+  itself that needs no per-object value: both pads have at least ``field_contact_points``
+  points pressing above the sensor's noise (the contact-area mask of the metrics), i.e. a
+  contact patch exists on each side. The field test ends reach at the first touch, before any
+  real force has built up; the law then loads the grasp.
 * **load, lift, hold, replace**: every tick, with cf from the current mu estimate, the
   proportional law ``dx_g = K_p (cf_target - cf)`` acts when ``|cf - cf_target| > delta_cf`` and
   holds inside the band; x_g is the closing travel, so a positive dx_g narrows the fingers.
@@ -50,7 +55,9 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Any
 
-from controllers.contact import GraspContact
+import numpy as np
+
+from controllers.contact import DEFAULT_CONTACT_THRESHOLD_N, GraspContact
 from controllers.errors import ConfigError, PhaseError
 from controllers.robotiq_units import (
     FORCE_RANGE_N,
@@ -74,6 +81,7 @@ class Phase(Enum):
 
 
 _ORDER = list(Phase)
+CONTACT_DETECTION = ("threshold", "field")
 _REGULATED = frozenset({Phase.LOAD, Phase.LIFT, Phase.HOLD, Phase.REPLACE})
 #: phase -> phases a sequencer may request from it (release is allowed from anywhere).
 _REQUESTABLE: dict[Phase, frozenset[Phase]] = {
@@ -108,6 +116,8 @@ class GraspConfig:
     loose_ticks: int = 2
     loose_memory_ticks: int = 90
     min_load_ticks: int = 5
+    contact_detection: str = "threshold"
+    field_contact_points: int = 6
 
     def __post_init__(self) -> None:
         def need(cond: bool, key: str, what: str) -> None:
@@ -143,6 +153,16 @@ class GraspConfig:
         need(self.force_cap_n > self.contact_threshold_n, "force_cap_n", "> contact_threshold_n")
         need(self.speed_mm_s > 0.0, "speed_mm_s", "> 0")
         need(isinstance(self.loose_ticks, int) and self.loose_ticks >= 1, "loose_ticks", "an int >= 1")
+        need(
+            self.contact_detection in CONTACT_DETECTION,
+            "contact_detection",
+            f"one of {', '.join(CONTACT_DETECTION)}",
+        )
+        need(
+            isinstance(self.field_contact_points, int) and self.field_contact_points >= 1,
+            "field_contact_points",
+            "an int >= 1",
+        )
         need(
             isinstance(self.loose_memory_ticks, int) and self.loose_memory_ticks >= 0,
             "loose_memory_ticks",
@@ -252,7 +272,7 @@ class GraspController:
         if contact is None:
             events.append("no_frame_hold")
         elif self.phase is Phase.REACH:
-            if contact.max_normal_force_n > c.contact_threshold_n:
+            if self.touching(contact):
                 self.phase = Phase.LOAD
                 events.append("contact")
             elif self.width_cmd_mm <= c.min_width_mm:
@@ -304,6 +324,23 @@ class GraspController:
         )
         return ControllerOutput(cmd, self.phase, cf, mu_hat, acting, dx, self.load_done, tuple(events))
 
+    def touching(self, contact: GraspContact) -> bool:
+        """Reach's contact test (see the module docstring)."""
+        c = self.config
+        if c.contact_detection == "field":
+            return all(
+                int(np.count_nonzero(s.point_normal_n)) >= c.field_contact_points for s in contact.sensors
+            )
+        return contact.max_normal_force_n > c.contact_threshold_n
+
+    @property
+    def floor_n(self) -> float:
+        """Grip force below which no opening step is taken: the object's threshold, or with
+        field detection the metrics' own contact limit (the quantization memory does the rest)."""
+        if self.config.contact_detection == "field":
+            return DEFAULT_CONTACT_THRESHOLD_N
+        return self.config.contact_threshold_n
+
     def _regulate(
         self, contact: GraspContact, mu_hat: float, events: list[str]
     ) -> tuple[float, float | None, int | None]:
@@ -316,7 +353,7 @@ class GraspController:
         cf = contact.cf(mu_hat)
         assert cf is not None  # in contact
         err = c.cf_target - cf
-        if cf < 0.5 * (c.cf_target - c.delta_cf) or contact.normal_force_n <= c.contact_threshold_n:
+        if cf < 0.5 * (c.cf_target - c.delta_cf) or contact.normal_force_n <= self.floor_n:
             self._mark_loose(permanent=True)  # sliding, or barely touching: never again this grasp
         elif err > c.delta_cf:
             self._mark_loose(permanent=False)
@@ -326,7 +363,7 @@ class GraspController:
         if dx > 0.0 and contact.max_normal_force_n >= c.force_cap_n:
             events.append("force_cap")
             dx = 0.0
-        floor_blocked = dx < 0.0 and contact.normal_force_n <= c.contact_threshold_n
+        floor_blocked = dx < 0.0 and contact.normal_force_n <= self.floor_n
         if floor_blocked:
             events.append("contact_floor")
             dx = 0.0

@@ -271,3 +271,28 @@ def test_paper_filter_and_controller_in_one_tick_loop_run_without_nan():
         out = c.step(contact, est.mean, width)
         assert np.isfinite(out.command.width_mm) and 0 <= out.command.position <= 255
         width = out.command.width_mm
+
+
+def test_field_contact_detection_needs_no_per_object_threshold():
+    """Reach ends when both pads show a contact patch, however light, with no F_n_thr."""
+    cfg = GraspConfig(contact_detection="field", field_contact_points=6, contact_threshold_n=5.0)
+    c = GraspController(cfg)
+    c.start(50.0)
+    light = grip(0.12)  # 36 points at 3.3 mN each: far below the 5 N threshold
+    assert c.step(grip(0.0), MU, 50.0).phase is Phase.REACH
+    out = c.step(light, MU, 49.5)
+    assert out.phase is Phase.LOAD and "contact" in out.events
+    thr = GraspController(GraspConfig(contact_threshold_n=5.0))
+    thr.start(50.0)
+    assert thr.step(light, MU, 50.0).phase is Phase.REACH  # the paper's test keeps closing
+
+
+def test_field_contact_detection_wants_a_patch_on_both_pads():
+    c = GraspController(GraspConfig(contact_detection="field"))
+    c.start(50.0)
+    one_sided = grasp_contact(
+        [uniform_grip(1.0, 0.0), (np.zeros((400, 3)), np.tile([0.0, 0.0, 1.0], (400, 1)))]
+    )
+    assert c.step(one_sided, MU, 50.0).phase is Phase.REACH
+    with pytest.raises(ConfigError, match="contact_detection"):
+        GraspConfig(contact_detection="sonar")

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 from controllers.contact import GraspContact
 from controllers.errors import ConfigError
-from controllers.grasp import GraspConfig, GraspController, Phase
+from controllers.grasp import GraspConfig, GraspController
 
 __all__ = ["FixedForceConfig", "FixedForceController"]
 
@@ -44,21 +44,11 @@ class FixedForceController(GraspController):
                 f"force_cap_n ({self.config.force_cap_n})"
             )
 
-    def _regulate(
-        self, contact: GraspContact, mu_hat: float, events: list[str]
-    ) -> tuple[float, float | None, int | None]:
-        c = self.config
-        if not contact.in_contact:
-            events.append("contact_lost")
-            return c.reach_step_mm, None, None
-        acting = contact.acting_sensor(mu_hat)
-        cf = contact.cf(mu_hat)
-        err = self.force.force_set_n - contact.normal_force_n
-        dx = self.force.gain_mm_per_n * err if abs(err) > self.force.tolerance_n else 0.0
-        if dx > 0.0 and contact.max_normal_force_n >= c.force_cap_n:
-            events.append("force_cap")
-            dx = 0.0
-        if self.phase is Phase.LOAD and not self.load_done and abs(err) <= self.force.tolerance_n:
-            self.load_done = True
-            events.append("load_done")
-        return dx, cf, acting
+    def _law(self, contact: GraspContact, cf: float) -> tuple[float, bool, int]:
+        """dx_g = k (F_set - F_n) outside +-tolerance; cf plays no part (a count below the set
+        force is "too loose", never "sliding": this controller does not judge slip)."""
+        del cf
+        f = self.force
+        err = f.force_set_n - contact.normal_force_n
+        in_band = abs(err) <= f.tolerance_n
+        return (0.0 if in_band else f.gain_mm_per_n * err), in_band, int(err > f.tolerance_n)

@@ -352,14 +352,13 @@ class GraspController:
         acting = contact.acting_sensor(mu_hat)
         cf = contact.cf(mu_hat)
         assert cf is not None  # in contact
-        err = c.cf_target - cf
-        if cf < 0.5 * (c.cf_target - c.delta_cf) or contact.normal_force_n <= self.floor_n:
+        dx, in_band, loose = self._law(contact, cf)
+        if loose == 2 or contact.normal_force_n <= self.floor_n:
             self._mark_loose(permanent=True)  # sliding, or barely touching: never again this grasp
-        elif err > c.delta_cf:
+        elif loose:
             self._mark_loose(permanent=False)
         else:
             self._loose_run = 0
-        dx = c.kp_mm * err if abs(err) > c.delta_cf else 0.0
         if dx > 0.0 and contact.max_normal_force_n >= c.force_cap_n:
             events.append("force_cap")
             dx = 0.0
@@ -369,15 +368,23 @@ class GraspController:
             dx = 0.0
         self._load_ticks += self.phase is Phase.LOAD
         settled = self._load_ticks >= c.min_load_ticks  # a contact's first frames are no verdict
-        if (
-            self.phase is Phase.LOAD
-            and not self.load_done
-            and settled
-            and (abs(err) < c.delta_cf or floor_blocked)
-        ):
+        if self.phase is Phase.LOAD and not self.load_done and settled and (in_band or floor_blocked):
             self.load_done = True
             events.append("load_done")
         return dx, cf, acting
+
+    def _law(self, contact: GraspContact, cf: float) -> tuple[float, bool, int]:
+        """The holding law: (closing step dx_g [mm], inside the dead band, looseness: 0 fine,
+        1 too loose, 2 sliding).
+
+        Algorithm 2: dx_g = K_p (cf_target - cf) outside |cf - cf_target| <= delta_cf; sliding
+        is cf under half the band's lower edge.
+        """
+        c = self.config
+        err = c.cf_target - cf
+        in_band = abs(err) <= c.delta_cf
+        loose = 2 if cf < 0.5 * (c.cf_target - c.delta_cf) else int(err > c.delta_cf)
+        return (0.0 if in_band else c.kp_mm * err), in_band, loose
 
     # -- quantization memory ---------------------------------------------------------------------
     def _mark_loose(self, *, permanent: bool) -> None:

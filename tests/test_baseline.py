@@ -15,7 +15,8 @@ def grip(fn, ft=0.0):
 
 def test_force_loop_closes_below_and_opens_above_the_set_point_ignoring_cf():
     c = FixedForceController(
-        GraspConfig(contact_threshold_n=0.5, min_load_ticks=1), FixedForceConfig(force_set_n=4.0, gain_mm_per_n=0.2)
+        GraspConfig(contact_threshold_n=0.5, min_load_ticks=1),
+        FixedForceConfig(force_set_n=4.0, gain_mm_per_n=0.2),
     )
     c.start(40.0)
     c.step(grip(1.0), 0.5, 40.0)

@@ -42,9 +42,11 @@ contact on the loose side loses the object. So the controller remembers position
 loose in the current grasp: a position where cf stayed below the band for ``loose_ticks`` ticks
 (forgotten again after ``loose_memory_ticks``, so the grasp may relax when the load eases), and
 a position where the contact slid (cf under half the band's lower edge), barely touched or was
-lost (kept for the whole grasp). It never opens
-to a remembered loose position or wider ("quantization_hold"); the grasp then rests on the
-gentlest position that held.
+lost (kept for the whole grasp). It also remembers the grip force last seen at each count
+(from reach on) and treats a count where it was at or below the contact floor as loose: on a
+stiff contact the count just below the first one past F_n_thr can hold almost nothing. It never
+opens to a remembered loose position or wider ("quantization_hold"); the grasp then rests on
+the gentlest position that held.
 
 What happened is reported in :attr:`ControllerOutput.events` so that it can be recorded.
 """
@@ -216,6 +218,7 @@ class GraspController:
         self._loose_run = 0  # consecutive loose ticks at the current position
         self._loose_run_pos = -1
         self._loose_until: dict[int, float] = {}  # POS register -> tick the mark expires (inf: kept)
+        self._force_at: dict[int, float] = {}  # POS register -> grip force last seen there
 
     # -- sequencing -------------------------------------------------------------------------
     def start(self, width_mm: float) -> None:
@@ -272,6 +275,7 @@ class GraspController:
         if contact is None:
             events.append("no_frame_hold")
         elif self.phase is Phase.REACH:
+            self._force_at[width_mm_to_position(self.width_cmd_mm)] = contact.normal_force_n
             if self.touching(contact):
                 self.phase = Phase.LOAD
                 events.append("contact")
@@ -352,6 +356,7 @@ class GraspController:
         acting = contact.acting_sensor(mu_hat)
         cf = contact.cf(mu_hat)
         assert cf is not None  # in contact
+        self._force_at[width_mm_to_position(self.width_cmd_mm)] = contact.normal_force_n
         dx, in_band, loose = self._law(contact, cf)
         if loose == 2 or contact.normal_force_n <= self.floor_n:
             self._mark_loose(permanent=True)  # sliding, or barely touching: never again this grasp
@@ -399,8 +404,11 @@ class GraspController:
             self._loose_until[pos] = max(keep, float(self._tick + self.config.loose_memory_ticks))
 
     def _opens_into_loose(self, target_mm: float) -> bool:
-        """Would the command reach a position (register) found loose, or a wider one?"""
+        """Would the command reach a position (register) found loose, or a wider one, or one
+        where the grip force was last seen at or below the contact floor?"""
         new = width_mm_to_position(target_mm)
         if new >= width_mm_to_position(self.width_cmd_mm):
             return False  # stays on the same register value: nothing changes at the fingers
-        return any(p >= new and until > self._tick for p, until in self._loose_until.items())
+        if any(p >= new and until > self._tick for p, until in self._loose_until.items()):
+            return True
+        return any(p >= new and f <= self.floor_n for p, f in self._force_at.items())

@@ -296,3 +296,24 @@ def test_field_contact_detection_wants_a_patch_on_both_pads():
     assert c.step(one_sided, MU, 50.0).phase is Phase.REACH
     with pytest.raises(ConfigError, match="contact_detection"):
         GraspConfig(contact_detection="sonar")
+
+
+def test_never_opens_to_a_count_that_held_almost_nothing_during_reach():
+    """Kiwifruit-like: one count before contact the pads read 0.2 N, one count later 2.7 N; with
+    F_n_thr = 0.7 N the law would open back to the 0.2 N count (cf is high on the table)."""
+    cfg = GraspConfig(contact_threshold_n=0.7, min_load_ticks=1)
+    c = GraspController(cfg)
+    c.start(50.2)
+    width = 50.2
+    touch = ru.width_mm_to_position(50.2) + 1  # the first count that reaches 0.2 N
+    firm = touch + 1
+
+    def plant(w):
+        p = ru.width_mm_to_position(w)
+        return grip(2.7) if p >= firm else grip(0.2) if p >= touch else grip(0.0)
+
+    for _ in range(60):
+        out = c.step(plant(width), MU, width)
+        width = out.command.width_mm
+    assert out.command.position >= firm
+    assert out.phase is Phase.LOAD and out.load_done  # as gentle as the contact allows

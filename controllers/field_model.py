@@ -2,181 +2,204 @@
 
 The paper's model explains F_t with mu F_n (1 - cf_target): its likelihood peaks at
 mu = F_t / (F_n (1 - cf_target)) whatever the true mu is (physics.md, the identifiability gap).
-This model reads the 20 x 20 field instead, per point, in force space.
+This model reads the 20 x 20 field instead, per point, in force space, with two pieces of
+Coulomb's law:
 
-Coulomb at every point i: |f_t,i| <= mu |f_n,i|, with equality where the point slips. A
-sticking point's tangential force is the elastomer's shear stiffness times the point's
-tangential displacement relative to the object, and over the contact that displacement is a
-smooth field: the object's rigid motion relative to the pad (a translation from the load, a
-rotation about the normal from a torque) plus the radial shift a domed pad makes as it is
-pressed flat against the object (the squeeze alone shears it, with |f_t| / |f_n| of 0.1 or so
-near the rim). To first order it is affine in the position on the pad, so the stick demand is
+* **every point** satisfies |f_t,i| <= mu |f_n,i|: a censored observation, a (soft) lower
+  bound on mu from each loaded point, which penalises a mu the point's force exceeds and is
+  flat above it;
+* **a slipping point** satisfies it with equality, |f_t,i| = mu |f_n,i|: a direct measurement.
 
-    D_i = A x_i + b          (x_i the point's position in the pad plane; A 2x2, b 2-vector)
+Which points slip cannot be told from one frame: a stick region whose shear falls off towards
+the rim (points that entered the contact late carry less spring stretch, as on a real
+elastomer) looks like a slip ring at a low mu, and a model that guesses the stick shear from one
+frame mistakes it for one and ratchets mu down. What tells them apart is how they answer a
+change of load. The object moves as one rigid body relative to the pad, so when the load
+changes every **sticking** point's tangential force moves by the same increment; a
+**slipping** point sits at its cap and does not follow. The model keeps, per sensor, the
+tangential force field of a reference frame ``window_frames`` back, takes the common increment
+as the median over the most heavily loaded points (they stick first and longest), and scores
+each point by how far it failed to follow it (its projection on the common increment:
+1 = followed, stick; 0 = stayed, slip). Scores are smoothed over windows and only windows
+whose common increment stands clear of the noise (``min_increment_sigmas``) count. Points
+scored as slipping get the equality term, every point the bound.
 
-and a point slips exactly where its cap mu |f_n,i| is below |D_i|: the lightly loaded outer
-ring. The field is then
+So the model identifies mu as soon as a slip ring exists and the load moves (lifting,
+pouring, shaking, any tangential disturbance), and knows only the lower bound in full stick;
+the posterior above the bound is then the prior's, which is why a controller should act on a
+conservative quantile (the ``risk_aware`` controller), and why the quantization memory of the
+controller matters on stiff contacts.
 
-    |f_t,i| = min(|D_i|, mu |f_n,i|) + noise         (stick inside, slip ring outside)
-
-a description of all points by a few parameters, which is what couples stick and slip
-spatially (a per-point stick-or-slip mixture would reward any mu equal to some point's ratio,
-the pitfall physics.md describes). A and b are fitted by least squares to the most heavily
-loaded points, which stick first and longest, and extrapolated to the rest; without positions
-(or with too few points) the demand falls back to one common magnitude d. The likelihood over
-mu then compares every loaded point with its prediction:
-
-* with a slip ring, points whose cap is below d are predicted at mu |f_n,i|: a mu too high
-  over-predicts them, a mu too low under-predicts them and the stick points near the ring, so
-  the likelihood is sharp at the true mu;
-* in full stick every point reads about its demand and only mu >= |D_i| / |f_n,i| of the
-  most critical point is ruled out: a lower bound, flat above it (a controller should then act on a
-  conservative quantile, see ``mu_quantile`` in the risk-aware controller).
-
-The noise model works in force space with the sensor's own per-point noise ``point_noise_n``
-(per component). A tangential magnitude of a vector v plus 2-D Gaussian noise is biased upward
-(the floor that makes unloaded points look sheared) but its square is not: E|v + n|^2 =
-|v|^2 + 2 sigma^2 exactly, with variance about 4 |v|^2 sigma^2 + 4 sigma^4. The residuals are
-taken on the squares; a slipping point's prediction mu |f_n,i| also carries the normal force's
-noise (sigma^2 (1 + mu^2) in place of sigma^2). Residuals enter through a Student-t (robust
-to points the two-parameter picture does not fit) and the sum is tempered by ``tempering``,
-because neighbouring points of a vision-based sensor are not independent.
-
-Only sensor data enters: the per-point normal and tangential magnitudes of each frame.
+Noise, in force space with the sensor's own per-point noise ``point_noise_n`` (per component):
+a tangential magnitude of a vector v plus 2-D Gaussian noise is biased upward but its square is
+not (E|v + n|^2 = |v|^2 + 2 sigma^2), so the magnitudes are de-biased in the square; a residual
+mu |f_n,i| - |f_t,i| has about sigma (1 + mu^2)^(1/2). The log-likelihood is tempered by
+``tempering`` because neighbouring points of a vision-based sensor are not independent, and
+evaluated on a mu grid that the particles are interpolated on. Only sensor data enters: each
+frame's per-point normal magnitudes and tangential vectors.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.special import log_ndtr
 
 from controllers.contact import GraspContact, SensorContact
 from controllers.errors import ConfigError
 
-__all__ = ["FieldObservationModel", "field_prediction"]
+__all__ = ["FieldObservationModel"]
+
+_LOG2 = float(np.log(2.0))
 
 
-def field_prediction(
-    mu: NDArray[np.float64] | float,
-    point_normal_n: NDArray[np.float64],
-    demand_n: float | NDArray[np.float64],
-) -> NDArray[np.float64]:
-    """Noise-free |f_t,i| = min(|D_i|, mu |f_n,i|) for friction ``mu`` (rows) at each point
-    (columns); ``demand_n`` is one common |D| or one per point."""
-    mu_col = np.atleast_1d(np.asarray(mu, dtype=np.float64))[:, None]
-    return np.minimum(
-        np.asarray(demand_n)[None, ...] if np.ndim(demand_n) else demand_n, mu_col * point_normal_n[None, :]
-    )
+@dataclass
+class _SensorState:
+    ref: NDArray[np.float64]  # tangential vectors (N x 2) of the reference frame
+    age: int
+    score: NDArray[np.float64]  # per point, 0 = sticks ... 1 = slips
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass
 class FieldObservationModel:
-    """Per-point Coulomb model of the whole field (see the module docstring).
+    """Per-point Coulomb model of the whole field with a dynamic slip cue (module docstring).
 
     Attributes:
         point_noise_n: the sensor's force noise per point and component [N].
-        min_load_sigmas: points pressing with less than this many sigmas are left out (their
-            ratio is noise).
-        demand_quantile: the stick force d is this quantile of |f_t,i|^2 (less the noise floor)
-            over the most heavily loaded fifth of the points.
-        dof: Student-t degrees of freedom of the residuals (large = Gaussian).
+        min_load_sigmas: points pressing with less than this many sigmas are left out.
+        window_frames: frames between a reference field and the one compared with it.
+        min_increment_sigmas: a window counts only if the common increment exceeds this many
+            sigmas of the per-point noise.
+        stick_fraction: share of loaded points (most heavily loaded first) the common increment
+            is taken over.
+        score_memory: weight of the previous score when a window updates it (0 = forget).
+        slip_score: a point whose score exceeds this gets the equality term.
         tempering: multiplies the summed log-likelihood (1 = points independent).
-        grid_points: mu values at which the likelihood is evaluated exactly; particles between
-            them are interpolated (the likelihood is smooth on the grid's 0.005-wide spacing).
-        stick_fraction: the share of loaded points (most heavily loaded first) the demand field
-            is fitted to.
+        grid_points: mu values the likelihood is evaluated at; particles are interpolated.
+        bound_margin_sigmas: a point's bound only penalises a mu it exceeds by more than this
+            many sigmas of its residual.
+        ring_ratio_fraction: a point scored as slipping gets the equality term only if its
+            |f_t| / |f_n| is at least this fraction of the field's 95th-percentile ratio.
     """
 
     point_noise_n: float = 0.0005
     min_load_sigmas: float = 4.0
-    demand_quantile: float = 0.5
-    dof: float = 4.0
+    window_frames: int = 15
+    min_increment_sigmas: float = 2.0
+    stick_fraction: float = 0.3
+    score_memory: float = 0.5
+    slip_score: float = 0.5
     tempering: float = 0.2
     grid_points: int = 200
-    stick_fraction: float = 0.3
+    bound_margin_sigmas: float = 2.0
+    ring_ratio_fraction: float = 0.7
     name: str = "field"
+    _state: dict[int, _SensorState] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
-        if not self.point_noise_n > 0.0:
-            raise ConfigError(f"point_noise_n must be > 0, got {self.point_noise_n!r}")
-        if not self.min_load_sigmas >= 0.0:
-            raise ConfigError(f"min_load_sigmas must be >= 0, got {self.min_load_sigmas!r}")
-        if not 0.0 < self.demand_quantile <= 1.0:
-            raise ConfigError(f"demand_quantile must be in (0, 1], got {self.demand_quantile!r}")
-        if not self.dof > 0.0:
-            raise ConfigError(f"dof must be > 0, got {self.dof!r}")
-        if not 0.0 < self.tempering <= 1.0:
-            raise ConfigError(f"tempering must be in (0, 1], got {self.tempering!r}")
-        if not (isinstance(self.grid_points, int) and self.grid_points >= 8):
-            raise ConfigError(f"grid_points must be an int >= 8, got {self.grid_points!r}")
-        if not 0.0 < self.stick_fraction <= 1.0:
-            raise ConfigError(f"stick_fraction must be in (0, 1], got {self.stick_fraction!r}")
+        def need(ok: bool, key: str, what: str) -> None:
+            if not ok:
+                raise ConfigError(f"{key} must be {what}, got {getattr(self, key)!r}")
 
-    def loaded_points(self, s: SensorContact) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """(|f_n,i|, |f_t,i|) of the points that press clearly above the noise."""
-        m = self._loaded(s)
-        return s.point_normal_n[m], s.point_tangential_n[m]
+        need(self.point_noise_n > 0.0, "point_noise_n", "> 0")
+        need(self.min_load_sigmas >= 0.0, "min_load_sigmas", ">= 0")
+        need(isinstance(self.window_frames, int) and self.window_frames >= 1, "window_frames", "an int >= 1")
+        need(self.min_increment_sigmas >= 0.0, "min_increment_sigmas", ">= 0")
+        need(0.0 < self.stick_fraction <= 1.0, "stick_fraction", "in (0, 1]")
+        need(0.0 <= self.score_memory < 1.0, "score_memory", "in [0, 1)")
+        need(0.0 < self.slip_score < 1.0, "slip_score", "in (0, 1)")
+        need(0.0 < self.tempering <= 1.0, "tempering", "in (0, 1]")
+        need(isinstance(self.grid_points, int) and self.grid_points >= 8, "grid_points", "an int >= 8")
+        need(self.bound_margin_sigmas >= 0.0, "bound_margin_sigmas", ">= 0")
+        need(0.0 <= self.ring_ratio_fraction <= 1.0, "ring_ratio_fraction", "in [0, 1]")
 
+    # -- the slip cue ------------------------------------------------------------------------
     def _loaded(self, s: SensorContact) -> NDArray[np.bool_]:
         return s.point_normal_n > self.min_load_sigmas * self.point_noise_n
 
-    def demand_field(self, s: SensorContact) -> NDArray[np.float64] | None:
-        """|D_i| at the loaded points from an affine fit to the most heavily loaded ones, or
-        None when the frame has no positions or too few points for the fit."""
-        if s.positions_mm is None or s.tangential_vectors is None:
-            return None
-        m = self._loaded(s)
-        n = int(m.sum())
-        k = max(8, int(self.stick_fraction * n))
-        if n < k:
-            return None
-        pn = s.point_normal_n[m]
-        x = s.positions_mm[m, :2]
-        v = s.tangential_vectors[m, :2]
-        top = np.argpartition(pn, -k)[-k:]
-        design = np.column_stack([x, np.ones(n)])
-        w, *_ = np.linalg.lstsq(design[top], v[top], rcond=None)
-        d = design @ w
-        return np.sqrt(np.einsum("ij,ij->i", d, d))
+    def slip_scores(self, index: int) -> NDArray[np.float64] | None:
+        """Per-point slip scores of sensor ``index`` (None before its first frame)."""
+        st = self._state.get(index)
+        return None if st is None else st.score
 
-    def demand(self, pn: NDArray[np.float64], pt: NDArray[np.float64]) -> float:
-        """Stick force d from the most heavily loaded fifth of the points.
+    def forget(self, index: int | None = None) -> None:
+        """Drop one sensor's (or every sensor's) history: a new contact starts afresh."""
+        if index is None:
+            self._state.clear()
+        else:
+            self._state.pop(index, None)
 
-        Their squared tangential magnitudes read d^2 + 2 sigma^2 on average (2-D noise), so the
-        noise floor is taken off in the square, not in the magnitude.
-        """
-        k = max(3, len(pn) // 5)
-        top = np.argpartition(pn, -k)[-k:] if len(pn) > k else np.arange(len(pn))
-        sq = float(np.quantile(pt[top] ** 2, self.demand_quantile))
-        return max(sq - 2.0 * self.point_noise_n**2, 0.0) ** 0.5
+    def _update_scores(self, index: int, s: SensorContact, loaded: NDArray[np.bool_]) -> NDArray[np.float64]:
+        v = (
+            s.tangential_vectors[:, :2]
+            if s.tangential_vectors is not None
+            else np.zeros((len(s.point_normal_n), 2))
+        )
+        st = self._state.get(index)
+        if st is None or len(st.score) != len(v):
+            st = _SensorState(v.copy(), 0, np.zeros(len(v)))
+            self._state[index] = st
+            return st.score
+        st.age += 1
+        if st.age < self.window_frames:
+            return st.score
+        idx = np.flatnonzero(loaded)
+        k = max(8, int(self.stick_fraction * len(idx)))
+        if len(idx) >= k and s.tangential_vectors is not None:
+            dv = v[idx] - st.ref[idx]
+            top = np.argpartition(s.point_normal_n[idx], -k)[-k:]
+            db = np.median(dv[top], axis=0)
+            nb2 = float(db @ db)
+            if nb2 > (self.min_increment_sigmas * self.point_noise_n) ** 2:
+                follow = (dv @ db) / nb2
+                evidence = np.clip(1.0 - follow, 0.0, 1.0)
+                # a window's verdict counts in proportion to how clearly the increment stands
+                # out of the noise of one point's increment (2 sigma^2 per component)
+                reliability = nb2 / (nb2 + 8.0 * self.point_noise_n**2)
+                keep = 1.0 - (1.0 - self.score_memory) * reliability
+                st.score[idx] = keep * st.score[idx] + (1.0 - keep) * evidence
+        st.ref = v.copy()
+        st.age = 0
+        return st.score
 
-    def sensor_log_likelihood(self, grid: NDArray[np.float64], s: SensorContact) -> NDArray[np.float64]:
-        pn, pt = self.loaded_points(s)
-        if len(pn) < 3:
+    # -- likelihood --------------------------------------------------------------------------
+    def sensor_log_likelihood(
+        self, grid: NDArray[np.float64], s: SensorContact, index: int = 0
+    ) -> NDArray[np.float64]:
+        loaded = self._loaded(s)
+        score = self._update_scores(index, s, loaded)
+        if int(loaded.sum()) < 3:
             return np.zeros_like(grid)
-        field = self.demand_field(s)
-        d: float | NDArray[np.float64] = self.demand(pn, pt) if field is None else field
-        # residuals of the squared magnitude: E|v + n|^2 = |v|^2 + 2 sigma^2 holds exactly for 2-D
-        # Gaussian noise n, at any signal-to-noise ratio (the magnitude itself is biased there)
+        pn = s.point_normal_n[loaded]
         s2 = self.point_noise_n**2
-        pred = field_prediction(grid, pn, d)
-        slip = (grid[:, None] * pn[None, :]) < (d if np.ndim(d) == 0 else np.asarray(d)[None, :])
-        var_t = s2 * (1.0 + np.where(slip, grid[:, None] ** 2, 0.0))  # a slipping point's prediction
-        var = 4.0 * pred * pred * var_t + 4.0 * s2 * s2  # carries the normal force's noise too
-        r2 = (pt[None, :] ** 2 - pred * pred - 2.0 * s2) ** 2 / var
-        nu = self.dof
-        ll = (-0.5 * (nu + 1.0) * np.log1p(r2 / nu) - 0.5 * np.log(var)).sum(axis=1)
+        pt = np.sqrt(np.maximum(s.point_tangential_n[loaded] ** 2 - 2.0 * s2, 0.0))
+        w = score[loaded]
+        # a slipping point sits on its cap, so it is among the highest ratios of the field; a
+        # sticking point misjudged by a noisy window is usually not, and must not pull mu down
+        ratio = pt / pn
+        top = float(np.quantile(ratio, 0.95))
+        w = np.where((w > self.slip_score) & (ratio >= self.ring_ratio_fraction * top), w, 0.0)
+        sd = self.point_noise_n * np.sqrt(1.0 + grid * grid)[:, None]
+        z = (grid[:, None] * pn[None, :] - pt[None, :]) / sd
+        # the bound: a point only counts against a mu its force clearly exceeds. log 2 Phi is 0 at
+        # its argument 0 and capped there, so being inside the cone earns nothing (plain log Phi
+        # would reward every mu above the bound and push the estimate to mu_max); the margin
+        # keeps the noise of points sitting at their cap from creeping the bound up frame after
+        # frame (a hair's violation in one frame of many is noise, not evidence)
+        ll = np.minimum(log_ndtr(z + self.bound_margin_sigmas) + _LOG2, 0.0).sum(axis=1)
+        if w.any():
+            ll -= 0.5 * ((z * z) * w[None, :]).sum(axis=1)
         return self.tempering * (ll - ll.max())
 
     def log_likelihood(self, mu: NDArray[np.float64], contact: GraspContact) -> NDArray[np.float64]:
         lo, hi = float(mu.min()), float(mu.max())
-        if hi - lo < 1e-9:
-            hi = lo + 1e-9
-        grid = np.linspace(lo, hi, self.grid_points)
+        grid = np.linspace(lo, max(hi, lo + 1e-9), self.grid_points)
         total = np.zeros(self.grid_points)
-        for s in contact.sensors:
+        for i, s in enumerate(contact.sensors):
             if s.in_contact:
-                total += self.sensor_log_likelihood(grid, s)
+                total += self.sensor_log_likelihood(grid, s, i)
+            else:
+                self.forget(i)
         return np.interp(mu, grid, total)

@@ -49,7 +49,11 @@ class ObservationModel(Protocol):
     def name(self) -> str: ...
 
     def log_likelihood(self, mu: NDArray[np.float64], contact: GraspContact) -> NDArray[np.float64]:
-        """Log-likelihood of ``contact`` for each value in ``mu`` (shape (M,)), up to a constant."""
+        """Log-likelihood of ``contact`` for each value in ``mu`` (shape (M,)), up to a constant.
+
+        Called once per tick with contact; a model that keeps a history between frames may
+        also define ``forget()``, which the filter calls on a tick without contact.
+        """
         ...
 
 
@@ -217,6 +221,10 @@ class ParticleFilter:
         """One tick of Algorithm 1: predict, weight, normalise, resample if ESS < fraction * M."""
         self.predict()
         updated = contact.in_contact
+        if not updated:
+            forget = getattr(self.model, "forget", None)
+            if forget is not None:
+                forget()
         if updated:
             ll = self.model.log_likelihood(self.particles, contact)
             lw = self.log_weights + ll

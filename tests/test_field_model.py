@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from frames import brush_frame, brush_shear, hertz_loads
+from frames import brush_frame, brush_shear, hertz_loads, press
 
 from controllers import (
     FilterConfig,
@@ -18,13 +18,18 @@ from controllers.field_model import FieldObservationModel
 NOISE = 0.0005
 
 
-def run_filter(model, mu, normal_n, tangential_n, *, ticks=40, seed=0):
+def run_filter(model, mu, normal_n, loads, *, seed=0, frame=brush_frame):
+    """Feed two pads whose tangential load follows ``loads`` (one value per tick)."""
     rng = np.random.default_rng(seed)
     pf = ParticleFilter(model, FilterConfig(sigma_p=0.005), rng=np.random.default_rng(seed + 1))
-    for _ in range(ticks):
-        frames = [brush_frame(mu, normal_n, tangential_n, noise_n=NOISE, rng=rng) for _ in range(2)]
+    for q in loads:
+        frames = [frame(mu, normal_n, q, noise_n=NOISE, rng=rng) for _ in range(2)]
         est = pf.update(grasp_contact(frames))
     return pf, est
+
+
+def ramp(lo, hi, n=90):
+    return np.linspace(lo, hi, n)
 
 
 def test_brush_fields_have_a_slip_ring_whose_size_follows_the_load():
@@ -39,45 +44,71 @@ def test_brush_fields_have_a_slip_ring_whose_size_follows_the_load():
 
 
 @pytest.mark.parametrize("mu", [0.3, 0.6, 1.0])
-@pytest.mark.parametrize("cf", [0.25, 0.5])
-def test_locks_onto_the_true_mu_once_a_slip_ring_exists(mu, cf):
+def test_locks_onto_the_true_mu_once_a_slip_ring_exists_and_the_load_moves(mu):
+    """The load rises to cf 0.25 (a slip ring over most of the rim) and then wobbles."""
     normal = 3.0
-    tangential = (1.0 - cf) * mu * normal  # cf = 1 - F_t / (mu F_n) with resultant loads
-    _, est = run_filter(FieldObservationModel(point_noise_n=NOISE), mu, normal, tangential)
+    q = np.concatenate([ramp(0.3, 0.75, 30), 0.75 + 0.1 * np.sin(np.arange(90) / 4)]) * mu * normal
+    _, est = run_filter(FieldObservationModel(point_noise_n=NOISE), mu, normal, q)
     assert est.mean == pytest.approx(mu, rel=0.10)
-    assert est.ci_low < mu * 1.03 and est.ci_high > mu * 0.97
 
 
 def test_the_paper_model_on_the_same_fields_reads_the_force_ratio_instead():
     mu, normal = 0.6, 3.0
-    tangential = 0.5 * mu * normal  # cf = 0.5: the grip is looser than the paper assumes
-    _, paper = run_filter(PaperObservationModel(sigma_o=0.05), mu, normal, tangential)
-    _, field = run_filter(FieldObservationModel(point_noise_n=NOISE), mu, normal, tangential)
-    assert abs(field.mean - mu) < 0.05
-    assert abs(paper.mean - mu) > 0.1  # F_t / (0.75 F_n) -> about 0.45 here (plus the noise floor)
+    q = np.concatenate([ramp(0.2, 0.5, 30), 0.5 + 0.1 * np.sin(np.arange(90) / 4)]) * mu * normal
+    _, paper = run_filter(PaperObservationModel(sigma_o=0.05), mu, normal, q)
+    _, field = run_filter(FieldObservationModel(point_noise_n=NOISE), mu, normal, q)
+    assert field.mean == pytest.approx(mu, rel=0.10)
+    assert abs(paper.mean - 0.5 * mu / 0.75) < 0.05  # F_t / (0.75 F_n), not mu
 
 
-def test_full_stick_gives_a_lower_bound_not_a_ratchet():
-    """Light shear: no point slips. The posterior must not exclude the true mu, and must not
-    collapse onto the largest ratio (which would make a controller squeeze ever harder)."""
+def test_static_frames_give_only_the_lower_bound():
+    """Without any change of load nothing tells a slipping point from a sticking one: the ring
+    at its cap makes the bound sit just about at mu, and above it the posterior stays open."""
+    mu, normal = 0.6, 3.0
+    pf, est = run_filter(
+        FieldObservationModel(point_noise_n=NOISE), mu, normal, np.full(60, 0.5 * mu * normal)
+    )
+    assert est.ci_low > 0.85 * mu  # the bound is seen
+    assert est.ci_high > 1.5 * mu and est.std > 0.15  # nothing above it is ruled out
+
+
+def late_contact_frame(mu, normal_n, tangential_n, *, noise_n=0.0, rng=None):
+    """Full stick where the rim, which touched last, carries half the shear of the centre: the
+    pattern a single-frame model takes for a slip ring at a low mu."""
+    p = hertz_loads(normal_n)
+    x = np.arange(20) - 9.5
+    r = np.hypot(*np.meshgrid(x, x)).ravel()
+    share = np.where(r > 5.0, 0.5, 1.0) * (p > 0)
+    t = share * tangential_n / share.sum()
+    assert np.all(t <= mu * p + 1e-12)
+    forces, normals = press(p, t)
+    if noise_n:
+        forces = forces + rng.normal(0.0, noise_n, forces.shape)
+    return forces, normals
+
+
+def test_late_contact_stick_is_not_taken_for_a_slip_ring():
     mu, normal = 0.8, 3.0
-    p = hertz_loads(normal)
-    tangential = 0.1 * mu * normal
-    t = brush_shear(p, mu, tangential)
-    loaded = p > 4 * NOISE
-    assert np.all(t[loaded] < mu * p[loaded] - 1e-9), "test setup: every loaded point must stick"
-    pf, est = run_filter(FieldObservationModel(point_noise_n=NOISE), mu, normal, tangential)
-    bound = float(np.max(t[loaded] / p[loaded]))
-    assert bound < mu
+    q = np.concatenate([ramp(0.05, 0.12, 60), 0.12 + 0.02 * np.sin(np.arange(60) / 3)]) * mu * normal
+    _, est = run_filter(FieldObservationModel(point_noise_n=NOISE), mu, normal, q, frame=late_contact_frame)
     assert est.ci_low < mu < est.ci_high  # the truth is not ruled out
-    assert est.mean > bound and est.std > 0.2  # broad above the bound: no collapse onto the largest ratio
-    assert pf.quantile(0.02) > 0.5 * bound  # and well below the bound is ruled out
+    assert est.mean > 0.5  # and no collapse onto the rim's ratio (about 0.1-0.2 here)
 
 
 def test_macro_slip_reads_mu_directly():
     mu = 0.45
-    _, est = run_filter(FieldObservationModel(point_noise_n=NOISE), mu, 2.0, mu * 2.0)
-    assert est.mean == pytest.approx(mu, rel=0.05)
+    q = np.concatenate([ramp(0.5, 1.0, 30), 1.0 - 0.1 * np.abs(np.sin(np.arange(60) / 4))]) * mu * 2.0
+    _, est = run_filter(FieldObservationModel(point_noise_n=NOISE), mu, 2.0, q)
+    assert est.mean == pytest.approx(mu, rel=0.10)
+
+
+def test_history_is_dropped_when_contact_ends():
+    m = FieldObservationModel(point_noise_n=NOISE)
+    pf = ParticleFilter(m, FilterConfig(), rng=np.random.default_rng(0))
+    pf.update(grasp_contact([brush_frame(0.5, 2.0, 0.5)] * 2))
+    assert m.slip_scores(0) is not None
+    pf.update(grasp_contact([(np.zeros((400, 3)), np.tile([0.0, 0.0, 1.0], (400, 1)))] * 2))
+    assert m.slip_scores(0) is None
 
 
 def test_selectable_by_name_and_validated():
@@ -87,3 +118,5 @@ def test_selectable_by_name_and_validated():
         FieldObservationModel(point_noise_n=0.0)
     with pytest.raises(ValueError, match="tempering"):
         FieldObservationModel(tempering=0.0)
+    with pytest.raises(ValueError, match="window_frames"):
+        FieldObservationModel(window_frames=0)

@@ -65,7 +65,7 @@ def test_static_frames_give_only_the_lower_bound():
     """Without any change of load nothing tells a slipping point from a sticking one: the ring
     at its cap makes the bound sit just about at mu, and above it the posterior stays open."""
     mu, normal = 0.6, 3.0
-    pf, est = run_filter(
+    _, est = run_filter(
         FieldObservationModel(point_noise_n=NOISE), mu, normal, np.full(60, 0.5 * mu * normal)
     )
     assert est.ci_low > 0.85 * mu  # the bound is seen

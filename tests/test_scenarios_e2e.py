@@ -5,7 +5,8 @@ Measured outcomes, stated as they are (README, "Results on the twin"): the paper
 model cannot tell mu from the force ratio (physics.md). On the twin this shows as an estimate
 that follows F_t / (0.75 F_n) instead of the true mu; because one register count of the gripper
 already gives several times the least holding force on these stiff contacts, the objects are
-held, but at several times the least force, not at the paper's 1.33x.
+held, but at several times the least force, not at the paper's 1.33x. The field-aware model
+holds the same scenarios at under 2x.
 """
 
 from __future__ import annotations
@@ -88,6 +89,15 @@ def test_cup_watering_other_controllers_hold(controller):
     assert s["max_slip_mm"] < 1.0
     if controller == "fixed_force":  # about the set force (4 N) over the least force, in hold
         assert 3.0 < s["grip_ratio_median"] < 20.0
+
+
+@pytest.mark.parametrize(("name", "ratio_max"), [("cup_watering", 2.5), ("shake", 2.0)])
+def test_field_aware_estimator_holds_the_paper_scenarios_gently(name, ratio_max):
+    s = run(name, estimator="field").summary
+    assert s["held"] and not s["dropped"]
+    assert s["grip_ratio_median"] < ratio_max  # measured 1.9 (cup) and 1.4 (shake)
+    assert s["mu_abs_err_median"] < 0.35  # full stick most of the time: only a bound is known
+    assert s["max_slip_mm"] < 1.0
 
 
 def test_shake_holds_the_soft_toy_through_the_accelerations():

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from controllers.contact import GraspContact
 from controllers.errors import ConfigError, UnknownNameError
+from controllers.field_model import FieldObservationModel
 from controllers.resampling import get_resampler
 
 __all__ = [
@@ -89,17 +90,12 @@ class PaperObservationModel:
 #: Observation models by name; each factory takes keyword parameters.
 OBSERVATION_MODELS: dict[str, Callable[..., ObservationModel]] = {
     "paper": PaperObservationModel,
+    "field": FieldObservationModel,
 }
 
 
-def _register_builtin_models() -> None:
-    from controllers.field_model import FieldObservationModel
-
-    OBSERVATION_MODELS.setdefault("field", FieldObservationModel)
-
 
 def make_observation_model(name: str, **params: float) -> ObservationModel:
-    _register_builtin_models()
     try:
         factory = OBSERVATION_MODELS[name]
     except KeyError:

@@ -142,7 +142,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             from twin.dashboard import Dashboard
         except ModuleNotFoundError as e:
             raise TwinError(f"--dashboard: the dashboard is not available ({e})") from None
-        dashboard = Dashboard(host=args.host, port=args.port, read_only=args.read_only)
+        from twin.estimators import ESTIMATORS
+
+        choices = (args.estimator, *sorted(set(ESTIMATORS) - {args.estimator}))
+        dashboard = Dashboard(host=args.host, port=args.port, read_only=args.read_only, estimators=choices)
         sinks.append(dashboard.publish)
         commands = dashboard.commands
         print(f"dashboard: {dashboard.url}", flush=True)

@@ -18,12 +18,12 @@ from twin.scenario import parse_scenario
 LONG_HOLD = {
     "name": "dashboard_hold",
     "object": "cup",
-    "duration_s": 40,
+    "duration_s": 300,  # stopped by the test; long enough for a slow browser on a busy machine
     "steps": [
         {"phase": "reach", "timeout_s": 8},
         {"phase": "load", "timeout_s": 3, "arm": {"moves": [{"to": [0, 0, 0.002], "speed": 0.01}]}},
         {"phase": "lift", "arm": {"moves": [{"to": [0, 0, 0.05], "speed": 0.1}]}},
-        {"phase": "hold", "duration_s": 30},
+        {"phase": "hold", "duration_s": 280},
         {"phase": "release", "duration_s": 1},
     ],
 }
@@ -91,24 +91,28 @@ def test_every_panel_is_live_and_cf_target_changes_the_loop(live):
             assert title in second, f"chart {title!r} not registered"
             if title == "particle histogram":
                 continue  # fixed bins; its values change, its length does not
-            assert second[title]["n"] > first[title]["n"], f"chart {title!r} did not grow"
+            # the time axis moves on (the history holds the last 20 s, so its length saturates)
+            assert second[title]["last"][0] > first[title]["last"][0], f"chart {title!r} did not move on"
         page.screenshot(path=str(tmp / "dashboard_running.png"))
 
         # wait for the hold, then raise cf_target (more margin) from the page: the loop must close in
-        assert _wait(lambda: snaps and snaps[-1].phase == "hold", 20), "never reached hold"
+        last = lambda: (snaps[-1].phase, round(snaps[-1].time_s, 1)) if snaps else None  # noqa: E731
+        assert _wait(lambda: snaps and snaps[-1].phase == "hold", 20), f"never reached hold: {last()}"
         time.sleep(1.0)
         before = snaps[-1]
         box = page.get_by_label("cf_target")
-        box.fill("0.6")
+        box.fill("0.85")
         box.press("Enter")
-        assert _wait(lambda: snaps[-1].cf_target == pytest.approx(0.6), 5), "cf_target never reached the loop"
-        changed = next(s for s in snaps if s.cf_target == pytest.approx(0.6))
+        reached = _wait(lambda: snaps[-1].cf_target == pytest.approx(0.85), 5)
+        assert reached, "cf_target never reached the loop"
+        changed = next(s for s in snaps if s.cf_target == pytest.approx(0.85))
         time.sleep(1.0)
         after_ticks = [s for s in snaps if s.tick > changed.tick]
-        closed = before.output.command.width_mm - min(s.output.command.width_mm for s in after_ticks)
-        assert closed > 0.2, f"the gripper did not close after cf_target 0.25 -> 0.6 (moved {closed:.2f} mm)"
-        assert max(s.contact.normal_force_n for s in after_ticks) > before.contact.normal_force_n
-        assert any(e.startswith("command:cf_target=0.6") for s in [*after_ticks, changed] for e in s.events)
+        # a larger margin means a firmer grip: at least one register count more, and more force
+        counts = max(s.output.command.position for s in after_ticks) - before.output.command.position
+        assert counts >= 1, f"the gripper did not close after cf_target 0.25 -> 0.85 ({counts} counts)"
+        assert max(s.contact.normal_force_n for s in after_ticks) > before.contact.normal_force_n + 0.1
+        assert any(e.startswith("command:cf_target=0.85") for s in [*after_ticks, changed] for e in s.events)
         page.screenshot(path=str(tmp / "dashboard_after_cf_target.png"))
     assert dash.frames_drawn > 10
 

@@ -341,7 +341,7 @@ class Runner:
         return row
 
 
-_QUIET_EVENTS = frozenset({"range_limited", "step_limited"})
+_QUIET_EVENTS = frozenset({"range_limited", "step_limited", "quantization_hold"})
 _HOLDING = (Phase.LIFT.value, Phase.HOLD.value, Phase.REPLACE.value)
 
 

@@ -261,7 +261,7 @@ def _load_builtin_backends() -> None:
     # Importing the modules registers them; each imports its heavy dependencies lazily.
     import importlib
 
-    for mod in ("twin.sim.backend", "twin.replay"):
+    for mod in ("twin.sim.backend", "twin.replay", "twin.real.backend"):
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as e:  # a backend whose module is not there yet is simply unknown

@@ -12,6 +12,7 @@ __all__ = [
     "GripperFaultError",
     "GripperProtocolError",
     "GripperTimeoutError",
+    "RigConnectionError",
     "Tac3DDecodeError",
     "Tac3DEncodeError",
     "Tac3DError",
@@ -74,3 +75,8 @@ class GripperFaultError(GripperError):
     def __init__(self, code: int, message: str) -> None:
         self.code = code
         super().__init__(message)
+
+
+class RigConnectionError(TwinError, ConnectionError):
+    """A device of the rig (arm, gripper, tactile receiver) could not be reached at configure/activate; the
+    message names the device and its address."""

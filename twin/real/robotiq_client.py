@@ -22,6 +22,7 @@ import threading
 import time
 from collections.abc import Callable
 
+from controllers import robotiq_units as _units
 from twin.backend import GripperState
 from twin.real.errors import (
     GripperConnectionError,
@@ -69,42 +70,41 @@ FAULT_CODES: dict[int, str] = {
 }
 
 # Mappings (hardware.md): 0 = open (85 mm), 255 = closed; real units read about 3 open and 230 closed.
-STROKE_MM = 85.0
-POS_CLOSED_COUNTS = 230
-MM_PER_COUNT = STROKE_MM / 227.0
-SPEED_MIN_MM_S, SPEED_MAX_MM_S = 20.0, 150.0
-FORCE_MIN_N, FORCE_MAX_N = 20.0, 235.0
+# One definition, in controllers.robotiq_units; these names stay for the protocol layer's callers.
+STROKE_MM = _units.STROKE_MM
+POS_CLOSED_COUNTS = _units.POS_CLOSED
+MM_PER_COUNT = _units.MM_PER_COUNT
+SPEED_MIN_MM_S, SPEED_MAX_MM_S = _units.SPEED_RANGE_MM_S
+FORCE_MIN_N, FORCE_MAX_N = _units.FORCE_RANGE_N
 
 
 def width_mm_from_counts(pos: int) -> float:
-    """Opening in mm of a POS reading (the drivers' 85 * (230 - n) / 227)."""
-    return STROKE_MM * (POS_CLOSED_COUNTS - pos) / 227.0
+    """Opening in mm of a POS reading (the drivers' 85 * (230 - n) / 227, clamped to 0-85 mm)."""
+    return _units.position_to_width_mm(pos)
 
 
 def counts_from_width_mm(width_mm: float) -> int:
     """The POS request (0-255) for an opening in mm."""
-    return int(min(255, max(0, round(POS_CLOSED_COUNTS - width_mm * 227.0 / STROKE_MM))))
+    return _units.width_mm_to_position(width_mm)
 
 
 def speed_mm_s_from_counts(spe: int) -> float:
-    return SPEED_MIN_MM_S + (SPEED_MAX_MM_S - SPEED_MIN_MM_S) * spe / 255.0
+    return _units.speed_from_register(spe)
 
 
 def speed_counts_from_mm_s(speed_mm_s: float) -> int:
     """SPE (0-255) for a finger speed; clipped to 20-150 mm/s."""
-    frac = (speed_mm_s - SPEED_MIN_MM_S) / (SPEED_MAX_MM_S - SPEED_MIN_MM_S)
-    return int(min(255, max(0, round(255 * frac))))
+    return _units.speed_to_register(speed_mm_s)
 
 
 def force_n_from_counts(force: int) -> float:
     """Grip force of a FOR value (FOR 0 is the minimum force, 20 N, not zero)."""
-    return FORCE_MIN_N + (FORCE_MAX_N - FORCE_MIN_N) * force / 255.0
+    return _units.force_from_register(force)
 
 
 def force_counts_from_n(force_n: float) -> int:
     """FOR (0-255) for a grip force; clipped to 20-235 N."""
-    frac = (force_n - FORCE_MIN_N) / (FORCE_MAX_N - FORCE_MIN_N)
-    return int(min(255, max(0, round(255 * frac))))
+    return _units.force_to_register(force_n)
 
 
 _GET_REPLY = re.compile(rb"^([A-Z]{3}) (-?\d+)$")

@@ -1,0 +1,102 @@
+"""Hardware in the loop: cup_watering in the closed loop through the real backend's own protocol code (Tac3D
+UDP receive, Robotiq socket client) against the emulated twin, in real time (about 15 s a run), via the CLI
+(``python -m twin hil``). With the built-in receiver always; with the vendor SDK where ``pytac3d`` is
+installed (CI installs it)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+from twin.cli import main
+
+HAVE_SDK = importlib.util.find_spec("PyTac3D") is not None
+
+
+@pytest.mark.parametrize(
+    "source",
+    ["builtin", pytest.param("vendor", marks=pytest.mark.skipif(not HAVE_SDK, reason="no pytac3d"))],
+)
+def test_hil_cup_watering_closed_loop(tmp_path: Path, source: str) -> None:
+    out = tmp_path / "hil.json"
+    rc = main(["hil", "--scenario", "cup_watering", "--tactile-source", source, "--summary", str(out), "-q"])
+    assert rc == 0
+    s = json.loads(out.read_text())
+    assert s["backend"] == "hil"
+    assert s["held"] is True and s["dropped"] is False
+    assert s["grip_ratio_median"] is not None and s["grip_ratio_median"] > 1.0
+    assert 27.0 <= s["control_rate_hz"] <= 33.0  # paced by the 30 Hz tactile stream
+    assert 10.0 < s["sim_time_s"] < 25.0
+    assert s["counters"]["invalid_frames"] == 0
+    real = s["real"]
+    assert real["tactile_rejected"] == 0
+    c = real["counters"]
+    for k in (
+        "tactile_invalid_frames",
+        "gripper_disconnects",
+        "gripper_errors",
+        "gripper_faults",
+        "arm_refused",
+        "arm_disconnects",
+        "arm_writes_dropped",
+        "watchdog_holds",
+    ):
+        assert c[k] == 0, (k, c)
+    assert c["tactile_zeroed"] == 2 and c["gripper_moves"] > 10 and c["arm_commands"] >= 4
+    hil = s["hil"]
+    assert all(n == 1 for n in hil["calibrations"].values())  # $C once per sensor
+    assert hil["robotiq_bad_requests"] == 0 and hil["frames_served"] > 300
+
+
+def test_rig_command_requires_confirmation_and_names_unreachable_devices(tmp_path: Path, capsys) -> None:
+    import yaml
+
+    rig = yaml.safe_load(Path("configs/rig.example.yaml").read_text())
+    rig["robot_ip"] = "127.0.0.1"
+    rig["gripper"]["port"] = 1  # nothing listens there
+    rig["tactile"]["sensors"][0]["port"] = 0
+    rig["tactile"]["sensors"][1]["port"] = 0
+    path = tmp_path / "rig.yaml"
+    path.write_text(yaml.safe_dump(rig))
+    assert main(["rig", str(path), "-q"]) == 2
+    assert "i-understand-the-robot-will-move" in capsys.readouterr().err
+    assert main(["rig", str(path), "--dry-run", "-q"]) == 2  # dry run needs no confirmation, but a gripper
+    assert "Robotiq URCap server at 127.0.0.1:1" in capsys.readouterr().err
+    rig["limits"]["max_sped_m_s"] = 1.0
+    path.write_text(yaml.safe_dump(rig))
+    assert main(["rig", str(path), "--i-understand-the-robot-will-move", "-q"]) == 2
+    assert "limits.max_sped_m_s" in capsys.readouterr().err
+
+
+def test_twin_mirror_follows_the_real_state() -> None:
+    import dataclasses
+    import math
+
+    from twin.backend import ArmState, GripperState, Observation
+    from twin.real.mirror import TwinMirror
+
+    got = []
+    mirror = TwinMirror({"object": "cup"}, forward=got.append)
+    try:
+        pose = (0.5, 0.1, 0.2, math.pi, 0.0, 0.0)
+        obs = Observation(
+            0.0, (), GripperState(100, 100, 3, 3, 0, 50.0), ArmState(pose, (0.0,) * 6, (0.0,) * 6)
+        )
+
+        @dataclasses.dataclass(frozen=True)
+        class Snap:
+            observation: Observation
+
+        mirror(Snap(obs))
+        assert mirror.sim.tcp.pose() == pytest.approx(pose)
+        assert mirror.sim.servo.width_mm == 50.0
+        q = got[0].observation.arm.q
+        assert (
+            any(abs(x) > 1e-6 for x in q) and got[0].observation.arm.tcp_pose == pose
+        )  # IK angles filled in
+        assert mirror.updates == 1
+    finally:
+        mirror.close()

@@ -1,0 +1,236 @@
+"""Hardware in the loop: the PyBullet twin behind the real rig's wire protocols, for the real backend.
+
+:func:`start_emulators` builds a twin (the ``sim`` backend, looked up by name in the registry so this module
+does not import ``twin.sim``) in ``read_advances: "none"`` mode and serves it:
+
+* a Tac3D UDP stream (:class:`~twin.real.tac3d_emulator.Tac3DEmulator`: the vendor's datagram format and
+  1400-byte fragments, ``InitializeProgress`` at start-up, ``$C`` handling) of the twin's pad frames. The
+  emulator's 30 Hz send clock is the twin's clock: before each frame goes out the twin is stepped by one
+  frame period, so every datagram carries a new twin frame and the twin runs in wall-clock time;
+* a Robotiq URCap socket server (:class:`~twin.real.robotiq_server.RobotiqSocketServer`) whose gripper model
+  drives the twin's gripper servo (ack and GET replies, PRE/OBJ/STA, faults);
+* ur_rtde-shaped adapters over the twin's arm (:mod:`twin.real.twin_adapters`). The RTDE protocol itself is
+  **not** emulated: the real backend calls the adapters' methods directly.
+
+:class:`~twin.real.backend.HilRealBackend` ("hil") is the real backend plus ``ground_truth()`` from the twin.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import threading
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from twin.backend import Observation, make_backend
+from twin.real.robotiq_server import RobotiqSocketServer
+from twin.real.tac3d_emulator import Tac3DEmulator
+from twin.real.twin_adapters import TwinArmControl, TwinArmReceive, twin_arm_factory
+
+__all__ = ["Emulators", "TwinGripperModel", "free_ports", "start_emulators"]
+
+logger = logging.getLogger(__name__)
+
+
+def free_ports(n: int, *, kind: int = socket.SOCK_DGRAM, host: str = "127.0.0.1") -> list[int]:
+    """``n`` distinct ports the OS calls free right now (bound and released at once; fine on loopback)."""
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, kind)
+            s.bind((host, 0))
+            socks.append(s)
+        return [int(s.getsockname()[1]) for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+class TwinGripperModel:
+    """The Robotiq server's gripper model over the twin's gripper servo (``request(pos, spe, force)``,
+    ``position_register``, ``obj``, ``velocity_mm_s``)."""
+
+    def __init__(self, sim: Any, lock: threading.RLock) -> None:
+        self._sim = sim
+        self._lock = lock
+
+    def command(self, pos: int, speed: int, force: int) -> None:
+        with self._lock:
+            self._sim.servo.request(int(pos), int(speed), int(force))
+
+    def state(self) -> tuple[int, int, bool]:
+        with self._lock:
+            s = self._sim.servo
+            return int(s.position_register), int(s.obj), bool(s.velocity_mm_s != 0.0)
+
+
+class Emulators:
+    """The twin and its three faces (Tac3D stream, Robotiq server, arm adapters); see the module docstring.
+
+    ``sim_config``: the ``sim`` backend's config (``read_advances`` is forced to ``"none"``). ``tac3d_ports``:
+    the receivers' UDP ports (left, right) on ``host``; ``robotiq_port`` 0 = ephemeral (see
+    :attr:`robotiq_port`). ``zero_on_calibrate``: whether ``$C`` re-zeroes the stream (the twin's pads have
+    no drift to remove, so by default ``$C`` is counted and answered but bakes no frame's noise in).
+    """
+
+    def __init__(
+        self,
+        sim_config: Mapping[str, Any],
+        *,
+        tac3d_ports: Sequence[int],
+        robotiq_port: int = 0,
+        host: str = "127.0.0.1",
+        init_frames: int = 10,
+        zero_on_calibrate: bool = False,
+        activation_time_s: float = 0.1,
+        serve_tactile: bool = True,
+    ) -> None:
+        self.lock = threading.RLock()
+        cfg = dict(sim_config)
+        cfg["read_advances"] = "none"
+        cfg["gui"] = False
+        self.sim: Any = make_backend("sim")
+        self.sim.configure(cfg)
+        self.sim.activate()
+        self.frame_period_s = 1.0 / float(getattr(self.sim, "frame_hz", 30.0))
+        self._obs: Observation = self.sim.read()
+        self.sensors: tuple[str, ...] = tuple(str(f["SN"]) for f in self._obs.tactile)
+        if len(tac3d_ports) != len(self.sensors):
+            raise ValueError(
+                f"tac3d_ports needs {len(self.sensors)} ports (left, right), got {tac3d_ports!r}"
+            )
+        self.host = host
+        self.tac3d_ports = tuple(int(p) for p in tac3d_ports)
+        self.frames_served = 0
+        self._closed = False
+        self.robotiq: RobotiqSocketServer | None = None
+        self.tac3d: Tac3DEmulator | None = None
+        try:
+            self.robotiq = RobotiqSocketServer(
+                TwinGripperModel(self.sim, self.lock),
+                host=host,
+                port=robotiq_port,
+                activation_time_s=activation_time_s,
+            )
+            self._tac3d_options: dict[str, Any] = {
+                "init_frames": init_frames,
+                "zero_on_calibrate": zero_on_calibrate,
+            }
+            if serve_tactile:
+                self.serve_tactile()
+        except BaseException:
+            self.close()
+            raise
+        self.arm_factory = twin_arm_factory(self.sim, self.lock, observe=self.observation)
+        logger.info(
+            "HIL emulators: Tac3D %s -> %s:%s, Robotiq on %s:%d",
+            self.sensors,
+            host,
+            self.tac3d_ports,
+            host,
+            self.robotiq_port,
+        )
+
+    def serve_tactile(self) -> Tac3DEmulator:
+        """Start the Tac3D stream (once). Starting it after the receivers are bound keeps the first frame
+        whole: a receiver bound while a frame is half sent counts the half as a lost (timed-out) frame."""
+        if self.tac3d is None:
+            self.tac3d = Tac3DEmulator(
+                self._frame_source,
+                targets={sn: (self.host, p) for sn, p in zip(self.sensors, self.tac3d_ports, strict=True)},
+                rate_hz=1.0 / self.frame_period_s,
+                bind_ip=self.host,
+                **self._tac3d_options,
+            )
+        return self.tac3d
+
+    # -- the twin's clock: one frame period per frame sent ---------------------------------------------
+    def _frame_source(self, sn: str) -> Mapping[str, Any]:
+        with self.lock:
+            if sn == self.sensors[0]:  # the emulator asks for the sensors in order, once per period
+                self.sim.step(self.frame_period_s)
+                self._obs = self.sim.read()
+                self.frames_served += 1
+            frame = self._obs.tactile[self.sensors.index(sn)]
+        # the emulator numbers the frames and stamps them with its own clock, like a sensor core
+        return {k: v for k, v in frame.items() if k not in ("index", "sendTimestamp", "recvTimestamp")}
+
+    def observation(self) -> Observation:
+        """The twin's latest observation (what the adapters report as joint angles)."""
+        with self.lock:
+            return self._obs
+
+    def ground_truth(self) -> Any:
+        with self.lock:
+            return self.sim.ground_truth()
+
+    @property
+    def robotiq_port(self) -> int:
+        return self.robotiq.port if self.robotiq is not None else 0
+
+    def arm_adapters(self) -> tuple[TwinArmControl, TwinArmReceive]:
+        return self.arm_factory(self.host)
+
+    def rig_config(self, *, source: str = "builtin", **overrides: Any) -> dict[str, Any]:
+        """A rig config for the real backend pointing at these emulators (merge ``overrides`` over it)."""
+        cfg: dict[str, Any] = {
+            "robot_ip": self.host,
+            "gripper": {"port": self.robotiq_port, "timeout_s": 1.0},
+            "tactile": {
+                "source": source,
+                "bind_ip": self.host,
+                "zero_on_start": True,
+                "sensors": [
+                    {"SN": sn, "port": port, "side": side}
+                    for sn, port, side in zip(self.sensors, self.tac3d_ports, ("left", "right"), strict=True)
+                ],
+            },
+            "limits": {"force_cap_n": 40.0, "max_speed_m_s": 0.25, "max_acc_m_s2": 1.2},
+            "confirm_motion": True,
+        }
+        for k, v in overrides.items():
+            if isinstance(v, Mapping) and isinstance(cfg.get(k), dict):
+                cfg[k] = {**cfg[k], **v}
+            else:
+                cfg[k] = v
+        return cfg
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if self.tac3d is not None:
+            self.tac3d.close()
+        if self.robotiq is not None:
+            self.robotiq.close()
+        with self.lock:
+            self.sim.close()
+
+    def __enter__(self) -> Emulators:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def start_emulators(
+    scenario: Any = "cup_watering",
+    *,
+    tac3d_ports: Sequence[int] | None = None,
+    robotiq_port: int = 0,
+    host: str = "127.0.0.1",
+    seed: int | None = None,
+    sim_config: Mapping[str, Any] | None = None,
+    **options: Any,
+) -> Emulators:
+    """The emulators for a scenario (name, YAML path or :class:`~twin.scenario.Scenario`) or, with
+    ``sim_config``, for that twin config. ``tac3d_ports`` None picks two free UDP ports."""
+    if sim_config is None:
+        from twin.cli import backend_config
+        from twin.scenario import Scenario, load_scenario
+
+        sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        sim_config = backend_config(sc, seed=sc.seed if seed is None else seed, headless=True)
+    ports = list(tac3d_ports) if tac3d_ports is not None else free_ports(2, host=host)
+    return Emulators(sim_config, tac3d_ports=ports, robotiq_port=robotiq_port, host=host, **options)

@@ -1,0 +1,226 @@
+"""ur_rtde-shaped adapters over the twin's arm, so :class:`~twin.real.backend.RealBackend` runs the same code
+against the PyBullet twin (hardware-in-the-loop) as against a UR5e.
+
+:class:`TwinArmControl` and :class:`TwinArmReceive` have the method names, argument orders and defaults of
+ur_rtde 1.6.x's ``RTDEControlInterface`` / ``RTDEReceiveInterface`` (the subset the real backend uses plus
+a few neighbours). They do **not** speak RTDE: the RTDE protocol itself is not emulated here (there is no
+URSim on this machine); what is tested end to end over the wire is the Tac3D UDP stream and the Robotiq
+socket protocol.
+
+The twin is anything with a ``tcp`` trajectory (``move_l``, ``servo_l``, ``speed_l``, ``stop``, ``pose``,
+``twist``, ``mode``) and a ``time_s`` clock, i.e. a :class:`twin.sim.backend.SimBackend` (duck-typed: this
+module does not import ``twin.sim``), stepped by another thread that holds ``lock`` while it steps.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+__all__ = ["ROBOT_MODE_RUNNING", "TwinArmControl", "TwinArmReceive", "twin_arm_factory"]
+
+#: ``getRobotMode()`` of a powered, running arm (ur_rtde / URScript robot modes).
+ROBOT_MODE_RUNNING = 7
+_SAFETY_MODE_NORMAL = 1
+
+
+def _pose(values: Sequence[float], what: str) -> tuple[float, ...]:
+    v = tuple(float(x) for x in values)
+    if len(v) != 6:
+        raise ValueError(f"{what} needs 6 values [x, y, z, rx, ry, rz], got {len(v)}")
+    return v
+
+
+class _Link:
+    """The connection state both adapters share (so a test can cut it: ``disconnect`` / ``drop``)."""
+
+    def __init__(self) -> None:
+        self.connected = True
+        self.reconnect_allowed = True
+        self.reconnects = 0
+
+
+class TwinArmControl:
+    """``rtde_control.RTDEControlInterface`` over the twin's TCP trajectory."""
+
+    def __init__(
+        self, sim: Any, lock: threading.RLock, *, link: _Link | None = None, blocking_timeout_s: float = 30.0
+    ) -> None:
+        self._sim = sim
+        self._lock = lock
+        self._link = link if link is not None else _Link()
+        self._blocking_timeout_s = float(blocking_timeout_s)
+        self.calls: list[tuple[str, tuple[Any, ...]]] = []  #: every motion call, for tests
+
+    # -- connection ------------------------------------------------------------------------------------
+    def isConnected(self) -> bool:
+        return self._link.connected
+
+    def reconnect(self) -> bool:
+        if self._link.reconnect_allowed:
+            self._link.connected = True
+            self._link.reconnects += 1
+        return self._link.connected
+
+    def disconnect(self) -> None:
+        self._link.connected = False
+
+    def isProgramRunning(self) -> bool:
+        return self._link.connected
+
+    def _check(self) -> None:
+        if not self._link.connected:
+            # ur_rtde raises RuntimeError from a motion call when the control script is not running
+            raise RuntimeError("RTDE control interface is not connected (twin adapter)")
+
+    def _record(self, name: str, *args: Any) -> None:
+        self.calls.append((name, args))
+
+    # -- motion ----------------------------------------------------------------------------------------
+    def moveL(
+        self,
+        pose: Sequence[float],
+        speed: float = 0.25,
+        acceleration: float = 1.2,
+        asynchronous: bool = False,
+    ) -> bool:
+        self._check()
+        target = _pose(pose, "moveL pose")
+        self._record("moveL", target, speed, acceleration, asynchronous)
+        with self._lock:
+            self._sim.tcp.move_l(target, float(speed), float(acceleration))
+        if not asynchronous:  # ur_rtde blocks until the move is done
+            deadline = time.monotonic() + self._blocking_timeout_s
+            while time.monotonic() < deadline:
+                with self._lock:
+                    if self._sim.tcp.mode == "idle":
+                        return True
+                time.sleep(0.005)
+            return False
+        return True
+
+    def servoL(
+        self,
+        pose: Sequence[float],
+        speed: float,
+        acceleration: float,
+        time: float,
+        lookahead_time: float,
+        gain: float,
+    ) -> bool:
+        self._check()
+        target = _pose(pose, "servoL pose")
+        self._record("servoL", target, speed, acceleration, time, lookahead_time, gain)
+        with self._lock:
+            self._sim.tcp.servo_l(target, float(speed), float(acceleration), float(lookahead_time))
+        return True
+
+    def speedL(self, xd: Sequence[float], acceleration: float = 0.25, time: float = 0.0) -> bool:
+        self._check()
+        twist = _pose(xd, "speedL xd")
+        self._record("speedL", twist, acceleration, time)
+        with self._lock:
+            self._sim.tcp.speed_l(twist, float(acceleration), float(time))
+        return True
+
+    def stopL(self, a: float = 10.0, asynchronous: bool = False) -> None:
+        self._check()
+        self._record("stopL", a, asynchronous)
+        with self._lock:
+            self._sim.tcp.stop(float(a))
+
+    def speedStop(self, a: float = 10.0) -> bool:
+        self._check()
+        self._record("speedStop", a)
+        with self._lock:
+            self._sim.tcp.stop(float(a))
+        return True
+
+    def servoStop(self, a: float = 10.0) -> bool:
+        return self.speedStop(a)
+
+    def getAsyncOperationProgress(self) -> int:
+        """ur_rtde: >= 0 while an asynchronous move runs, < 0 when none does."""
+        with self._lock:
+            return 0 if self._sim.tcp.mode == "moveL" else -1
+
+    def zeroFtSensor(self) -> bool:
+        return True
+
+    def stopScript(self) -> None:
+        self._link.connected = False
+
+
+class TwinArmReceive:
+    """``rtde_receive.RTDEReceiveInterface`` over the twin. ``observe()`` (optional) returns the twin's latest
+    :class:`~twin.backend.Observation` for the joint angles (the twin computes them by IK when it is read)."""
+
+    def __init__(
+        self,
+        sim: Any,
+        lock: threading.RLock,
+        *,
+        link: _Link | None = None,
+        observe: Callable[[], Any] | None = None,
+    ) -> None:
+        self._sim = sim
+        self._lock = lock
+        self._link = link if link is not None else _Link()
+        self._observe = observe
+
+    def isConnected(self) -> bool:
+        return self._link.connected
+
+    def reconnect(self) -> bool:
+        return TwinArmControl.reconnect(self)  # type: ignore[arg-type]
+
+    def disconnect(self) -> None:
+        self._link.connected = False
+
+    def getActualTCPPose(self) -> list[float]:
+        with self._lock:
+            return list(self._sim.tcp.pose())
+
+    def getActualTCPSpeed(self) -> list[float]:
+        with self._lock:
+            return list(self._sim.tcp.twist())
+
+    def getActualQ(self) -> list[float]:
+        obs = self._observe() if self._observe is not None else None
+        if obs is None:
+            return [0.0, -1.57, 1.57, -1.57, -1.57, 0.0]
+        return [float(x) for x in obs.arm.q]
+
+    def getActualQd(self) -> list[float]:
+        return [0.0] * 6
+
+    def getActualTCPForce(self) -> list[float]:
+        return [0.0] * 6
+
+    def getTimestamp(self) -> float:
+        with self._lock:
+            return float(self._sim.time_s)
+
+    def getRobotMode(self) -> int:
+        return ROBOT_MODE_RUNNING if self._link.connected else 3  # 3 = power off
+
+    def getSafetyMode(self) -> int:
+        return _SAFETY_MODE_NORMAL
+
+    def getSpeedScaling(self) -> float:
+        return 1.0
+
+
+def twin_arm_factory(
+    sim: Any, lock: threading.RLock, *, observe: Callable[[], Any] | None = None
+) -> Callable[[str], tuple[TwinArmControl, TwinArmReceive]]:
+    """An ``arm_factory(robot_ip) -> (control, receive)`` for :class:`~twin.real.backend.RealBackend` that
+    returns adapters over ``sim`` (the robot IP is ignored). Both adapters share one link state."""
+
+    def factory(robot_ip: str) -> tuple[TwinArmControl, TwinArmReceive]:
+        link = _Link()
+        return TwinArmControl(sim, lock, link=link), TwinArmReceive(sim, lock, link=link, observe=observe)
+
+    return factory

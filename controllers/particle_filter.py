@@ -94,7 +94,6 @@ OBSERVATION_MODELS: dict[str, Callable[..., ObservationModel]] = {
 }
 
 
-
 def make_observation_model(name: str, **params: float) -> ObservationModel:
     try:
         factory = OBSERVATION_MODELS[name]

@@ -5,8 +5,9 @@
 # smoke run. Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-# real rig (issue 7): the hardware extra (ur-rtde, pytac3d 3.3.0.9) so the vendor SDK and HIL tests run
-scripts/setup.sh hardware
+# the hardware extra (ur-rtde, pytac3d 3.3.0.9) so the vendor SDK and HIL tests run, and the ray
+# extra so the evaluation suite is tested on a local Ray instance
+scripts/setup.sh hardware ray
 if ! command -v chromium >/dev/null 2>&1; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
     echo "test.sh: installing Debian's chromium for the dashboard's browser tests" >&2

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import sys
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ from typing import Any
 
 from controllers import ControllerError
 from twin.errors import TwinError
+from twin.tabular import jsonable, write_csv
 
 __all__ = ["backend_config", "main"]
 
@@ -73,31 +73,6 @@ class Progress:
     def close(self) -> None:
         if self.enabled and self._tty:
             sys.stderr.write("\n")
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if hasattr(x, "item"):
-        return x.item()
-    return x
-
-
-def write_trace(rows: list[dict[str, Any]], path: Path) -> None:
-    """Every tick as one CSV row (the union of the rows' keys, in first-seen order)."""
-    import csv
-
-    keys: dict[str, None] = {}
-    for r in rows:
-        keys.update(dict.fromkeys(r))
-    with path.open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(keys))
-        w.writeheader()
-        w.writerows(rows)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -171,11 +146,11 @@ def cmd_run(args: argparse.Namespace) -> int:
             result = runner.run()
             progress.close()
             estimator = runner.estimator_name
-            summary = _jsonable(result.summary)
+            summary = jsonable(result.summary)
             if args.summary:
                 Path(args.summary).write_text(json.dumps(summary, indent=2) + "\n")
             if args.trace:
-                write_trace(result.rows, Path(args.trace))
+                write_csv(result.rows, Path(args.trace))
             if recorder is not None and not recorder.closed:  # recording (issue 8): the first run only
                 recorder.add_metadata("summary", summary)
                 recorder.close()
@@ -289,15 +264,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
         backend.close()
         if recorder is not None:
             recorder.close()
-    summary = _jsonable(result.summary)
-    summary["replay"] = _jsonable(compare_replay(result.rows, rec))
+    summary = jsonable(result.summary)
+    summary["replay"] = jsonable(compare_replay(result.rows, rec))
     recorded = rec.metadata.get("summary")
     if recorded and "mu_hat_final" in recorded:
         summary["replay"]["recorded_mu_hat_final"] = json.loads(recorded["mu_hat_final"])
     if args.summary:
         Path(args.summary).write_text(json.dumps(summary, indent=2) + "\n")
     if args.trace:
-        write_trace(result.rows, Path(args.trace))
+        write_csv(result.rows, Path(args.trace))
     if recorder is not None:
         _report_recording(recorder, quiet=args.quiet)
     if not args.quiet:

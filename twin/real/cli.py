@@ -119,8 +119,8 @@ def run_closed_loop(
     """A configured ``backend`` through the runner (paced by the sensor: read() waits for each frame);
     the summary, with the backend's health, is printed / written as the flags say. ``mirror`` (a
     :class:`~twin.real.mirror.TwinMirror`) sees every snapshot before the dashboard."""
-    from twin.cli import _jsonable, write_trace
     from twin.runner import Runner
+    from twin.tabular import jsonable, write_csv
 
     sinks: list[Any] = [mirror] if mirror is not None else []
     dashboard = None
@@ -153,11 +153,11 @@ def run_closed_loop(
     summary = dict(result.summary)
     summary["real"] = backend.health()
     summary.update(extra or {})
-    summary = _jsonable(summary)
+    summary = jsonable(summary)
     if args.summary:
         Path(args.summary).write_text(json.dumps(summary, indent=2) + "\n")
     if args.trace:
-        write_trace(result.rows, Path(args.trace))
+        write_csv(result.rows, Path(args.trace))
     if not args.quiet:
         brief = {k: v for k, v in summary.items() if k not in ("events", "counters", "real")}
         brief["real_counters"] = {k: v for k, v in summary["real"]["counters"].items() if v}

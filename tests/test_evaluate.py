@@ -1,0 +1,242 @@
+"""The evaluation suite (twin.evaluate, twin.evaluation): suite validation, deterministic paired
+trials, the metrics on hand-made traces, a tiny suite end to end on a process pool, and on a
+local Ray instance (skipped without ray)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from twin.errors import TwinConfigError
+from twin.evaluate import make_tasks, run_suite
+from twin.evaluation import (
+    DEFAULT_METHODS,
+    build_scenario,
+    generate_trials,
+    list_suites,
+    load_step_response_s,
+    load_suite,
+    parse_suite,
+    summarise_method,
+    trial_metrics,
+)
+
+BASE = {"name": "t", "trials": 4}
+
+
+# -- suite validation ------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("raw", "needle"),
+    [
+        ({"trials": 3}, "name is required"),
+        ({"name": "x"}, "trials is required"),
+        ({**BASE, "trails": 3}, "unknown key(s) 'trails'"),
+        ({**BASE, "mu": [1.2, 0.2]}, "mu must have low <= high"),
+        ({**BASE, "mu": [0.2]}, "mu must be [low, high]"),
+        ({**BASE, "wet": {"probability": 1.5}}, "wet.probability must be in [0, 1]"),
+        ({**BASE, "wet": {"factr": [0.5, 0.8]}}, "wet: unknown key(s) 'factr'"),
+        ({**BASE, "wet": {"factor": [0.5, 1.3]}}, "wet.factor must be <= 1.0"),
+        ({**BASE, "mass_step": {"increase": "lots"}}, "mass_step.increase must be a finite number"),
+        ({**BASE, "shake": {"repeat": [0, 2]}}, "shake.repeat must be an int >= 1"),
+        ({**BASE, "methods": [{"estimator": "magic"}]}, "methods[0].estimator must be one of"),
+        ({**BASE, "methods": [{"controller": "pid"}]}, "methods[0].controller must be one of"),
+        ({**BASE, "methods": [{"estimator": "paper", "contrller": "paper"}]}, "methods[0]: unknown key(s)"),
+        ({**BASE, "methods": [{}, {}]}, "may appear once"),
+        ({**BASE, "objects": ["teapot"]}, "objects: 'teapot' is not in the catalogue"),
+        ({**BASE, "base": ["no_such_scenario"]}, "base: unknown scenario 'no_such_scenario'"),
+        ({**BASE, "trials": 0}, "trials is required and must be an int >= 1"),
+        ({**BASE, "seed": -1}, "seed must be an int >= 0"),
+        ({**BASE, "event_time_s": [30, 31]}, "event_time_s: the events must end before duration_s"),
+    ],
+)
+def test_suite_errors_name_the_key(raw: dict, needle: str) -> None:
+    with pytest.raises(TwinConfigError) as e:
+        parse_suite(raw)
+    assert needle in str(e.value)
+
+
+def test_packaged_suites_load() -> None:
+    assert {"smoke", "standard"} <= set(list_suites())
+    s = load_suite("standard")
+    assert s.trials == 40 and s.methods == DEFAULT_METHODS
+    assert load_suite("smoke").trials <= 8
+    with pytest.raises(TwinConfigError, match=r"unknown suite 'nope'; known: .*smoke"):
+        load_suite("nope")
+
+
+# -- trials ------------------------------------------------------------------------------------------
+def test_trials_are_deterministic_and_paired() -> None:
+    s = load_suite("standard")
+    a, b = generate_trials(s), generate_trials(s)
+    assert a == b
+    assert len({t.seed for t in a}) == len(a)  # each trial its own seed
+    assert generate_trials(replace(s, seed=s.seed + 1)) != a
+    # a probability change does not reshuffle the other draws
+    c = generate_trials(replace(s, wet_probability=0.0))
+    assert [(t.seed, t.mu, t.object, t.mass_step) for t in c] == [
+        (t.seed, t.mu, t.object, t.mass_step) for t in a
+    ]
+    assert not any(t.wet for t in c)
+    # ranges respected, and every kind of trial is there in 40
+    assert all(0.2 <= t.mu <= 1.2 for t in a)
+    assert any(t.wet for t in a) and any(t.mass_step for t in a) and any(t.shake for t in a)
+    assert all(0.5 <= t.wet_factor <= 0.8 for t in a if t.wet)
+    # every method gets the same trials
+    tasks = [t for t in make_tasks(s, figures=False)]
+    assert len(tasks) == s.trials * len(s.methods)
+    by_method: dict[str, list] = {}
+    for t in tasks:
+        by_method.setdefault(f"{t['method']['estimator']}/{t['method']['controller']}", []).append(t["trial"])
+    assert len(by_method) == 4
+    first = next(iter(by_method.values()))
+    assert all(v == first for v in by_method.values())
+
+
+def test_trial_scenario_is_validated_and_has_the_events() -> None:
+    s = parse_suite({**BASE, "trials": 30, "wet": {"probability": 1.0}, "mass_step": {"probability": 1.0},
+                     "shake": {"probability": 1.0, "repeat": 2}})  # fmt: skip
+    t = generate_trials(s)[0]
+    sc = build_scenario(t, suite_name="t")
+    assert sc.object == t.object and sc.seed == t.seed
+    assert sc.mu(0.0) == pytest.approx(t.mu) and sc.mu(30.0) == pytest.approx(t.mu_final)
+    assert sc.mass_kg(t.mass_step_onset_s) == pytest.approx(t.mass_kg)
+    assert sc.mass_kg(t.mass_step_onset_s + 0.1) == pytest.approx(t.mass_final_kg)
+    phases = [st.phase.value for st in sc.steps]
+    assert phases[:4] == ["reach", "load", "lift", "hold"] and phases[-1] == "release"
+    shake = next(st for st in sc.steps if st.phase.value == "hold" and st.moves)
+    assert len(shake.moves) == 4 and shake.moves[0].offset_m[0] == pytest.approx(t.shake_amplitude_m)
+
+
+# -- metrics on a hand-made trace ------------------------------------------------------------------
+def _trace(fn: list[float], need: list[float], dt: float = 0.1, **extra) -> list[dict]:
+    return [
+        {"t_s": i * dt, "phase": "hold", "fn_n": f, "gt_min_normal_force_n": m, "gt_dropped": False,
+         "mu_hat": 0.55, "gt_mu": 0.5, "gt_stick_fraction_0": 1.0, "gt_stick_fraction_1": 1.0, **extra}
+        for i, (f, m) in enumerate(zip(fn, need, strict=True))
+    ]  # fmt: skip
+
+
+def test_load_step_response_time() -> None:
+    # step at t = 1.0 s (ramp 0.1 s): the need goes 1 -> 2 N; the grip reaches 2 N at t = 1.4 s
+    fn = [1.5] * 10 + [1.5, 1.6, 1.8, 1.9, 2.0, 2.1] + [2.1] * 4
+    need = [1.0] * 10 + [2.0] * 10
+    assert load_step_response_s(_trace(fn, need), 1.0, 0.1) == pytest.approx(0.4)
+    # the grip already sufficed: answers at the onset tick
+    assert load_step_response_s(_trace([3.0] * 20, need), 1.0, 0.1) == pytest.approx(0.0)
+    # never reached: None; dropped before reaching: None; a level factor
+    assert load_step_response_s(_trace([1.5] * 20, need), 1.0, 0.1) is None
+    rows = _trace(fn, need)
+    rows[12]["gt_dropped"] = True
+    assert load_step_response_s(rows, 1.0, 0.1) is None
+    rows = _trace([3.0] * 20, need, gt_held=False)  # not carried: a failure, not a response
+    assert load_step_response_s(rows, 1.0, 0.1) is None
+    assert load_step_response_s(_trace(fn, need), 1.0, 0.1, level=0.9) == pytest.approx(0.2)  # 1.8 N at 1.2 s
+
+
+def test_trial_metrics_and_summary() -> None:
+    fn = [1.5] * 10 + [1.5, 1.6, 1.8, 1.9, 2.0, 2.1] + [2.1] * 4
+    need = [1.0] * 10 + [2.0] * 10
+    rows = _trace(fn, need)
+    for r in rows[10:]:
+        r["gt_stick_fraction_1"] = 0.8  # a slip ring in the second half
+        r["mu_hat"] = 0.5
+    s = parse_suite({**BASE, "mass_step": {"probability": 1.0, "ramp_s": 0.1}})
+    trial = replace(generate_trials(s)[0], mass_step_onset_s=1.0)
+    m = trial_metrics(rows, {"held": True, "dropped": False, "grip_ratio_median": 1.2}, trial)
+    assert m["load_step_response_s"] == pytest.approx(0.4) and m["load_step_in_hold"] is True
+    assert m["slip_ring_fraction"] == pytest.approx(0.5)
+    assert m["mu_rel_err_slip_ring_median"] == pytest.approx(0.0)
+    assert m["mu_rel_err_median"] == pytest.approx(0.05)
+    assert m["grip_ratio_iqr"] is not None and m["grip_ratio_iqr"] > 0
+    ok = {**m, "trial_mass_step": True, "error": ""}
+    fail = {
+        **m,
+        "trial_mass_step": True,
+        "load_step_response_s": None,
+        "dropped": True,
+        "held": False,
+        "error": "",
+    }
+    err = {"error": "RuntimeError: boom"}
+    summ = summarise_method("a/b", [ok, fail, err])
+    assert summ["trials"] == 2 and summ["errors"] == 1
+    assert summ["drop_rate"] == 0.5 and summ["held_rate"] == 0.5
+    assert summ["load_steps"] == 2 and summ["load_step_failures"] == 1
+    assert summ["load_step_response_median_s"] == pytest.approx(0.4)
+
+
+# -- end to end ----------------------------------------------------------------------------------------
+TINY = {
+    "name": "tiny",
+    "seed": 3,
+    "trials": 2,
+    "methods": [
+        {"estimator": "paper", "controller": "paper"},
+        {"estimator": "paper", "controller": "fixed_force"},
+    ],
+    "base": ["pick_cup"],
+    "objects": ["cup", "kiwifruit"],
+    "mass_step": {"probability": 1.0},
+    "event_time_s": [6.5, 6.6],
+    "hold_s": 3.0,
+    "shake": {"probability": 0.0},
+    "duration_s": 12,
+    "figures": ["cup_watering"],
+}
+
+
+def test_tiny_suite_end_to_end_on_a_process_pool(tmp_path: Path) -> None:
+    suite = parse_suite(TINY)
+    res = run_suite(suite, out=tmp_path, workers=2, progress=False)
+    assert res.meta["executor"] == "process_pool" and res.meta["errors"] == []
+    names = {p.name for p in res.files}
+    assert names == {"trials.csv", "summary.json", "summary.md", "fig_cup_watering.png",
+                     "outcome_vs_mu.png", "outcome_vs_load.png"}  # fmt: skip
+    for p in res.files:
+        assert p.stat().st_size > 0
+    rows = list(csv.DictReader((tmp_path / "trials.csv").open()))
+    assert len(rows) == 4
+    assert {r["method"] for r in rows} == {"paper/paper", "paper/fixed_force"}
+    assert [r["trial_index"] for r in rows] == ["0", "0", "1", "1"]  # paired, trial-major
+    for r in rows:
+        assert r["held"] in ("True", "False") and r["error"] == ""
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert [m["method"] for m in summary["methods"]] == ["paper/paper", "paper/fixed_force"]
+    for m in summary["methods"]:
+        assert m["trials"] == 2 and m["load_steps"] + m["load_steps_outside_hold"] == 2
+        assert 0.0 <= m["drop_rate"] <= 1.0
+    md = (tmp_path / "summary.md").read_text()
+    assert "| paper/fixed_force | 2 |" in md
+
+
+def test_cli_registers_evaluate() -> None:
+    from twin.cli import build_parser
+
+    args = build_parser().parse_args(["evaluate", "--suite", "smoke", "--workers", "2", "--ray", "local"])
+    assert args.workers == 2 and args.ray == "local" and args.func.__name__ == "cmd_evaluate"
+
+
+def test_cli_bad_suite_is_an_error(capsys: pytest.CaptureFixture[str]) -> None:
+    from twin.cli import main
+
+    assert main(["evaluate", "--suite", "no_such_suite", "-q"]) == 2
+    assert "unknown suite 'no_such_suite'" in capsys.readouterr().err
+
+
+def test_tiny_suite_on_a_local_ray_instance(tmp_path: Path) -> None:
+    pytest.importorskip("ray", reason="ray not installed (optional extra: pip install -e '.[ray]')")
+    suite = replace(parse_suite({**TINY, "figures": []}), methods=DEFAULT_METHODS[:1])
+    try:
+        res = run_suite(suite, out=tmp_path, workers=2, ray_address="local", figures=False, progress=False)
+    except Exception as e:  # pragma: no cover - machine-specific
+        if "could not start" in str(e):
+            pytest.skip(f"a local Ray instance cannot start here: {e}")
+        raise
+    assert res.meta["executor"] == "ray:local" and res.meta["errors"] == []
+    rows = list(csv.DictReader((tmp_path / "trials.csv").open()))
+    assert len(rows) == 2 and all(not math.isnan(float(r["sim_time_s"])) for r in rows)

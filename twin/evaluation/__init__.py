@@ -1,0 +1,32 @@
+"""The evaluation suite (issue 6, items 4 and 5): randomized trials for every method, their
+metrics, the summary per method and the figures. ``python -m twin evaluate`` (twin.evaluate)."""
+
+from __future__ import annotations
+
+from twin.evaluation.metrics import load_step_response_s, summarise_method, trial_metrics
+from twin.evaluation.suite import (
+    DEFAULT_METHODS,
+    Method,
+    Suite,
+    Trial,
+    build_scenario,
+    generate_trials,
+    list_suites,
+    load_suite,
+    parse_suite,
+)
+
+__all__ = [
+    "DEFAULT_METHODS",
+    "Method",
+    "Suite",
+    "Trial",
+    "build_scenario",
+    "generate_trials",
+    "list_suites",
+    "load_step_response_s",
+    "load_suite",
+    "parse_suite",
+    "summarise_method",
+    "trial_metrics",
+]

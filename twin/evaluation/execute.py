@@ -1,0 +1,190 @@
+"""Running the suite's tasks: in this process, on a local process pool, or as Ray tasks.
+
+A task is a plain dict (picklable, JSON-able): ``{"kind": "trial", "trial": {...}, "method":
+{...}, "suite": name}`` or ``{"kind": "figure", "scenario": name, "method": {...}, "seed": n}``.
+Each worker builds its own backend per task (PyBullet DIRECT, one client per process) and
+returns a plain dict; an exception inside a task is returned as ``error`` and does not stop the
+suite.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from typing import Any
+
+__all__ = ["Progress", "run_local", "run_ray", "run_task"]
+
+#: row columns a figure task returns (the paper's figure needs no more)
+FIGURE_COLUMNS = (
+    "t_s", "phase", "fn_n", "mu_hat", "mu_ci_low", "mu_ci_high", "gt_mu", "gt_min_normal_force_n",
+)  # fmt: skip
+
+
+def _run(scenario: Any, estimator: str, controller: str, seed: int) -> Any:
+    from twin.backend import make_backend
+    from twin.cli import backend_config
+    from twin.runner import Runner
+
+    backend = make_backend("sim")
+    try:
+        backend.configure(backend_config(scenario, seed=seed, headless=True))
+        return Runner(backend, scenario, estimator=estimator, controller=controller, seed=seed).run()
+    finally:
+        backend.close()
+
+
+def _clean(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if hasattr(x, "item"):
+        return x.item()
+    return x
+
+
+def run_task(task: dict[str, Any]) -> dict[str, Any]:
+    """Run one task; never raises (an error is returned in ``error``)."""
+    from twin.evaluation.metrics import trial_metrics
+    from twin.evaluation.suite import Trial, build_scenario
+
+    t0 = time.perf_counter()
+    out: dict[str, Any] = {"kind": task["kind"], "key": task["key"], "pid": os.getpid(), "error": ""}
+    method = task["method"]
+    try:
+        if task["kind"] == "trial":
+            trial = Trial(**task["trial"])
+            scenario = build_scenario(trial, suite_name=task["suite"])
+            res = _run(scenario, method["estimator"], method["controller"], trial.seed)
+            out["metrics"] = {k: _clean(v) for k, v in trial_metrics(res.rows, res.summary, trial).items()}
+        elif task["kind"] == "figure":
+            from twin.scenario import load_scenario
+
+            scenario = load_scenario(task["scenario"])
+            res = _run(scenario, method["estimator"], method["controller"], int(task["seed"]))
+            out["trace"] = {c: [_clean(r.get(c)) for r in res.rows] for c in FIGURE_COLUMNS}
+            out["summary"] = {k: _clean(v) for k, v in res.summary.items() if k not in ("events", "counters")}
+        else:
+            raise ValueError(f"unknown task kind {task['kind']!r}")
+    except Exception as e:  # one bad trial must not stop the suite: report it
+        out["error"] = f"{type(e).__name__}: {e}"
+        out["traceback"] = traceback.format_exc(limit=6)
+    out["task_wall_s"] = time.perf_counter() - t0
+    return out
+
+
+class Progress:
+    """A progress line on stderr: ``[suite] 12/40 trials  0:35 elapsed, ~1:20 left``."""
+
+    def __init__(self, label: str, total: int, *, enabled: bool = True) -> None:
+        self.label, self.total, self.enabled = label, total, enabled
+        self.done = 0
+        self.errors = 0
+        self.t0 = time.monotonic()
+        self._tty = sys.stderr.isatty()
+        self._last_pct = -1
+
+    def update(self, result: dict[str, Any]) -> None:
+        self.done += 1
+        self.errors += bool(result.get("error"))
+        if not self.enabled:
+            return
+        el = time.monotonic() - self.t0
+        left = el / self.done * (self.total - self.done)
+        frac = self.done / self.total if self.total else 1.0
+        bar = "#" * int(frac * 30)
+        err = f", {self.errors} error(s)" if self.errors else ""
+        msg = (
+            f"[{self.label}] [{bar:<30}] {self.done}/{self.total} runs  "
+            f"{el:5.0f} s elapsed, ~{left:4.0f} s left{err}"
+        )
+        pct = int(frac * 10)
+        if self._tty:
+            sys.stderr.write("\r" + msg)
+        elif pct != self._last_pct or self.done == self.total:
+            sys.stderr.write(msg + "\n")
+        self._last_pct = pct
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled and self._tty:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def run_local(
+    tasks: Sequence[dict[str, Any]],
+    *,
+    workers: int,
+    on_result: Callable[[dict[str, Any]], None] = lambda r: None,
+) -> list[dict[str, Any]]:
+    """Run the tasks; ``workers == 1`` in this process, else on a ProcessPoolExecutor (spawn)."""
+    if workers <= 1:
+        results = []
+        for t in tasks:
+            r = run_task(t)
+            on_result(r)
+            results.append(r)
+        return results
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    results = []
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        futures = [pool.submit(run_task, t) for t in tasks]
+        for f in as_completed(futures):
+            r = f.result()
+            on_result(r)
+            results.append(r)
+    return results
+
+
+def run_ray(
+    tasks: Sequence[dict[str, Any]],
+    *,
+    address: str,
+    workers: int | None = None,
+    on_result: Callable[[dict[str, Any]], None] = lambda r: None,
+) -> list[dict[str, Any]]:
+    """Run the tasks as Ray tasks: on the cluster at ``address``, or ``"local"`` to start a local
+    instance (``workers`` CPUs) for the duration of the call."""
+    from twin.errors import TwinError
+
+    try:
+        import ray
+    except ModuleNotFoundError:
+        raise TwinError(
+            "--ray needs Ray, an optional extra: pip install 'gentle-grasp[ray]' "
+            "(or pip install 'ray[default]')"
+        ) from None
+    started = False
+    if not ray.is_initialized():
+        kw: dict[str, Any] = {"ignore_reinit_error": True, "log_to_driver": False}
+        if address == "local":
+            kw.update(num_cpus=workers or os.cpu_count(), include_dashboard=False)
+        else:
+            kw["address"] = address
+        try:
+            ray.init(**kw)
+        except Exception as e:  # connection refused, bad address, cannot start a local instance
+            raise TwinError(
+                f"--ray {address}: could not start/connect to Ray: {type(e).__name__}: {e}"
+            ) from None
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=1)(run_task)
+        pending = [remote.remote(t) for t in tasks]
+        results = []
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                r = ray.get(ref)
+                on_result(r)
+                results.append(r)
+        return results
+    finally:
+        if started:
+            ray.shutdown()

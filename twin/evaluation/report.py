@@ -1,0 +1,185 @@
+"""The suite's outputs: trials.csv, summary.json, summary.md and the figures (matplotlib, Agg)."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from twin.tabular import jsonable, write_csv
+
+__all__ = [
+    "markdown_table",
+    "plot_outcomes",
+    "plot_paper_figure",
+    "write_csv",
+    "write_json",
+]
+
+
+def write_json(obj: Any, path: Path) -> None:
+    path.write_text(json.dumps(jsonable(obj), indent=2) + "\n")
+
+
+def _fmt(v: Any, kind: str = "") -> str:
+    if v is None:
+        return "-"
+    if kind == "pct":
+        return f"{100 * v:.0f} %"
+    if kind == "ms":
+        return f"{1000 * v:.0f}"
+    if isinstance(v, float):
+        return f"{v:.3g}" if abs(v) < 1000 else f"{v:.0f}"
+    return str(v)
+
+
+_MD_COLUMNS = (
+    ("method", "method", ""),
+    ("trials", "trials", ""),
+    ("held", "held_rate", "pct"),
+    ("drop rate", "drop_rate", "pct"),
+    ("max slip median / max [mm]", None, "slip"),
+    ("grip ratio median (IQR)", None, "grip"),
+    ("grip ratio median, held", "grip_ratio_median_held", ""),
+    ("mu abs err median", "mu_abs_err_median", ""),
+    ("mu rel err median", "mu_rel_err_median", "pct"),
+    ("slip-ring ticks", "slip_ring_fraction_median", "pct"),
+    ("mu rel err, slip ring", "mu_rel_err_slip_ring_median", "pct"),
+    ("load steps (failed)", None, "steps"),
+    ("load-step response median / p90 [ms]", None, "resp"),
+)
+
+
+def markdown_table(summaries: Sequence[dict[str, Any]]) -> str:
+    """One row per method (the numbers of summary.json, rounded)."""
+    head = "| " + " | ".join(c[0] for c in _MD_COLUMNS) + " |"
+    sep = "| " + " | ".join("---" for _ in _MD_COLUMNS) + " |"
+    lines = [head, sep]
+    for s in summaries:
+        cells = []
+        for _title, key, kind in _MD_COLUMNS:
+            if kind == "slip":
+                cells.append(f"{_fmt(s['max_slip_mm_median'])} / {_fmt(s['max_slip_mm_max'])}")
+            elif kind == "grip":
+                cells.append(f"{_fmt(s['grip_ratio_median'])} ({_fmt(s['grip_ratio_iqr'])})")
+            elif kind == "steps":
+                cells.append(f"{s['load_steps']} ({s['load_step_failures']})")
+            elif kind == "resp":
+                cells.append(
+                    f"{_fmt(s['load_step_response_median_s'], 'ms')} / "
+                    f"{_fmt(s['load_step_response_p90_s'], 'ms')}"
+                )
+            else:
+                assert key is not None
+                cells.append(_fmt(s.get(key), kind))
+        if s.get("errors"):
+            cells[0] += f" ({s['errors']} errors)"
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _arr(xs: Sequence[Any]) -> np.ndarray:
+    return np.array([math.nan if x is None else float(x) for x in xs], dtype=float)
+
+
+def plot_paper_figure(
+    scenario: str, traces: Sequence[tuple[str, dict[str, list[Any]]]], out: Path, *, dpi: int = 110
+) -> Path:
+    """The paper's figure per method (columns): grip force with the least holding force (top),
+    mu estimate with its 90 % credible band and the true mu (bottom), phases shaded."""
+    from twin.plot import PHASE_COLOURS
+
+    plt = _plt()
+    n = max(1, len(traces))
+    fig, axes = plt.subplots(
+        2, n, sharex="col", figsize=(4.2 * n, 5.5), squeeze=False, constrained_layout=True
+    )
+    for j, (label, tr) in enumerate(traces):
+        t = _arr(tr["t_s"])
+        period = float(np.median(np.diff(t))) if len(t) > 1 else 1 / 30
+        spans: list[tuple[str, float, float]] = []
+        for ti, ph in zip(t, tr["phase"], strict=True):
+            if spans and spans[-1][0] == ph:
+                spans[-1] = (ph, spans[-1][1], ti + period)
+            else:
+                spans.append((str(ph), ti, ti + period))
+        ax_f, ax_mu = axes[0][j], axes[1][j]
+        for ax in (ax_f, ax_mu):
+            seen: set[str] = set()
+            for ph, t0, t1 in spans:
+                ax.axvspan(t0, t1, color=PHASE_COLOURS.get(ph, "#eee"), alpha=0.8, lw=0, zorder=0,
+                           label=ph if ax is ax_f and j == 0 and ph not in seen else None)  # fmt: skip
+                seen.add(ph)
+        ax_f.plot(t, _arr(tr["fn_n"]), color="C0", lw=1.2, label="grip force $F_n$" if j == 0 else None)
+        ax_f.plot(t, _arr(tr["gt_min_normal_force_n"]), color="k", ls=":", lw=1.0,
+                  label="least force that holds (truth)" if j == 0 else None)  # fmt: skip
+        ax_f.set_title(label, fontsize=9)
+        lo, hi = _arr(tr["mu_ci_low"]), _arr(tr["mu_ci_high"])
+        ax_mu.fill_between(t, lo, hi, color="C1", alpha=0.3, lw=0, label="90 % credible band")
+        ax_mu.plot(t, _arr(tr["mu_hat"]), color="C1", lw=1.2, label=r"$\hat\mu$")
+        ax_mu.plot(t, _arr(tr["gt_mu"]), color="k", ls="--", lw=1.0, label=r"true $\mu$")
+        ax_mu.set_xlabel("time [s]")
+        if j == 0:
+            ax_f.set_ylabel("normal force [N]")
+            ax_mu.set_ylabel(r"$\mu$")
+            ax_f.legend(loc="upper right", fontsize=6, ncol=2)
+            ax_mu.legend(loc="upper right", fontsize=6)
+    fig.suptitle(f"{scenario}: grip force and friction estimate per method", fontsize=10)
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out
+
+
+def plot_outcomes(
+    rows: Sequence[dict[str, Any]], methods: Sequence[str], x_key: str, x_label: str, out: Path,
+    *, bins: int = 5, dpi: int = 110,
+) -> Path:  # fmt: skip
+    """Per method: grip ratio median per trial against x (trials not held marked x, top), and the
+    failure rate (not held: dropped, or never carried) in equal-width bins of x (bottom)."""
+    plt = _plt()
+    fig, (ax_g, ax_d) = plt.subplots(2, 1, sharex=True, figsize=(8, 6.5), constrained_layout=True)
+    xs_all = _arr([r.get(x_key) for r in rows])
+    finite = xs_all[np.isfinite(xs_all)]
+    edges = np.linspace(finite.min(), finite.max(), bins + 1) if finite.size else np.array([0.0, 1.0])
+    if edges[0] == edges[-1]:
+        edges = np.array([edges[0] - 0.5, edges[0] + 0.5])
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    width = (edges[1] - edges[0]) / (len(methods) + 1)
+    for k, m in enumerate(methods):
+        mr = [r for r in rows if r["method"] == m and not r.get("error")]
+        x = _arr([r.get(x_key) for r in mr])
+        g = _arr([r.get("grip_ratio_median") for r in mr])
+        d = np.array([not r.get("held") for r in mr], dtype=bool)
+        c = f"C{k}"
+        ax_g.scatter(x[~d], g[~d], s=18, color=c, alpha=0.8, label=m)
+        if d.any():
+            gd = np.where(np.isfinite(g[d]), g[d], 1.0)
+            ax_g.scatter(x[d], gd, s=40, marker="x", color=c, label=f"{m} not held")
+        idx = np.clip(np.digitize(x, edges[1:-1]), 0, len(centres) - 1)
+        rate = [d[idx == b].mean() if (idx == b).any() else math.nan for b in range(len(centres))]
+        ax_d.bar(centres + (k - (len(methods) - 1) / 2) * width, rate, width=width, color=c, label=m)
+    ax_g.axhline(1.0, color="k", lw=0.8, ls=":")
+    ax_g.axhline(1 / 0.75, color="0.4", lw=0.8, ls="--", label="target 1.33")
+    ax_g.set_yscale("log")
+    ax_g.set_ylabel("grip ratio median (F_n / least)")
+    ax_g.legend(fontsize=6, ncol=2)
+    ax_d.set_ylabel("not held (dropped or never carried)")
+    ax_d.set_ylim(0, 1.05)
+    ax_d.set_xlabel(x_label)
+    ax_d.legend(fontsize=6)
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out

@@ -18,8 +18,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from twin.errors import TwinConfigError
 
 __all__ = [
@@ -264,13 +262,10 @@ def _parse_object(name: str, raw: Any) -> ObjectSpec:
 
 def load_catalogue(path: str | Path | None = None) -> dict[str, ObjectSpec]:
     """All objects of a catalogue file (default: the packaged ``twin/data/objects.yaml``)."""
+    from twin.yamlfiles import read_yaml
+
     p = Path(path) if path is not None else DEFAULT_CATALOGUE
-    try:
-        raw = yaml.safe_load(p.read_text())
-    except FileNotFoundError:
-        raise TwinConfigError(f"object catalogue {str(p)!r} not found") from None
-    except yaml.YAMLError as e:
-        raise TwinConfigError(f"object catalogue {str(p)!r} is not valid YAML: {e}") from None
+    raw = read_yaml(p, "object catalogue")
     if not isinstance(raw, Mapping) or not isinstance(raw.get("objects"), Mapping):
         raise TwinConfigError(f"object catalogue {str(p)!r} needs a top-level 'objects' mapping")
     return {str(name): _parse_object(str(name), entry) for name, entry in raw["objects"].items()}

@@ -45,12 +45,11 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from controllers import ControllerError, FilterConfig, GraspConfig, Phase
 from controllers.baseline import FixedForceConfig
 from twin.errors import TwinConfigError
 from twin.objects import Schedule, load_catalogue, parse_schedule
+from twin.yamlfiles import list_named, load_named
 
 __all__ = [
     "SCENARIO_DIR",
@@ -300,26 +299,9 @@ def parse_scenario(raw: Any, *, source: str = "") -> Scenario:
 
 def list_scenarios() -> list[str]:
     """Names of the packaged scenarios."""
-    return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
+    return list_named(SCENARIO_DIR)
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """A packaged scenario by name, or a YAML file by path."""
-    p = Path(name_or_path)
-    if p.suffix not in (".yaml", ".yml") and not p.exists():
-        p = SCENARIO_DIR / f"{name_or_path}.yaml"
-        if not p.exists():
-            raise TwinConfigError(
-                f"unknown scenario {str(name_or_path)!r}; known: {', '.join(list_scenarios())} "
-                "(or a path to a YAML file)"
-            )
-    try:
-        raw = yaml.safe_load(p.read_text())
-    except FileNotFoundError:
-        raise TwinConfigError(f"scenario file {str(p)!r} not found") from None
-    except yaml.YAMLError as e:
-        raise TwinConfigError(f"scenario file {str(p)!r} is not valid YAML: {e}") from None
-    try:
-        return parse_scenario(raw, source=str(p))
-    except TwinConfigError as e:
-        raise TwinConfigError(f"{p.name}: {e}") from None
+    return load_named(name_or_path, SCENARIO_DIR, "scenario", parse_scenario)

@@ -66,6 +66,7 @@ import yaml
 
 from twin.errors import TwinConfigError
 from twin.scenario import SCENARIO_DIR, Scenario, _check_keys, _mapping, _number, parse_scenario
+from twin.yamlfiles import list_named, load_named
 
 __all__ = [
     "DEFAULT_METHODS",
@@ -374,28 +375,12 @@ def parse_suite(raw: Any, *, source: str = "") -> Suite:
 
 
 def list_suites() -> list[str]:
-    return sorted(p.stem for p in SUITE_DIR.glob("*.yaml"))
+    return list_named(SUITE_DIR)
 
 
 def load_suite(name_or_path: str | Path) -> Suite:
     """A packaged suite (twin/suites/<name>.yaml) by name, or a YAML file by path."""
-    p = Path(name_or_path)
-    if p.suffix not in (".yaml", ".yml") and not p.exists():
-        p = SUITE_DIR / f"{name_or_path}.yaml"
-        if not p.exists():
-            raise TwinConfigError(
-                f"unknown suite {str(name_or_path)!r}; known: {', '.join(list_suites())} (or a YAML path)"
-            )
-    try:
-        raw = yaml.safe_load(p.read_text())
-    except FileNotFoundError:
-        raise TwinConfigError(f"suite file {str(p)!r} not found") from None
-    except yaml.YAMLError as e:
-        raise TwinConfigError(f"suite file {str(p)!r} is not valid YAML: {e}") from None
-    try:
-        return parse_suite(raw, source=str(p))
-    except TwinConfigError as e:
-        raise TwinConfigError(f"{p.name}: {e}") from None
+    return load_named(name_or_path, SUITE_DIR, "suite", parse_suite)
 
 
 # -- trials ---------------------------------------------------------------------------------------------

@@ -220,6 +220,7 @@ class ParticleFilter:
             forget = getattr(self.model, "forget", None)
             if forget is not None:
                 forget()
+        w: NDArray[np.float64] | None = None
         if updated:
             ll = self.model.log_likelihood(self.particles, contact)
             lw = self.log_weights + ll
@@ -229,10 +230,15 @@ class ParticleFilter:
                 # prior weights rather than divide by zero; the estimate stays where it was.
                 updated = False
             else:
-                lw -= m + np.log(np.exp(lw - m).sum())
+                lw -= m
+                w = np.exp(lw)
+                total = w.sum()
+                w /= total
+                lw -= np.log(total)  # normalised in log space as well: log w = lw
                 self.log_weights = lw
-        w = np.exp(self.log_weights)
-        w /= w.sum()
+        if w is None:
+            w = np.exp(self.log_weights)
+            w /= w.sum()
         est = self._summarise(w, updated)
         ess = est.ess
         resampled = False
@@ -258,7 +264,8 @@ class ParticleFilter:
     def _summarise(self, w: NDArray[np.float64], updated: bool) -> Estimate:
         p = self.particles
         mean = float(w @ p)
-        var = float(w @ ((p - mean) ** 2))
+        d = p - mean
+        var = float(w @ (d * d))
         lo, hi = weighted_quantile(p, w, self._tails)
         nb = self.config.histogram_bins
         bins = ((p - self.config.mu_min) * self._bin_scale).astype(np.intp)

@@ -540,6 +540,7 @@ class Recorder:
                 self._fh.close()
             raise RecordingError(f"cannot record to {self.path}: {e.strerror or e}") from None
         self.ticks_written = 0
+        self._calibration_written = False
         self.messages_written = 0
         self.chunks_written = 0
         self.errors = 0
@@ -585,6 +586,12 @@ class Recorder:
     def __call__(self, snap: Any) -> None:
         if self.stopped or self.closed:
             return
+        cal = getattr(snap, "calibration", None)
+        if cal and not self._calibration_written:
+            # the tactile noise floor measured before the first tick: a replay needs the same
+            # contact-area mask to compute the same metrics
+            self._calibration_written = True
+            self.add_metadata("calibration", {k: str(v) for k, v in cal.items()})
         try:
             t_ns = max(0, round(float(snap.time_s) * 1e9))
             common = {"tick": int(snap.tick), "time_s": float(snap.time_s), "wall_s": float(snap.wall_s)}

@@ -205,6 +205,13 @@ class ReplayBackend(BackendBase):
         self._stale_time_s += self._period_s
         return _stale(last, self._stale_time_s)
 
+    def tactile_calibration(self) -> dict[str, float] | None:
+        """The recorded run's tactile noise floor and contact-area mask (None if not recorded)."""
+        cal = self.recording.metadata.get("calibration")
+        if not cal:
+            return None
+        return {k: float(v) for k, v in cal.items()}
+
     def _on_write(self, command: Command) -> None:
         self.commands.append(command)  # logged, never executed
 

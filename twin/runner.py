@@ -26,6 +26,7 @@ from typing import Any, Literal
 import numpy as np
 
 from controllers import (
+    DEFAULT_POINT_THRESHOLD_N,
     ControllerOutput,
     Estimate,
     GraspContact,
@@ -72,6 +73,7 @@ class Snapshot:
     tick_compute_s: float = 0.0
     object_name: str | None = None
     command: Command | None = None
+    calibration: dict[str, float] | None = None
 
 
 @dataclass
@@ -105,6 +107,7 @@ class Runner:
         commands: queue.Queue[tuple[str, Any]] | None = None,
         progress: Callable[[float, float], None] | None = None,
         stale_frame_limit: int = 3,
+        calibration_frames: int = 10,
     ) -> None:
         self.backend = backend
         self.scenario = scenario
@@ -121,6 +124,9 @@ class Runner:
         self.stop_requested = False
         self.reset_requested = False
         self.counters = {"invalid_frames": 0, "stale_ticks": 0, "sink_errors": 0}
+        self.calibration_frames = calibration_frames
+        self.point_noise_n: float | None = None  # measured at start-up
+        self.point_threshold_n = DEFAULT_POINT_THRESHOLD_N
 
     # -- one grasp stack per run (reset rebuilds it) ---------------------------------------
     def _build_stack(self, threshold_n: float) -> GraspStack:
@@ -189,7 +195,9 @@ class Runner:
         for i, frame in enumerate(obs.tactile):
             last_index[i] = frame.get("index")
         try:
-            return grasp_contact([frame_forces_normals(f) for f in obs.tactile])
+            return grasp_contact(
+                [frame_forces_normals(f) for f in obs.tactile], point_threshold_n=self.point_threshold_n
+            )
         except (InvalidFrameError, KeyError, ValueError) as e:
             self.counters["invalid_frames"] += 1
             log.warning("rejected tactile frame: %s", e)
@@ -199,9 +207,12 @@ class Runner:
         b = self.backend
         sc = self.scenario
         truth_source = b if isinstance(b, GroundTruthSource) else None
-        obs = b.read()
+        obs = self._calibrate(b.read())
         estimator_name = self.estimator_name
         stack = self._build_stack(self._contact_threshold())
+        if self.point_noise_n is not None and hasattr(stack.filter.model, "point_noise_n"):
+            if "point_noise_n" not in sc.model_params(estimator_name):  # the scenario's value wins
+                stack.filter.model.point_noise_n = self.point_noise_n
         seq = Sequencer(sc, stack.controller)
         rows: list[dict[str, Any]] = []
         all_events: list[tuple[float, str]] = []
@@ -256,6 +267,7 @@ class Runner:
                     compute_s,
                     sc.object,
                     cmd,
+                    self.calibration,
                 )
                 for sink in self.sinks:
                     try:
@@ -288,8 +300,48 @@ class Runner:
             release_started_s=seq.release_started_s,
         )
         summary["counters"] = dict(self.counters)
+        summary["tactile_noise_n"] = self.point_noise_n
+        summary["point_threshold_n"] = self.point_threshold_n
         summary["events"] = [f"{t:.3f} {e}" for t, e in all_events][:200]
         return RunResult(rows, summary, all_events)
+
+    def _calibrate(self, obs: Observation) -> Observation:
+        """Measure the tactile noise floor on the first frames, before reach moves the fingers.
+
+        Nothing touches the pads then (the rig zeroes them with $C at the same moment), so the
+        spread of the point forces is the sensor's noise: a robust per-component sigma (median
+        absolute deviation) over ``calibration_frames`` frames of both sensors. The contact-area
+        mask of the metrics is set at 4 sigma of it (never below 1 mN), and a field-aware
+        estimator gets it as its per-point noise, unless the scenario sets one.
+        """
+        recorded = getattr(self.backend, "tactile_calibration", None)
+        cal = recorded() if callable(recorded) else None
+        if cal:  # a replay: the recorded run's own values, so that the metrics come out the same
+            self.point_noise_n = float(cal["tactile_noise_n"])
+            self.point_threshold_n = float(cal["point_threshold_n"])
+            return obs
+        samples = []
+        for k in range(self.calibration_frames):
+            for frame in obs.tactile:
+                f = frame.get("3D_Forces")
+                if f is not None:
+                    arr = np.asarray(f, dtype=np.float64)
+                    if arr.size and np.all(np.isfinite(arr)):
+                        samples.append(arr.ravel())
+            if k + 1 < self.calibration_frames:
+                obs = self.backend.read()
+        if samples:
+            x = np.concatenate(samples)
+            sigma = float(1.4826 * np.median(np.abs(x - np.median(x))))
+            self.point_noise_n = max(sigma, 1e-5)
+            self.point_threshold_n = max(4.0 * sigma, 0.001)
+        return obs
+
+    @property
+    def calibration(self) -> dict[str, float] | None:
+        if self.point_noise_n is None:
+            return None
+        return {"tactile_noise_n": self.point_noise_n, "point_threshold_n": self.point_threshold_n}
 
     def _contact_threshold(self) -> float:
         from twin.objects import get_object

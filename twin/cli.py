@@ -95,17 +95,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     backend = make_backend(args.backend)
     cfg = backend_config(scenario, seed=seed, headless=not args.gui)
     if args.backend_config:
-        import yaml
+        from twin.yamlfiles import read_mapping
 
-        try:
-            extra = yaml.safe_load(Path(args.backend_config).read_text()) or {}
-        except OSError as e:
-            raise TwinError(f"--backend-config {args.backend_config}: {e.strerror}") from None
-        except yaml.YAMLError as e:
-            raise TwinError(f"--backend-config {args.backend_config}: not valid YAML: {e}") from None
-        if not isinstance(extra, dict):
-            raise TwinError(f"--backend-config {args.backend_config}: must hold a mapping")
-        cfg.update(extra)
+        cfg.update(read_mapping(args.backend_config, "--backend-config"))
     backend.configure(cfg)
     sinks: list[Any] = []
     commands = None

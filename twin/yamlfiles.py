@@ -11,7 +11,7 @@ import yaml
 
 from twin.errors import TwinConfigError
 
-__all__ = ["list_named", "load_named", "read_yaml"]
+__all__ = ["list_named", "load_named", "read_mapping", "read_yaml"]
 
 T = TypeVar("T")
 
@@ -24,6 +24,14 @@ def read_yaml(path: Path, kind: str) -> Any:
         raise TwinConfigError(f"{kind} {str(path)!r} not found") from None
     except yaml.YAMLError as e:
         raise TwinConfigError(f"{kind} {str(path)!r} is not valid YAML: {e}") from None
+
+
+def read_mapping(path: str | Path, kind: str) -> dict[str, Any]:
+    """A YAML file that must hold a mapping (an empty file is an empty mapping)."""
+    raw = read_yaml(Path(path), kind) or {}
+    if not isinstance(raw, dict):
+        raise TwinConfigError(f"{kind} {str(path)!r} must hold a mapping, got {type(raw).__name__}")
+    return raw
 
 
 def list_named(directory: Path) -> list[str]:

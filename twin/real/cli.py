@@ -199,20 +199,14 @@ def cmd_hil(args: argparse.Namespace) -> int:
 
 
 def cmd_rig(args: argparse.Namespace) -> int:
-    import yaml
 
     from twin.cli import backend_config
     from twin.real.backend import RealBackend
 
     sc, seed = _scenario(args)
-    try:
-        rig = yaml.safe_load(Path(args.rig_yaml).read_text()) or {}
-    except OSError as e:
-        raise TwinError(f"{args.rig_yaml}: {e.strerror}") from None
-    except yaml.YAMLError as e:
-        raise TwinError(f"{args.rig_yaml}: not valid YAML: {e}") from None
-    if not isinstance(rig, dict):
-        raise TwinError(f"{args.rig_yaml}: must hold a mapping")
+    from twin.yamlfiles import read_mapping
+
+    rig = read_mapping(args.rig_yaml, "rig YAML")
     cfg = backend_config(sc, seed=seed, headless=True)
     cfg.update(rig)
     if args.dry_run:

@@ -82,6 +82,11 @@ class FieldObservationModel:
             many sigmas of its residual.
         ring_ratio_fraction: a point scored as slipping gets the equality term only if its
             |f_t| / |f_n| is at least this fraction of the field's 95th-percentile ratio.
+        bound_pull: weight of a weak equality term on the highest ratios (>= 0.9 x the 95th
+            percentile) even without a slip verdict; 0 (the default) leaves the posterior open
+            above its bound. On the standard evaluation suite 0.1 cut the drop rate with the
+            paper's controller from 18 % to 5 % but doubled the grip ratio on the paper's
+            scenarios (shake 1.4x -> 3.2x): a safety/gentleness trade-off left to the user.
     """
 
     point_noise_n: float = 0.0005
@@ -95,6 +100,7 @@ class FieldObservationModel:
     grid_points: int = 200
     bound_margin_sigmas: float = 2.0
     ring_ratio_fraction: float = 0.7
+    bound_pull: float = 0.0
     name: str = "field"
     _state: dict[int, _SensorState] = field(default_factory=dict, compare=False, repr=False)
 
@@ -114,6 +120,7 @@ class FieldObservationModel:
         need(isinstance(self.grid_points, int) and self.grid_points >= 8, "grid_points", "an int >= 8")
         need(self.bound_margin_sigmas >= 0.0, "bound_margin_sigmas", ">= 0")
         need(0.0 <= self.ring_ratio_fraction <= 1.0, "ring_ratio_fraction", "in [0, 1]")
+        need(0.0 <= self.bound_pull <= 1.0, "bound_pull", "in [0, 1]")
 
     # -- the slip cue ------------------------------------------------------------------------
     def _loaded(self, s: SensorContact) -> NDArray[np.bool_]:
@@ -181,6 +188,10 @@ class FieldObservationModel:
         ratio = pt / pn
         top = float(np.quantile(ratio, 0.95))
         w = np.where((w > self.slip_score) & (ratio >= self.ring_ratio_fraction * top), w, 0.0)
+        if self.bound_pull > 0.0:
+            # a weak "the highest ratios may be on their cap" pull: without it a posterior that is
+            # only bounded below drifts optimistic while the surface wets and nothing moves
+            w = np.maximum(w, np.where(ratio >= 0.9 * top, self.bound_pull, 0.0))
         sd = self.point_noise_n * np.sqrt(1.0 + grid * grid)[:, None]
         z = (grid[:, None] * pn[None, :] - pt[None, :]) / sd
         # the bound: a point only counts against a mu its force clearly exceeds. log 2 Phi is 0 at

@@ -120,3 +120,16 @@ def test_selectable_by_name_and_validated():
         FieldObservationModel(tempering=0.0)
     with pytest.raises(ValueError, match="window_frames"):
         FieldObservationModel(window_frames=0)
+
+
+def test_bound_pull_trades_an_open_posterior_for_a_conservative_one():
+    """With no load change nothing is classified; a pull on the highest ratios moves the
+    estimate down towards the bound (safer, firmer), none leaves it open above."""
+    mu, normal = 0.8, 3.0
+    q = np.full(60, 0.3 * mu * normal)
+    _, open_est = run_filter(FieldObservationModel(point_noise_n=NOISE), mu, normal, q)
+    _, pulled = run_filter(FieldObservationModel(point_noise_n=NOISE, bound_pull=0.1), mu, normal, q)
+    assert pulled.mean < open_est.mean - 0.1
+    assert pulled.std < open_est.std
+    with pytest.raises(ValueError, match="bound_pull"):
+        FieldObservationModel(bound_pull=2.0)

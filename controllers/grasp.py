@@ -82,7 +82,6 @@ class Phase(Enum):
     RELEASE = "release"
 
 
-_ORDER = list(Phase)
 CONTACT_DETECTION = ("threshold", "field")
 _REGULATED = frozenset({Phase.LOAD, Phase.LIFT, Phase.HOLD, Phase.REPLACE})
 #: phase -> phases a sequencer may request from it (release is allowed from anywhere).

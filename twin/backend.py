@@ -30,6 +30,7 @@ from twin.errors import BackendStateError, UnknownBackendError
 __all__ = [
     "BACKENDS",
     "TACTILE_ARRAY_KEYS",
+    "TACTILE_RESULTANT_KEYS",
     "ArmMotion",
     "ArmState",
     "Backend",

@@ -37,7 +37,6 @@ class GraspStack:
 
     filter: ParticleFilter
     controller: GraspController
-    uses_estimate: bool = True
     mu_quantile: float | None = None
 
     def update(self, contact: GraspContact) -> Estimate:
@@ -96,4 +95,4 @@ def make_stack(
     pf = ParticleFilter(model, scenario.filter_config(), rng=rng)
     ctl = CONTROLLERS[controller](scenario, cfg)
     q = scenario.risk_quantile() if controller == "risk_aware" else None
-    return GraspStack(pf, ctl, uses_estimate=controller != "fixed_force", mu_quantile=q)
+    return GraspStack(pf, ctl, mu_quantile=q)

@@ -181,12 +181,13 @@ class Runner:
     def _contact(
         self, obs: Observation, last_index: list[int | None], stale: list[int]
     ) -> GraspContact | None:
-        fresh = [
-            last_index[i] is None or frame.get("index") != last_index[i]
-            for i, frame in enumerate(obs.tactile)
-        ]
-        if obs.tactile_fresh:
+        if obs.tactile_fresh:  # the backend says which frames are new
             fresh = [bool(f) for f in obs.tactile_fresh]
+        else:  # else a frame is new when its index moved on
+            fresh = [
+                last_index[i] is None or frame.get("index") != last_index[i]
+                for i, frame in enumerate(obs.tactile)
+            ]
         if not any(fresh):
             stale[0] += 1
             self.counters["stale_ticks"] += 1

@@ -39,8 +39,6 @@ when the step begins (reach starts the grasp; load follows contact by itself).
 
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -49,6 +47,7 @@ from controllers import ControllerError, FilterConfig, GraspConfig, Phase
 from controllers.baseline import FixedForceConfig
 from twin.errors import TwinConfigError
 from twin.objects import Schedule, load_catalogue, parse_schedule
+from twin.validate import check_keys, mapping, number
 from twin.yamlfiles import list_named, load_named
 
 __all__ = [
@@ -126,33 +125,10 @@ class Scenario:
         return float(self.risk.get("mu_quantile", DEFAULT_MU_QUANTILE))
 
 
-def _number(v: Any, key: str, *, minimum: float | None = None, strict: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise TwinConfigError(f"{key} must be a finite number, got {v!r}")
-    if minimum is not None and (v <= minimum if strict else v < minimum):
-        raise TwinConfigError(f"{key} must be {'>' if strict else '>='} {minimum}, got {v!r}")
-    return float(v)
-
-
-def _mapping(v: Any, key: str) -> Mapping[str, Any]:
-    if not isinstance(v, Mapping):
-        raise TwinConfigError(f"{key} must be a mapping, got {type(v).__name__}")
-    return v
-
-
-def _check_keys(raw: Mapping[str, Any], key: str, allowed: set[str] | tuple[str, ...]) -> None:
-    unknown = sorted(set(raw) - set(allowed))
-    if unknown:
-        where = f"{key}: " if key else ""
-        raise TwinConfigError(
-            f"{where}unknown key(s) {', '.join(map(repr, unknown))}; allowed: {', '.join(sorted(allowed))}"
-        )
-
-
 def _dataclass_params(raw: Any, key: str, cls: type, extra: tuple[str, ...] = ()) -> dict[str, Any]:
-    m = _mapping(raw, key)
+    m = mapping(raw, key)
     allowed = {f.name for f in fields(cls)} | set(extra)
-    _check_keys(m, key, allowed)
+    check_keys(m, key, allowed)
     params = dict(m)
     try:  # validate now, so that a bad value is an error at load time, naming the key
         cls(**{k: v for k, v in params.items() if k not in extra})
@@ -167,7 +143,7 @@ def _parse_estimator(raw: Any) -> dict[str, Any]:
 
     for name in _ESTIMATOR_MODEL_KEYS:
         if name in params:
-            sub = _mapping(params[name], f"estimator.{name}")
+            sub = mapping(params[name], f"estimator.{name}")
             try:
                 make_observation_model(name, **sub)
             except (TypeError, ValueError, ControllerError) as e:
@@ -177,18 +153,18 @@ def _parse_estimator(raw: Any) -> dict[str, Any]:
 
 
 def _parse_risk(raw: Any) -> dict[str, Any]:
-    m = _mapping(raw, "risk")
-    _check_keys(m, "risk", {"mu_quantile"})
+    m = mapping(raw, "risk")
+    check_keys(m, "risk", {"mu_quantile"})
     if "mu_quantile" in m:
-        q = _number(m["mu_quantile"], "risk.mu_quantile", minimum=0.0)
+        q = number(m["mu_quantile"], "risk.mu_quantile", minimum=0.0)
         if not q < 1.0:
             raise TwinConfigError(f"risk.mu_quantile must be in [0, 1), got {q!r}")
     return dict(m)
 
 
 def _parse_moves(raw: Any, key: str) -> tuple[ArmMove, ...]:
-    m = _mapping(raw, key)
-    _check_keys(m, key, {"moves", "repeat"})
+    m = mapping(raw, key)
+    check_keys(m, key, {"moves", "repeat"})
     moves_raw = m.get("moves")
     if not isinstance(moves_raw, list) or not moves_raw:
         raise TwinConfigError(
@@ -200,17 +176,17 @@ def _parse_moves(raw: Any, key: str) -> tuple[ArmMove, ...]:
     moves = []
     for i, mv in enumerate(moves_raw):
         k = f"{key}.moves[{i}]"
-        mm = _mapping(mv, k)
-        _check_keys(mm, k, {"to", "speed", "acceleration"})
+        mm = mapping(mv, k)
+        check_keys(mm, k, {"to", "speed", "acceleration"})
         to = mm.get("to")
         if not isinstance(to, list | tuple) or len(to) != 3:
             raise TwinConfigError(f"{k}.to must be [dx, dy, dz] in m, got {to!r}")
-        off = tuple(_number(x, f"{k}.to[{j}]") for j, x in enumerate(to))
+        off = tuple(number(x, f"{k}.to[{j}]") for j, x in enumerate(to))
         moves.append(
             ArmMove(
                 (off[0], off[1], off[2]),
-                _number(mm.get("speed", 0.1), f"{k}.speed", minimum=0.0, strict=True),
-                _number(mm.get("acceleration", 0.5), f"{k}.acceleration", minimum=0.0, strict=True),
+                number(mm.get("speed", 0.1), f"{k}.speed", minimum=0.0, strict=True),
+                number(mm.get("acceleration", 0.5), f"{k}.acceleration", minimum=0.0, strict=True),
             )
         )
     return tuple(moves) * repeat
@@ -218,8 +194,8 @@ def _parse_moves(raw: Any, key: str) -> tuple[ArmMove, ...]:
 
 def _parse_step(raw: Any, i: int) -> Step:
     key = f"steps[{i}]"
-    m = _mapping(raw, key)
-    _check_keys(m, key, {"phase", "until", "duration_s", "timeout_s", "arm"})
+    m = mapping(raw, key)
+    check_keys(m, key, {"phase", "until", "duration_s", "timeout_s", "arm"})
     try:
         phase = Phase(m.get("phase"))
     except ValueError:
@@ -235,14 +211,14 @@ def _parse_step(raw: Any, i: int) -> Step:
         raise TwinConfigError(f"{key}.until must be one of {', '.join(UNTIL)}; got {until!r}")
     duration = m.get("duration_s")
     if duration is not None:
-        duration = _number(duration, f"{key}.duration_s", minimum=0.0)
+        duration = number(duration, f"{key}.duration_s", minimum=0.0)
     if until == "duration" and duration is None:
         raise TwinConfigError(f"{key}.duration_s is required with until: duration")
     if until == "arm_done" and not moves:
         raise TwinConfigError(f"{key}: until: arm_done needs arm moves")
     timeout = m.get("timeout_s")
     if timeout is not None:
-        timeout = _number(timeout, f"{key}.timeout_s", minimum=0.0, strict=True)
+        timeout = number(timeout, f"{key}.timeout_s", minimum=0.0, strict=True)
     return Step(phase, until, duration, timeout, moves)
 
 
@@ -254,8 +230,8 @@ _TOP_KEYS = {
 
 def parse_scenario(raw: Any, *, source: str = "") -> Scenario:
     """Validate a scenario mapping (as loaded from YAML)."""
-    m = _mapping(raw, "scenario")
-    _check_keys(m, "", _TOP_KEYS)
+    m = mapping(raw, "scenario")
+    check_keys(m, "", _TOP_KEYS)
     name = m.get("name")
     if not isinstance(name, str) or not name:
         raise TwinConfigError("name is required and must be a non-empty string")
@@ -269,8 +245,8 @@ def parse_scenario(raw: Any, *, source: str = "") -> Scenario:
     steps = tuple(_parse_step(s, i) for i, s in enumerate(steps_raw))
     if steps[0].phase is not Phase.REACH:
         raise TwinConfigError(f"steps[0].phase must be reach, got {steps[0].phase.value!r}")
-    start = _mapping(m.get("start", {}), "start")
-    _check_keys(start, "start", {"gripper_width_mm"})
+    start = mapping(m.get("start", {}), "start")
+    check_keys(start, "start", {"gripper_width_mm"})
     seed = m.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise TwinConfigError(f"seed must be an int >= 0, got {seed!r}")
@@ -284,11 +260,11 @@ def parse_scenario(raw: Any, *, source: str = "") -> Scenario:
         mass_kg=parse_schedule(m["mass_kg"], "mass_kg", minimum=0.0, strict_min=True)
         if "mass_kg" in m
         else None,
-        sensor_noise_n=None if noise is None else _number(noise, "sensor_noise_n", minimum=0.0),
-        duration_s=_number(m.get("duration_s", 60.0), "duration_s", minimum=0.0, strict=True),
-        control_hz=_number(m.get("control_hz", 30.0), "control_hz", minimum=0.0, strict=True),
+        sensor_noise_n=None if noise is None else number(noise, "sensor_noise_n", minimum=0.0),
+        duration_s=number(m.get("duration_s", 60.0), "duration_s", minimum=0.0, strict=True),
+        control_hz=number(m.get("control_hz", 30.0), "control_hz", minimum=0.0, strict=True),
         seed=seed,
-        gripper_width_mm=_number(start.get("gripper_width_mm", 80.0), "start.gripper_width_mm", minimum=0.0),
+        gripper_width_mm=number(start.get("gripper_width_mm", 80.0), "start.gripper_width_mm", minimum=0.0),
         grasp=_dataclass_params(m.get("grasp", {}), "grasp", GraspConfig),
         estimator=_parse_estimator(m.get("estimator", {})),
         fixed_force=_dataclass_params(m.get("fixed_force", {}), "fixed_force", FixedForceConfig),

@@ -11,7 +11,7 @@ import yaml
 
 from twin.errors import TwinConfigError
 
-__all__ = ["list_named", "load_named", "read_mapping", "read_yaml"]
+__all__ = ["list_named", "load_named", "read_mapping", "read_yaml", "resolve_named"]
 
 T = TypeVar("T")
 
@@ -39,9 +39,9 @@ def list_named(directory: Path) -> list[str]:
     return sorted(p.stem for p in directory.glob("*.yaml"))
 
 
-def load_named(name_or_path: str | Path, directory: Path, kind: str, parse: Callable[..., T]) -> T:
-    """A packaged file (``directory/<name>.yaml``) by name, or a YAML file by path, parsed by
-    ``parse(raw, source=path)``; errors name the file, unknown names list the known ones."""
+def resolve_named(name_or_path: str | Path, directory: Path, kind: str) -> Path:
+    """``directory/<name>.yaml`` for a packaged name, else the path itself; an unknown name is a
+    TwinConfigError listing the known ones."""
     p = Path(name_or_path)
     if p.suffix not in (".yaml", ".yml") and not p.exists():
         p = directory / f"{name_or_path}.yaml"
@@ -50,6 +50,13 @@ def load_named(name_or_path: str | Path, directory: Path, kind: str, parse: Call
                 f"unknown {kind} {str(name_or_path)!r}; known: {', '.join(list_named(directory))} "
                 "(or a path to a YAML file)"
             )
+    return p
+
+
+def load_named(name_or_path: str | Path, directory: Path, kind: str, parse: Callable[..., T]) -> T:
+    """A packaged file (``directory/<name>.yaml``) by name, or a YAML file by path, parsed by
+    ``parse(raw, source=path)``; errors name the file, unknown names list the known ones."""
+    p = resolve_named(name_or_path, directory, kind)
     raw = read_yaml(p, f"{kind} file")
     try:
         return parse(raw, source=str(p))

@@ -107,7 +107,6 @@ class Dashboard:
         }
         self._dirty = False
         self.frames_drawn = 0
-        self.publish_calls = 0
         self._stop = threading.Event()
         self._estimators = estimators
         self._show_3d = show_3d
@@ -141,7 +140,6 @@ class Dashboard:
             h["tick_ms"].append(snap.tick_compute_s * 1e3)
             self._latest = snap
             self._dirty = True
-            self.publish_calls += 1
 
     def close(self) -> None:
         self._stop.set()

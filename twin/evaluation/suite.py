@@ -62,11 +62,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from twin.errors import TwinConfigError
-from twin.scenario import SCENARIO_DIR, Scenario, _check_keys, _mapping, _number, parse_scenario
-from twin.yamlfiles import list_named, load_named
+from twin.scenario import SCENARIO_DIR, Scenario, parse_scenario
+from twin.validate import check_keys, mapping, number
+from twin.yamlfiles import list_named, load_named, read_mapping, resolve_named
 
 __all__ = [
     "DEFAULT_METHODS",
@@ -183,9 +183,9 @@ def _range(v: Any, key: str, *, minimum: float | None = None, maximum: float | N
     if isinstance(v, list | tuple):
         if len(v) != 2:
             raise TwinConfigError(f"{key} must be [low, high] or a number, got {v!r}")
-        lo, hi = _number(v[0], f"{key}[0]"), _number(v[1], f"{key}[1]")
+        lo, hi = number(v[0], f"{key}[0]"), number(v[1], f"{key}[1]")
     else:
-        lo = hi = _number(v, key)
+        lo = hi = number(v, key)
     if lo > hi:
         raise TwinConfigError(f"{key} must have low <= high, got [{lo}, {hi}]")
     if minimum is not None and lo < minimum:
@@ -196,7 +196,7 @@ def _range(v: Any, key: str, *, minimum: float | None = None, maximum: float | N
 
 
 def _probability(v: Any, key: str) -> float:
-    p = _number(v, key, minimum=0.0)
+    p = number(v, key, minimum=0.0)
     if p > 1.0:
         raise TwinConfigError(f"{key} must be in [0, 1], got {p!r}")
     return p
@@ -212,22 +212,11 @@ def _names(v: Any, key: str) -> tuple[str, ...]:
 
 def _base_raw(name: str) -> tuple[dict[str, Any], str]:
     """The YAML mapping of a base scenario (a packaged name or a path) and where it came from."""
-    p = Path(name)
-    if p.suffix not in (".yaml", ".yml") and not p.exists():
-        p = SCENARIO_DIR / f"{name}.yaml"
     try:
-        raw = yaml.safe_load(p.read_text())
-    except FileNotFoundError:
-        from twin.scenario import list_scenarios
-
-        raise TwinConfigError(
-            f"base: unknown scenario {name!r}; known: {', '.join(list_scenarios())} (or a YAML path)"
-        ) from None
-    except yaml.YAMLError as e:
-        raise TwinConfigError(f"base: {p} is not valid YAML: {e}") from None
-    if not isinstance(raw, dict):
-        raise TwinConfigError(f"base: {p} must hold a mapping")
-    return raw, str(p)
+        p = resolve_named(name, SCENARIO_DIR, "scenario")
+        return read_mapping(p, "scenario file"), str(p)
+    except TwinConfigError as e:
+        raise TwinConfigError(f"base: {e}") from None
 
 
 _TOP_KEYS = {
@@ -237,21 +226,9 @@ _TOP_KEYS = {
 
 
 def _known_estimator(name: Any) -> bool:
-    """Whether ``name`` is an observation model (asking the registry, which loads its built-ins lazily)."""
-    from controllers import UnknownNameError, make_observation_model
     from twin.estimators import ESTIMATORS
 
-    if not isinstance(name, str):
-        return False
-    if name in ESTIMATORS:
-        return True
-    try:
-        make_observation_model(name)
-    except UnknownNameError:
-        return False
-    except Exception:  # a model that needs parameters is still a known name
-        return name in ESTIMATORS
-    return True
+    return isinstance(name, str) and name in ESTIMATORS
 
 
 def parse_suite(raw: Any, *, source: str = "") -> Suite:
@@ -259,8 +236,8 @@ def parse_suite(raw: Any, *, source: str = "") -> Suite:
     from twin.estimators import CONTROLLERS, ESTIMATORS
     from twin.objects import load_catalogue
 
-    m = _mapping(raw, "suite")
-    _check_keys(m, "", _TOP_KEYS)
+    m = mapping(raw, "suite")
+    check_keys(m, "", _TOP_KEYS)
     name = m.get("name")
     if not isinstance(name, str) or not name:
         raise TwinConfigError("name is required and must be a non-empty string")
@@ -279,8 +256,8 @@ def parse_suite(raw: Any, *, source: str = "") -> Suite:
         methods = []
         for i, x in enumerate(ms):
             k = f"methods[{i}]"
-            mm = _mapping(x, k)
-            _check_keys(mm, k, {"estimator", "controller"})
+            mm = mapping(x, k)
+            check_keys(mm, k, {"estimator", "controller"})
             est, ctl = mm.get("estimator", "paper"), mm.get("controller", "paper")
             if not _known_estimator(est):
                 raise TwinConfigError(
@@ -317,8 +294,8 @@ def parse_suite(raw: Any, *, source: str = "") -> Suite:
     if "mu" in m:
         kw["mu"] = _range(m["mu"], "mu", minimum=1e-3)
     if "wet" in m:
-        w = _mapping(m["wet"], "wet")
-        _check_keys(w, "wet", {"probability", "factor", "ramp_s"})
+        w = mapping(m["wet"], "wet")
+        check_keys(w, "wet", {"probability", "factor", "ramp_s"})
         if "probability" in w:
             kw["wet_probability"] = _probability(w["probability"], "wet.probability")
         if "factor" in w:
@@ -328,21 +305,21 @@ def parse_suite(raw: Any, *, source: str = "") -> Suite:
     if "mass_factor" in m:
         kw["mass_factor"] = _range(m["mass_factor"], "mass_factor", minimum=1e-3)
     if "mass_step" in m:
-        s = _mapping(m["mass_step"], "mass_step")
-        _check_keys(s, "mass_step", {"probability", "increase", "ramp_s"})
+        s = mapping(m["mass_step"], "mass_step")
+        check_keys(s, "mass_step", {"probability", "increase", "ramp_s"})
         if "probability" in s:
             kw["mass_step_probability"] = _probability(s["probability"], "mass_step.probability")
         if "increase" in s:
             kw["mass_step_increase"] = _range(s["increase"], "mass_step.increase", minimum=0.0)
         if "ramp_s" in s:
-            kw["mass_step_ramp_s"] = _number(s["ramp_s"], "mass_step.ramp_s", minimum=0.0, strict=True)
+            kw["mass_step_ramp_s"] = number(s["ramp_s"], "mass_step.ramp_s", minimum=0.0, strict=True)
     if "event_time_s" in m:
         kw["event_time_s"] = _range(m["event_time_s"], "event_time_s", minimum=0.0)
     if "hold_s" in m:
-        kw["hold_s"] = _number(m["hold_s"], "hold_s", minimum=0.0, strict=True)
+        kw["hold_s"] = number(m["hold_s"], "hold_s", minimum=0.0, strict=True)
     if "shake" in m:
-        s = _mapping(m["shake"], "shake")
-        _check_keys(s, "shake", {"probability", "amplitude_m", "speed", "acceleration", "repeat"})
+        s = mapping(m["shake"], "shake")
+        check_keys(s, "shake", {"probability", "amplitude_m", "speed", "acceleration", "repeat"})
         if "probability" in s:
             kw["shake_probability"] = _probability(s["probability"], "shake.probability")
         if "amplitude_m" in s:
@@ -362,7 +339,7 @@ def parse_suite(raw: Any, *, source: str = "") -> Suite:
     if "sensor_noise_n" in m:
         kw["sensor_noise_n"] = _range(m["sensor_noise_n"], "sensor_noise_n", minimum=0.0)
     if "duration_s" in m:
-        kw["duration_s"] = _number(m["duration_s"], "duration_s", minimum=0.0, strict=True)
+        kw["duration_s"] = number(m["duration_s"], "duration_s", minimum=0.0, strict=True)
     if "figures" in m:
         figs = m["figures"]
         kw["figures"] = () if figs in ([], None) else _names(figs, "figures")

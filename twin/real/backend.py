@@ -70,6 +70,7 @@ from twin.errors import SensorTimeoutError, TwinConfigError, TwinError
 from twin.real.errors import GripperError, RigConnectionError
 from twin.real.robotiq_client import FAULT_CODES, ROBOTIQ_PORT, RobotiqClient
 from twin.real.tac3d_protocol import TAC3D_REQUIRED_FIELDS
+from twin.validate import number
 
 __all__ = ["RIG_KEYS", "TWIN_ONLY_KEYS", "HilRealBackend", "RealBackend", "RigConfig", "ur_rtde_factory"]
 
@@ -145,12 +146,7 @@ def _section(config: Mapping[str, Any], name: str) -> dict[str, Any]:
 def _number(
     sec: Mapping[str, Any], key: str, default: float, what: str, *, lo: float = 0.0, strict: bool = True
 ) -> float:
-    v = sec.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise TwinConfigError(f"rig config {what}.{key}: must be a finite number, got {v!r}")
-    if v < lo or (strict and v == lo):
-        raise TwinConfigError(f"rig config {what}.{key}: must be {'>' if strict else '>='} {lo}, got {v!r}")
-    return float(v)
+    return number(sec.get(key, default), f"rig config {what}.{key}:", minimum=lo, strict=strict)
 
 
 def _bool(config: Mapping[str, Any], key: str, default: bool, what: str = "") -> bool:

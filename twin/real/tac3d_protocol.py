@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from twin.backend import TACTILE_ARRAY_KEYS, TACTILE_RESULTANT_KEYS
 from twin.real.errors import Tac3DDecodeError, Tac3DEncodeError
 
 __all__ = [
@@ -65,8 +66,8 @@ TAC3D_DEFAULT_PORT = 9988
 TAC3D_CALIBRATE_COMMAND = b"$C"
 TAC3D_QUIT_COMMAND = b"$Q"
 
-_PER_POINT_FIELDS = ("3D_Positions", "3D_Displacements", "3D_Normals", "3D_Forces")
-_RESULTANT_FIELDS = ("3D_ResultantForce", "3D_ResultantMoment")
+_PER_POINT_FIELDS = TACTILE_ARRAY_KEYS  # the frame's keys are the backend interface's
+_RESULTANT_FIELDS = TACTILE_RESULTANT_KEYS
 #: The float64 matrices every tactile frame carries (per point N x 3, resultants 1 x 3), in wire order.
 TAC3D_REQUIRED_FIELDS = _PER_POINT_FIELDS + _RESULTANT_FIELDS
 INITIALIZE_PROGRESS = "InitializeProgress"

@@ -66,6 +66,7 @@ from twin.objects import ObjectSpec, Schedule, get_object, load_catalogue, parse
 from twin.sim.kinematics import GripperServo, TcpTrajectory, matrix_to_rotvec
 from twin.sim.patch import ObjectGeometry, PadParams, PatchModel, _sum_cross
 from twin.sim.world import GRAVITY_M_S2, TABLE_CENTRE_XY_M, TCP_OFFSET_M, SimWorld
+from twin.validate import number
 
 __all__ = ["SENSOR_SERIALS", "GroundTruth", "SimBackend"]
 
@@ -153,12 +154,7 @@ class GroundTruth:
 def _num(
     cfg: Mapping[str, Any], key: str, default: float, *, lo: float | None = None, strict: bool = True
 ) -> float:
-    v = cfg.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise TwinConfigError(f"{key} must be a finite number, got {v!r}")
-    if lo is not None and ((strict and not v > lo) or (not strict and not v >= lo)):
-        raise TwinConfigError(f"{key} must be {'>' if strict else '>='} {lo}, got {v!r}")
-    return float(v)
+    return number(cfg.get(key, default), key, minimum=lo, strict=strict)
 
 
 def _vec(cfg: Mapping[str, Any], key: str, n: int) -> tuple[float, ...] | None:

@@ -24,8 +24,23 @@ each point by how far it failed to follow it (its projection on the common incre
 whose common increment stands clear of the noise (``min_increment_sigmas``) count. Points
 scored as slipping get the equality term, every point the bound.
 
+That cue is blind to a patch that **slides as a whole**: every point sits on its cap, none
+follows an increment, and the windows see nothing, so an object sliding out of a weak grasp (a
+lift with a low mu, a load step, a surface that wets at constant load) left the posterior at
+its optimistic prior. A sliding patch has its own signature, read on aggregates so that it
+stands out of the noise even on lightly loaded pads: (a) the field is **flat**, every band of
+points from the rim to the core shows the same |f_t| / |f_n| within its noise (in stick the
+ratio varies over the patch: it rises to the rim under a fresh shift and falls to it after a
+transient left the rim's springs relaxed), and (b) the ratio is **invariant** under a change
+of grip: while the patch slides F_t = mu F_n follows F_n, while it sticks F_t stays with the
+load and the ratio moves against F_n. A patch that passes both gets an equality term on its
+ratio. A patch that stuck after a slide is flat too (every spring was left on its cap); when
+the controller then squeezes, the ratio falls with F_n and (b) rejects it, so a slide verdict
+cannot ratchet the grip.
+
 So the model identifies mu as soon as a slip ring exists and the load moves (lifting,
-pouring, shaking, any tangential disturbance), and knows only the lower bound in full stick;
+pouring, shaking, any tangential disturbance) or the patch slides, and knows only the lower
+bound in full stick;
 the posterior above the bound is then the prior's, which is why a controller should act on a
 conservative quantile (the ``risk_aware`` controller), and why the quantization memory of the
 controller matters on stiff contacts.
@@ -46,6 +61,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import log_ndtr
+from scipy.stats import chi2
 
 from controllers.contact import GraspContact, SensorContact
 from controllers.errors import ConfigError
@@ -60,6 +76,11 @@ class _SensorState:
     ref: NDArray[np.float64]  # tangential vectors (N x 2) of the reference frame
     age: int
     score: NDArray[np.float64]  # per point, 0 = sticks ... 1 = slips
+    history: list[tuple[float, float]] = field(default_factory=list)  # (F_n, ratio) of recent frames
+    sliding: bool = False
+    flat_run: int = 0  # consecutive frames whose field was flat
+    since_varied: int = 1 << 30  # frames since the field's ratio clearly varied over the patch
+    since_event: int = 1 << 30  # frames since the last slide event (see _slide_test)
 
 
 @dataclass
@@ -101,6 +122,14 @@ class FieldObservationModel:
     bound_margin_sigmas: float = 2.0
     ring_ratio_fraction: float = 0.7
     bound_pull: float = 0.0
+    slide_weight: float = 1.0
+    slide_groups: int = 4
+    slide_tolerance: float = 0.05
+    slide_window_frames: int = 3
+    slide_force_change: float = 0.03
+    slide_min_ratio: float = 0.1
+    slide_memory_frames: int = 15
+    slide_max_noise: float = 0.3
     name: str = "field"
     _state: dict[int, _SensorState] = field(default_factory=dict, compare=False, repr=False)
 
@@ -121,6 +150,24 @@ class FieldObservationModel:
         need(self.bound_margin_sigmas >= 0.0, "bound_margin_sigmas", ">= 0")
         need(0.0 <= self.ring_ratio_fraction <= 1.0, "ring_ratio_fraction", "in [0, 1]")
         need(0.0 <= self.bound_pull <= 1.0, "bound_pull", "in [0, 1]")
+        need(self.slide_weight >= 0.0, "slide_weight", ">= 0")
+        need(isinstance(self.slide_groups, int) and self.slide_groups >= 2, "slide_groups", "an int >= 2")
+        need(self.slide_tolerance >= 0.0, "slide_tolerance", ">= 0")
+        need(
+            isinstance(self.slide_window_frames, int) and self.slide_window_frames >= 1,
+            "slide_window_frames",
+            "an int >= 1",
+        )
+        need(self.slide_force_change > 0.0, "slide_force_change", "> 0")
+        need(self.slide_min_ratio >= 0.0, "slide_min_ratio", ">= 0")
+        need(self.slide_max_noise > 0.0, "slide_max_noise", "> 0")
+        need(
+            isinstance(self.slide_memory_frames, int) and self.slide_memory_frames >= 0,
+            "slide_memory_frames",
+            "an int >= 0",
+        )
+        self._flat_limit = float(chi2.ppf(0.99, self.slide_groups - 1))
+        self._varied_limit = float(chi2.ppf(0.9999, self.slide_groups - 1))
 
     # -- the slip cue ------------------------------------------------------------------------
     def _loaded(self, s: SensorContact) -> NDArray[np.bool_]:
@@ -130,6 +177,11 @@ class FieldObservationModel:
         """Per-point slip scores of sensor ``index`` (None before its first frame)."""
         st = self._state.get(index)
         return None if st is None else st.score
+
+    def sliding(self, index: int) -> bool:
+        """Whether sensor ``index``'s latest frame passed the whole-patch sliding test."""
+        st = self._state.get(index)
+        return bool(st is not None and st.sliding)
 
     def forget(self, index: int | None = None) -> None:
         """Drop one sensor's (or every sensor's) history: a new contact starts afresh."""
@@ -171,6 +223,77 @@ class FieldObservationModel:
         st.age = 0
         return st.score
 
+    def _slide_test(
+        self, index: int, pn: NDArray[np.float64], pt: NDArray[np.float64]
+    ) -> tuple[float, float] | None:
+        """(ratio, its variance) if the patch slides as a whole (module docstring), else None.
+
+        ``pn``, ``pt``: the loaded points' normal and de-biased tangential magnitudes.
+        """
+        st = self._state[index]
+        s2 = self.point_noise_n**2
+        fn, ft = float(pn.sum()), float(pt.sum())
+        ratio = ft / fn
+        hist = st.history
+        hist.append((fn, ratio))
+        del hist[: -(self.slide_window_frames + 1)]
+        st.sliding = False
+        g = self.slide_groups
+        if self.slide_weight == 0.0 or len(pn) < 4 * g or ratio < self.slide_min_ratio:
+            st.flat_run = 0
+            return None
+        tol2 = (self.slide_tolerance * ratio) ** 2
+        bands = np.array_split(np.argsort(pn), g)
+        stat = 0.0
+        worst = 0.0
+        for b in bands:
+            nb = float(pn[b].sum())
+            rb = float(pt[b].sum()) / nb
+            var = len(b) * s2 * (1.0 + rb * rb) / (nb * nb)
+            worst = max(worst, var)
+            stat += (rb - ratio) ** 2 / (var + tol2)
+        if np.sqrt(worst) > self.slide_max_noise * ratio:
+            # too noisy to tell a flat field from a varied one: no verdict either way
+            st.flat_run = 0
+            return None
+        st.since_varied += 1
+        st.since_event += 1
+        if stat > self._varied_limit:
+            st.since_varied = 0
+        if stat > self._flat_limit:
+            st.flat_run = 0
+            return None  # the ratio varies over the patch: it (partly) sticks
+        st.flat_run += 1
+        if len(hist) <= self.slide_window_frames or st.flat_run <= self.slide_window_frames:
+            return None  # a contact's first frames, or one flat frame among varied ones, are no verdict
+        var_r = len(pn) * s2 * (1.0 + ratio * ratio) / (fn * fn)
+        # a sliding patch's ratio is mu: it holds still over the window whatever F_n does
+        # (3 sigma of the difference of two frames' log ratio, plus the model tolerance)
+        drift = 3.0 * np.sqrt(2.0 * var_r) / ratio + self.slide_tolerance
+        fn0, r0 = hist[0]
+        dlr = float(np.log(ratio / r0)) if r0 > 0.0 else -np.inf
+        dlf = float(np.log(fn / fn0))
+        steady_grip = abs(dlf) <= self.slide_force_change
+        if steady_grip and dlr < -2.0 * drift:
+            st.since_event = 0  # a flat patch whose ratio falls at a steady grip: mu is falling
+        else:
+            for fn_k, r_k in hist[:-1]:
+                dlr_k = abs(np.log(ratio / r_k)) if r_k > 0.0 else np.inf
+                dlf_k = abs(np.log(fn / fn_k))
+                if dlr_k > drift or (dlf_k > self.slide_force_change and dlr_k > 0.5 * dlf_k):
+                    return None  # the ratio moved (with the load, or against the grip): it sticks
+            just_flat = st.flat_run <= self.slide_window_frames + 2 and st.since_varied <= st.flat_run + 3
+            if not steady_grip or just_flat:
+                # the grip changed and the ratio stayed, or the field went flat from a clearly
+                # varied one
+                st.since_event = 0
+        if st.since_event > self.slide_memory_frames:
+            # flat and steady, long after anything happened: a patch left on its caps by an
+            # earlier slide and stuck since looks the same, so it is no evidence
+            return None
+        st.sliding = True
+        return ratio, var_r + tol2
+
     # -- likelihood --------------------------------------------------------------------------
     def sensor_log_likelihood(
         self, grid: NDArray[np.float64], s: SensorContact, index: int = 0
@@ -202,7 +325,13 @@ class FieldObservationModel:
         ll = np.minimum(log_ndtr(z + self.bound_margin_sigmas) + _LOG2, 0.0).sum(axis=1)
         if w.any():
             ll -= 0.5 * ((z * z) * w[None, :]).sum(axis=1)
-        return self.tempering * (ll - ll.max())
+        ll *= self.tempering
+        slide = self._slide_test(index, pn, pt)
+        if slide is not None:
+            # one aggregate observation of the whole patch: not tempered like the points
+            r, var = slide
+            ll -= self.slide_weight * 0.5 * (grid - r) ** 2 / var
+        return ll - ll.max()
 
     def log_likelihood(self, mu: NDArray[np.float64], contact: GraspContact) -> NDArray[np.float64]:
         lo, hi = float(mu.min()), float(mu.max())

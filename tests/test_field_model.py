@@ -133,3 +133,75 @@ def test_bound_pull_trades_an_open_posterior_for_a_conservative_one():
     assert pulled.std < open_est.std
     with pytest.raises(ValueError, match="bound_pull"):
         FieldObservationModel(bound_pull=2.0)
+
+
+def flat_frame(ratio, normal_n, *, noise_n=NOISE, rng):
+    """Every point at the same |f_t| / |f_n|: a patch sliding at mu = ratio, or one left on its
+    caps by an earlier slide and stuck since."""
+    p = hertz_loads(normal_n)
+    forces, normals = press(p, ratio * p)
+    return forces + rng.normal(0.0, noise_n, forces.shape), normals
+
+
+def feed(model, frames, *, seed=1):
+    pf = ParticleFilter(model, FilterConfig(sigma_p=0.005), rng=np.random.default_rng(seed))
+    verdicts = []
+    for f in frames:
+        est = pf.update(grasp_contact([f, f]))
+        verdicts.append(model.sliding(0))
+    return est, verdicts
+
+
+def test_a_patch_sliding_as_a_whole_reads_mu_within_a_few_frames():
+    """A grip too weak for the load: partial slip, then the whole patch slides at constant grip.
+    The per-point cue sees no increment to follow; the flat, steady field is the slide."""
+    mu, normal = 0.35, 2.0
+    rng = np.random.default_rng(0)
+    partial = [brush_frame(mu, normal, q * mu * normal, noise_n=NOISE, rng=rng) for q in ramp(0.3, 0.7, 15)]
+    sliding = [flat_frame(mu, normal, rng=rng) for _ in range(6)]
+    m = FieldObservationModel(point_noise_n=NOISE)
+    before, v0 = feed(m, partial)
+    assert before.mean > 0.6 and not any(v0)  # only the bound: the prior's optimism
+    m2 = FieldObservationModel(point_noise_n=NOISE)
+    est, verdicts = feed(m2, partial + sliding)
+    assert not any(verdicts[:15]) and all(verdicts[-2:])
+    assert verdicts.index(True) - 15 <= 4  # 4 frames: the window and one confirmation
+    assert est.mean == pytest.approx(mu, rel=0.05)
+
+
+def test_a_flat_patch_that_sticks_is_no_slide():
+    """After a slide every spring sits on its cap, so a stuck patch is flat too. Squeezing it
+    lowers the ratio with F_n (it sticks), and long after any event a flat, steady patch is no
+    evidence: no verdict either way, and no ratchet of mu down onto the ratio."""
+    mu, r = 0.8, 0.3
+    rng = np.random.default_rng(2)
+    squeeze = [flat_frame(r * 2.0 / fn, fn, rng=rng) for fn in np.linspace(2.0, 2.6, 12)]  # F_t fixed
+    steady = [flat_frame(r * 2.0 / 2.6, 2.6, rng=rng) for _ in range(60)]
+    # the varied field before: the partial slip that left the patch on its caps
+    before = [brush_frame(mu, 2.0, q * mu * 2.0, noise_n=NOISE, rng=rng) for q in ramp(0.2, 0.37, 10)]
+    est, verdicts = feed(FieldObservationModel(point_noise_n=NOISE), before + squeeze + steady)
+    assert not any(verdicts)
+    assert est.mean > r + 0.3
+
+
+def test_the_slide_test_abstains_on_a_field_too_noisy_to_show_flatness():
+    mu, normal = 0.35, 0.3  # a light grasp: a few mN per point
+    rng = np.random.default_rng(3)
+    noisy = 0.004
+    frames = [brush_frame(mu, normal, q * mu * normal, noise_n=noisy, rng=rng) for q in ramp(0.3, 0.7, 15)]
+    frames += [flat_frame(0.15, normal, noise_n=noisy, rng=rng) for _ in range(20)]
+    _, verdicts = feed(FieldObservationModel(point_noise_n=noisy), frames)
+    assert not any(verdicts)
+
+
+def test_slide_parameters_are_validated():
+    for key, bad in [
+        ("slide_weight", -1.0),
+        ("slide_groups", 1),
+        ("slide_window_frames", 0),
+        ("slide_force_change", 0.0),
+        ("slide_memory_frames", -1),
+        ("slide_max_noise", 0.0),
+    ]:
+        with pytest.raises(ValueError, match=key):
+            FieldObservationModel(**{key: bad})

@@ -69,6 +69,7 @@ from controllers.errors import ConfigError
 __all__ = ["FieldObservationModel"]
 
 _LOG2 = float(np.log(2.0))
+_NEVER = 1 << 30  # a frame count that stands for "not since the contact began"
 
 
 @dataclass
@@ -76,11 +77,15 @@ class _SensorState:
     ref: NDArray[np.float64]  # tangential vectors (N x 2) of the reference frame
     age: int
     score: NDArray[np.float64]  # per point, 0 = sticks ... 1 = slips
-    history: list[tuple[float, float]] = field(default_factory=list)  # (F_n, ratio) of recent frames
+    # (F_n, ratio, band tangential sums, band normal sums, band point counts) of recent frames
+    history: list[tuple[float, float, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]] = field(
+        default_factory=list
+    )
     sliding: bool = False
     flat_run: int = 0  # consecutive frames whose field was flat
-    since_varied: int = 1 << 30  # frames since the field's ratio clearly varied over the patch
-    since_event: int = 1 << 30  # frames since the last slide event (see _slide_test)
+    since_varied: int = _NEVER  # frames since the field's ratio clearly varied over the patch
+    varied_ratio: float = 0.0  # the patch's ratio on that frame
+    since_event: int = _NEVER  # frames since the last slide event (see _slide_test)
 
 
 @dataclass
@@ -119,13 +124,13 @@ class FieldObservationModel:
     slip_score: float = 0.5
     tempering: float = 0.2
     grid_points: int = 200
-    bound_margin_sigmas: float = 2.0
+    bound_margin_sigmas: float = 3.0
     ring_ratio_fraction: float = 0.7
     bound_pull: float = 0.0
     slide_weight: float = 1.0
-    slide_groups: int = 4
+    slide_groups: int = 3
     slide_tolerance: float = 0.05
-    slide_window_frames: int = 3
+    slide_window_frames: int = 2
     slide_force_change: float = 0.03
     slide_min_ratio: float = 0.1
     slide_memory_frames: int = 15
@@ -223,6 +228,16 @@ class FieldObservationModel:
         st.age = 0
         return st.score
 
+    def _flatness(
+        self, bt: NDArray[np.float64], bn: NDArray[np.float64], count: NDArray[np.float64], ratio: float
+    ) -> tuple[float, float]:
+        """(chi-square of the band ratios about ``ratio``, the largest band-ratio variance) for
+        bands with tangential sums ``bt``, normal sums ``bn`` over ``count`` point-frames."""
+        rb = bt / bn
+        var = count * self.point_noise_n**2 * (1.0 + rb * rb) / (bn * bn)
+        tol2 = (self.slide_tolerance * ratio) ** 2
+        return float(np.sum((rb - ratio) ** 2 / (var + tol2))), float(var.max())
+
     def _slide_test(
         self, index: int, pn: NDArray[np.float64], pt: NDArray[np.float64]
     ) -> tuple[float, float] | None:
@@ -231,27 +246,22 @@ class FieldObservationModel:
         ``pn``, ``pt``: the loaded points' normal and de-biased tangential magnitudes.
         """
         st = self._state[index]
-        s2 = self.point_noise_n**2
-        fn, ft = float(pn.sum()), float(pt.sum())
-        ratio = ft / fn
-        hist = st.history
-        hist.append((fn, ratio))
-        del hist[: -(self.slide_window_frames + 1)]
         st.sliding = False
         g = self.slide_groups
+        fn, ft = float(pn.sum()), float(pt.sum())
+        ratio = ft / fn
         if self.slide_weight == 0.0 or len(pn) < 4 * g or ratio < self.slide_min_ratio:
+            st.history.clear()
             st.flat_run = 0
             return None
-        tol2 = (self.slide_tolerance * ratio) ** 2
-        bands = np.array_split(np.argsort(pn), g)
-        stat = 0.0
-        worst = 0.0
-        for b in bands:
-            nb = float(pn[b].sum())
-            rb = float(pt[b].sum()) / nb
-            var = len(b) * s2 * (1.0 + rb * rb) / (nb * nb)
-            worst = max(worst, var)
-            stat += (rb - ratio) ** 2 / (var + tol2)
+        bands = np.array_split(np.argsort(pn), g)  # by load: rim ... core
+        bt = np.array([pt[i].sum() for i in bands])
+        bn = np.array([pn[i].sum() for i in bands])
+        bc = np.array([float(len(i)) for i in bands])
+        hist = st.history
+        hist.append((fn, ratio, bt, bn, bc))
+        del hist[: -(self.slide_window_frames + 1)]
+        stat, worst = self._flatness(bt, bn, bc, ratio)
         if np.sqrt(worst) > self.slide_max_noise * ratio:
             # too noisy to tell a flat field from a varied one: no verdict either way
             st.flat_run = 0
@@ -260,39 +270,61 @@ class FieldObservationModel:
         st.since_event += 1
         if stat > self._varied_limit:
             st.since_varied = 0
+            st.varied_ratio = ratio
         if stat > self._flat_limit:
             st.flat_run = 0
             return None  # the ratio varies over the patch: it (partly) sticks
         st.flat_run += 1
         if len(hist) <= self.slide_window_frames or st.flat_run <= self.slide_window_frames:
             return None  # a contact's first frames, or one flat frame among varied ones, are no verdict
+        # the window's frames together: a slide is steady, so their sums show flatness with half
+        # the noise of one frame (a stuck field's rim-to-core variation stands out of it)
+        tw = np.sum([h[2] for h in hist], axis=0)
+        nw = np.sum([h[3] for h in hist], axis=0)
+        cw = np.sum([h[4] for h in hist], axis=0)
+        stat_w, _ = self._flatness(tw, nw, cw, float(tw.sum() / nw.sum()))
+        if stat_w > self._flat_limit:
+            return None
+        s2 = self.point_noise_n**2
         var_r = len(pn) * s2 * (1.0 + ratio * ratio) / (fn * fn)
         # a sliding patch's ratio is mu: it holds still over the window whatever F_n does
-        # (3 sigma of the difference of two frames' log ratio, plus the model tolerance)
+        # (3 sigma of the difference of two frames' log ratio, plus the model tolerance). A
+        # change of F_n below slide_force_change says nothing; one above it but within the
+        # ratio's noise can pass for a slide (one count of the 2F-85 moves F_n far more)
         drift = 3.0 * np.sqrt(2.0 * var_r) / ratio + self.slide_tolerance
-        fn0, r0 = hist[0]
-        dlr = float(np.log(ratio / r0)) if r0 > 0.0 else -np.inf
+        informative = self.slide_force_change
+        fn0, r0 = hist[0][0], hist[0][1]
+        dlr = float(np.log(ratio / r0))
         dlf = float(np.log(fn / fn0))
-        steady_grip = abs(dlf) <= self.slide_force_change
+        steady_grip = abs(dlf) <= informative
         if steady_grip and dlr < -2.0 * drift:
             st.since_event = 0  # a flat patch whose ratio falls at a steady grip: mu is falling
         else:
-            for fn_k, r_k in hist[:-1]:
-                dlr_k = abs(np.log(ratio / r_k)) if r_k > 0.0 else np.inf
-                dlf_k = abs(np.log(fn / fn_k))
-                if dlr_k > drift or (dlf_k > self.slide_force_change and dlr_k > 0.5 * dlf_k):
-                    return None  # the ratio moved (with the load, or against the grip): it sticks
-            just_flat = st.flat_run <= self.slide_window_frames + 2 and st.since_varied <= st.flat_run + 3
+            for h in hist[:-1]:
+                dlr_k = abs(np.log(ratio / h[1]))
+                dlf_k = abs(np.log(fn / h[0]))
+                if dlf_k > informative and dlr_k > 0.5 * dlf_k:
+                    st.since_event = _NEVER  # the ratio moved against the grip: it sticks
+                    return None
+                if dlr_k > drift:
+                    return None  # the ratio moved with the load: no steady slide
+            # the field went flat from a clearly varied one while the ratio rose (the load rose
+            # until the whole patch reached its caps); a field that hovers about the flatness
+            # limit at a steady ratio is no event
+            just_flat = (
+                st.flat_run <= self.slide_window_frames + 2
+                and st.since_varied <= st.flat_run + 3
+                and np.log(ratio / max(st.varied_ratio, 1e-12)) > drift
+            )
             if not steady_grip or just_flat:
-                # the grip changed and the ratio stayed, or the field went flat from a clearly
-                # varied one
+                # the grip changed and the ratio stayed, or the patch went flat under a rising load
                 st.since_event = 0
         if st.since_event > self.slide_memory_frames:
             # flat and steady, long after anything happened: a patch left on its caps by an
             # earlier slide and stuck since looks the same, so it is no evidence
             return None
         st.sliding = True
-        return ratio, var_r + tol2
+        return ratio, var_r + (self.slide_tolerance * ratio) ** 2
 
     # -- likelihood --------------------------------------------------------------------------
     def sensor_log_likelihood(

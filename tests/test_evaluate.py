@@ -170,6 +170,27 @@ def test_trial_metrics_and_summary() -> None:
     assert summ["load_step_response_median_s"] == pytest.approx(0.4)
 
 
+def test_resolution_limited_holds_are_told_apart() -> None:
+    """A hold whose next looser gripper count gave less than the least holding force measures
+    the gripper's resolution: such a trial is counted, and left out of the unlimited ratio."""
+    rows = _trace([2.0] * 20, [1.0] * 20)
+    for i, r in enumerate(rows):
+        r["pos_cmd"] = 100 if i < 4 else 101  # count 100 was visited at 2.0 N as well
+    for r in rows[:4]:
+        r["phase"] = "reach"  # the hold rests on count 101
+    rows[0]["pos_cmd"], rows[0]["fn_n"] = 98, 0.0
+    rows[1]["pos_cmd"], rows[1]["fn_n"] = 99, 0.4  # 0.4 N < the 1 N needed: count 99 cannot hold
+    free = trial_metrics(rows, {"held": True, "dropped": False, "grip_ratio_median": 2.0})
+    assert free["resolution_limited_fraction"] == 0.0  # count 100 would have held (2 N > 1 N)
+    rows[2]["fn_n"] = rows[3]["fn_n"] = 0.5  # now count 100 holds only 0.5 N
+    limited = trial_metrics(rows, {"held": True, "dropped": False, "grip_ratio_median": 8.0})
+    assert limited["resolution_limited_fraction"] == 1.0
+    summ = summarise_method("a/b", [{**limited, "error": ""}, {**free, "error": ""}])
+    assert summ["resolution_limited_trials"] == 1
+    assert summ["grip_ratio_median_held"] == pytest.approx(5.0)
+    assert summ["grip_ratio_median_held_unlimited"] == pytest.approx(2.0)
+
+
 # -- end to end ----------------------------------------------------------------------------------------
 TINY = {
     "name": "tiny",

@@ -175,7 +175,8 @@ def test_a_flat_patch_that_sticks_is_no_slide():
     evidence: no verdict either way, and no ratchet of mu down onto the ratio."""
     mu, r = 0.8, 0.3
     rng = np.random.default_rng(2)
-    squeeze = [flat_frame(r * 2.0 / fn, fn, rng=rng) for fn in np.linspace(2.0, 2.6, 12)]  # F_t fixed
+    # F_t fixed while F_n rises by 9 % a frame (a count of the 2F-85 moves it far more)
+    squeeze = [flat_frame(r * 2.0 / fn, fn, rng=rng) for fn in np.linspace(2.0, 2.6, 4)]
     steady = [flat_frame(r * 2.0 / 2.6, 2.6, rng=rng) for _ in range(60)]
     # the varied field before: the partial slip that left the patch on its caps
     before = [brush_frame(mu, 2.0, q * mu * 2.0, noise_n=NOISE, rng=rng) for q in ramp(0.2, 0.37, 10)]

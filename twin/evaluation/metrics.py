@@ -11,6 +11,13 @@ Per trial, beside the runner's summary:
   not carried at the step): a failure.
 * ``grip_ratio_median`` / ``grip_ratio_iqr``: fn_n / gt_min_normal_force_n over the hold ticks
   (as the runner's summary forms it).
+* ``resolution_limited_fraction``: the fraction of hold ticks on which no gentler position of
+  the gripper would have held: the nearest looser position count the trial visited gave a grip
+  force (its median over the trial until unload) below the least holding force of that tick.
+  On a light object against stiff pads one count of the 2F-85 (about 0.37 mm) spans several
+  times the least holding force, so such a trial's grip ratio measures the gripper's
+  resolution, not the estimator; the summary reports the grip ratio over the trials that were
+  not so limited too.
 * ``mu_rel_err_median``: median of |mu_hat - mu| / mu over lift..replace ticks.
 * ``slip_ring_fraction``: the fraction of lift..replace ticks in contact whose ground truth shows
   a slip ring (``gt_stick_fraction_i < 1`` on either pad); ``mu_rel_err_slip_ring_median``: the
@@ -33,6 +40,8 @@ __all__ = [
 ]
 
 _HOLDING = ("lift", "hold", "replace")
+#: a trial whose hold was resolution-limited on more than this fraction of ticks is "limited"
+RESOLUTION_LIMITED = 0.5
 #: the runner summary's keys copied into each trial's row
 _RUN_KEYS = (
     "held", "dropped", "max_slip_mm", "mu_true_final", "mu_hat_final", "mu_abs_err_median",
@@ -92,6 +101,29 @@ def load_step_response_s(
     return None
 
 
+def _resolution_limited_fraction(
+    rows: Sequence[dict[str, Any]], hold: Sequence[dict[str, Any]]
+) -> float | None:
+    """See the module docstring: hold ticks whose nearest looser visited count could not hold."""
+    seen: dict[int, list[float]] = {}
+    for r in rows:
+        if r.get("phase") in ("unload", "release"):
+            break
+        pos, fn = r.get("pos_cmd"), r.get("fn_n")
+        if pos is not None and fn is not None and math.isfinite(fn):
+            seen.setdefault(int(pos), []).append(float(fn))
+    force = {p: float(np.median(v)) for p, v in seen.items()}
+    counts = sorted(force)
+    flags = []
+    for r in hold:
+        pos, need = r.get("pos_cmd"), r.get("gt_min_normal_force_n")
+        if pos is None or need is None or not math.isfinite(need):
+            continue
+        looser = [c for c in counts if c < int(pos)]
+        flags.append(bool(looser) and force[looser[-1]] < need)
+    return (sum(flags) / len(flags)) if flags else None
+
+
 def _slip_ring(r: dict[str, Any]) -> bool | None:
     fr = [v for k, v in r.items() if k.startswith("gt_stick_fraction") and v is not None]
     if not fr:
@@ -113,6 +145,7 @@ def trial_metrics(
         if fmin and fmin > 0 and fn is not None and math.isfinite(fn):
             ratios.append(fn / fmin)
     out["grip_ratio_iqr"] = _iqr(ratios)
+    out["resolution_limited_fraction"] = _resolution_limited_fraction(rows, hold)
     rel = []
     rel_ring = []
     ring_ticks = 0
@@ -152,18 +185,25 @@ def trial_metrics(
 SUMMARY_FIELDS = (
     "method", "trials", "errors", "drop_rate", "held_rate", "max_slip_mm_median", "max_slip_mm_max",
     "grip_ratio_median", "grip_ratio_iqr", "grip_ratio_p90",
-    "grip_ratio_median_held", "mu_abs_err_median", "mu_rel_err_median",
+    "grip_ratio_median_held", "resolution_limited_trials", "grip_ratio_median_held_unlimited",
+    "mu_abs_err_median", "mu_rel_err_median",
     "slip_ring_fraction_median", "mu_rel_err_slip_ring_median", "load_steps", "load_steps_outside_hold",
     "load_step_failures",
     "load_step_response_median_s", "load_step_response_p90_s",
 )  # fmt: skip
 
 
+def _limited(r: dict[str, Any]) -> bool:
+    f = r.get("resolution_limited_fraction")
+    return f is not None and math.isfinite(f) and f > RESOLUTION_LIMITED
+
+
 def summarise_method(method: str, results: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Aggregate one method's trial rows (as :func:`trial_metrics` made them, plus ``error``).
 
     grip_ratio_* are over the trials' medians (``grip_ratio_median_held``: held trials only, the
-    figure the gentleness target is about); the load-step figures are over the trials whose
+    figure the gentleness target is about; ``..._held_unlimited``: held trials whose hold was not
+    resolution-limited, see :func:`trial_metrics`); the load-step figures are over the trials whose
     step fell in the hold, and one whose response is None counts as a load-step failure; a trial
     that raised counts only in ``errors``.
     """
@@ -173,6 +213,10 @@ def summarise_method(method: str, results: Sequence[dict[str, Any]]) -> dict[str
     held = [bool(r.get("held")) for r in ok]
     gr = _finite(r.get("grip_ratio_median") for r in ok)
     gr_held = _finite(r.get("grip_ratio_median") for r in ok if r.get("held"))
+    limited = [_limited(r) for r in ok]
+    gr_free = _finite(
+        r.get("grip_ratio_median") for r, lim in zip(ok, limited, strict=True) if r.get("held") and not lim
+    )
     all_steps = [r for r in ok if r.get("trial_mass_step")]
     steps = [r for r in all_steps if r.get("load_step_in_hold")]
     resp = [r.get("load_step_response_s") for r in steps]
@@ -189,6 +233,8 @@ def summarise_method(method: str, results: Sequence[dict[str, Any]]) -> dict[str
         "grip_ratio_iqr": _iqr(gr),
         "grip_ratio_p90": float(np.percentile(gr, 90)) if gr else None,
         "grip_ratio_median_held": _median(gr_held),
+        "resolution_limited_trials": sum(limited),
+        "grip_ratio_median_held_unlimited": _median(gr_free),
         "mu_abs_err_median": _median(r.get("mu_abs_err_median") for r in ok),
         "mu_rel_err_median": _median(r.get("mu_rel_err_median") for r in ok),
         "slip_ring_fraction_median": _median(r.get("slip_ring_fraction") for r in ok),

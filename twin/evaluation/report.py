@@ -45,6 +45,7 @@ _MD_COLUMNS = (
     ("max slip median / max [mm]", None, "slip"),
     ("grip ratio median (IQR)", None, "grip"),
     ("grip ratio median, held", "grip_ratio_median_held", ""),
+    ("grip ratio median, held, not resolution-limited (limited trials)", None, "free"),
     ("mu abs err median", "mu_abs_err_median", ""),
     ("mu rel err median", "mu_rel_err_median", "pct"),
     ("slip-ring ticks", "slip_ring_fraction_median", "pct"),
@@ -66,6 +67,9 @@ def markdown_table(summaries: Sequence[dict[str, Any]]) -> str:
                 cells.append(f"{_fmt(s['max_slip_mm_median'])} / {_fmt(s['max_slip_mm_max'])}")
             elif kind == "grip":
                 cells.append(f"{_fmt(s['grip_ratio_median'])} ({_fmt(s['grip_ratio_iqr'])})")
+            elif kind == "free":
+                free, lim = s.get("grip_ratio_median_held_unlimited"), s.get("resolution_limited_trials")
+                cells.append(f"{_fmt(free)} ({lim})")
             elif kind == "steps":
                 cells.append(f"{s['load_steps']} ({s['load_step_failures']})")
             elif kind == "resp":

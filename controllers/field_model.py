@@ -124,7 +124,7 @@ class FieldObservationModel:
     slip_score: float = 0.5
     tempering: float = 0.2
     grid_points: int = 200
-    bound_margin_sigmas: float = 3.0
+    bound_margin_sigmas: float = 2.0
     ring_ratio_fraction: float = 0.7
     bound_pull: float = 0.0
     slide_weight: float = 1.0
@@ -353,6 +353,7 @@ class FieldObservationModel:
         # its argument 0 and capped there, so being inside the cone earns nothing (plain log Phi
         # would reward every mu above the bound and push the estimate to mu_max); the margin
         # keeps the noise of points sitting at their cap from creeping the bound up frame after
+        # frame (a hair's violation in one frame of many is noise, not evidence)
         # frame (a hair's violation in one frame of many is noise, not evidence)
         ll = np.minimum(log_ndtr(z + self.bound_margin_sigmas) + _LOG2, 0.0).sum(axis=1)
         if w.any():

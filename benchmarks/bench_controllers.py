@@ -31,6 +31,7 @@ from controllers import (
     ParticleFilter,
     grasp_contact,
 )
+from controllers.field_model import FieldObservationModel
 from controllers.reference import GridBayes, PaperParams, filterpy_step, literal_step, literal_step_numpy
 
 
@@ -85,6 +86,23 @@ def bench_filter(m: int, n: int) -> float:
     pf = ParticleFilter(PaperObservationModel(), FilterConfig(n_particles=m), rng=np.random.default_rng(3))
     _time(lambda: pf.update(contact), 50)
     return float(np.median(_time(lambda: pf.update(contact), n)))
+
+
+def bench_field_filter(m: int, n: int) -> float:
+    """The field-aware model's update on a varying load (its slip cues keep per-sensor history)."""
+    rng = np.random.default_rng(5)
+    contacts = [grasp_contact(_frames(rng, 4.0, 1.2 + 0.3 * np.sin(i / 5))) for i in range(64)]
+    pf = ParticleFilter(
+        FieldObservationModel(point_noise_n=0.002), FilterConfig(n_particles=m), rng=np.random.default_rng(3)
+    )
+    state = {"i": 0}
+
+    def step() -> None:
+        state["i"] += 1
+        pf.update(contacts[state["i"] % 64])
+
+    _time(step, 50)
+    return float(np.median(_time(step, n)))
 
 
 def _observation_sequence(n: int) -> list[tuple[float, float]]:
@@ -188,7 +206,11 @@ def main() -> None:
     )
     res["filter_m1000_us"] = bench_filter(1000, n)
     res["filter_m10000_us"] = bench_filter(10000, max(n // 5, 50))
-    print(f"filter update: M=1000 {res['filter_m1000_us']:.1f} us, M=10000 {res['filter_m10000_us']:.1f} us")
+    res["filter_field_m1000_us"] = bench_field_filter(1000, n)
+    print(
+        f"filter update: M=1000 {res['filter_m1000_us']:.1f} us, M=10000 {res['filter_m10000_us']:.1f} us; "
+        f"field-aware model, M=1000: {res['filter_field_m1000_us']:.1f} us"
+    )
     res.update(bench_same_work(1000, 60 if args.quick else 300))
     print(
         f"same observation sequence, M=1000, {res['same_work_ticks']} ticks: ours "

@@ -355,7 +355,12 @@ class FieldObservationModel:
         # keeps the noise of points sitting at their cap from creeping the bound up frame after
         # frame (a hair's violation in one frame of many is noise, not evidence)
         # frame (a hair's violation in one frame of many is noise, not evidence)
-        ll = np.minimum(log_ndtr(z + self.bound_margin_sigmas) + _LOG2, 0.0).sum(axis=1)
+        # (log 2 Phi(x) >= 0 for x >= 0: only the violating entries need the costly log_ndtr)
+        x = z + self.bound_margin_sigmas
+        viol = x < 0.0
+        pen = np.zeros_like(x)
+        pen[viol] = np.minimum(log_ndtr(x[viol]) + _LOG2, 0.0)
+        ll = pen.sum(axis=1)
         if w.any():
             ll -= 0.5 * ((z * z) * w[None, :]).sum(axis=1)
         ll *= self.tempering

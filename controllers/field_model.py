@@ -28,22 +28,28 @@ That cue is blind to a patch that **slides as a whole**: every point sits on its
 follows an increment, and the windows see nothing, so an object sliding out of a weak grasp (a
 lift with a low mu, a load step, a surface that wets at constant load) left the posterior at
 its optimistic prior. A sliding patch has its own signature, read on aggregates so that it
-stands out of the noise even on lightly loaded pads: (a) the field is **flat**, every band of
-points from the rim to the core shows the same |f_t| / |f_n| within its noise (in stick the
-ratio varies over the patch: it rises to the rim under a fresh shift and falls to it after a
-transient left the rim's springs relaxed), and (b) the ratio is **invariant** under a change
-of grip: while the patch slides F_t = mu F_n follows F_n, while it sticks F_t stays with the
-load and the ratio moves against F_n. A patch that passes both gets an equality term on its
-ratio. A patch that stuck after a slide is flat too (every spring was left on its cap); when
-the controller then squeezes, the ratio falls with F_n and (b) rejects it, so a slide verdict
-cannot ratchet the grip.
+stands out of the noise even on lightly loaded pads: (a) the field is **flat**: the rim, middle
+and core bands of points (by load) show the same |f_t| / |f_n| within their noise, on every frame
+of a short window and on the window's sums (in stick the ratio varies over the patch: it rises
+to the rim under a fresh shift and falls to it after a transient left the rim's springs
+relaxed); (b) the ratio **holds still** over the window whatever F_n does: while the patch
+slides F_t = mu F_n follows F_n, while it sticks F_t stays with the load and the ratio moves
+against F_n; and (c) something **happened**: the field went flat from a clearly varied one
+while the ratio rose (a load that grew until every point reached its cap), the grip changed
+and the ratio stayed, or the ratio fell at a steady grip (the surface wets under a patch on its
+caps). A patch that passes gets an equality term on its ratio for up to
+``slide_memory_frames`` while it stays flat and steady. A patch that stuck after a slide is
+flat too (every spring was left on its cap): when the controller then squeezes, its ratio falls
+with F_n, which ends the verdict and clears the memory, so a slide verdict cannot ratchet the
+grip; a flat, steady patch long after any event is no evidence. Where a band's ratio is too
+noisy (``slide_max_noise``) the test abstains: a light grasp on a noisy pad cannot show
+flatness, and there only the bound and the per-point cue speak.
 
 So the model identifies mu as soon as a slip ring exists and the load moves (lifting,
 pouring, shaking, any tangential disturbance) or the patch slides, and knows only the lower
-bound in full stick;
-the posterior above the bound is then the prior's, which is why a controller should act on a
-conservative quantile (the ``risk_aware`` controller), and why the quantization memory of the
-controller matters on stiff contacts.
+bound in full stick; the posterior above the bound is then the prior's, which is why a
+controller should act on a conservative quantile (the ``risk_aware`` controller), and why the
+quantization memory of the controller matters on stiff contacts.
 
 Noise, in force space with the sensor's own per-point noise ``point_noise_n`` (per component):
 a tangential magnitude of a vector v plus 2-D Gaussian noise is biased upward but its square is

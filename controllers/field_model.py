@@ -63,6 +63,7 @@ frame's per-point normal magnitudes and tangential vectors.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -234,13 +235,17 @@ class FieldObservationModel:
         st.age = 0
         return st.score
 
+    def _ratio_variance(self, count: Any, normal_sum: Any, ratio: Any) -> Any:
+        """Noise variance of sum|f_t| / sum|f_n| over ``count`` points (arrays or floats)."""
+        return count * self.point_noise_n**2 * (1.0 + ratio * ratio) / (normal_sum * normal_sum)
+
     def _flatness(
         self, bt: NDArray[np.float64], bn: NDArray[np.float64], count: NDArray[np.float64], ratio: float
     ) -> tuple[float, float]:
         """(chi-square of the band ratios about ``ratio``, the largest band-ratio variance) for
         bands with tangential sums ``bt``, normal sums ``bn`` over ``count`` point-frames."""
         rb = bt / bn
-        var = count * self.point_noise_n**2 * (1.0 + rb * rb) / (bn * bn)
+        var = self._ratio_variance(count, bn, rb)
         tol2 = (self.slide_tolerance * ratio) ** 2
         return float(np.sum((rb - ratio) ** 2 / (var + tol2))), float(var.max())
 
@@ -291,25 +296,23 @@ class FieldObservationModel:
         stat_w, _ = self._flatness(tw, nw, cw, float(tw.sum() / nw.sum()))
         if stat_w > self._flat_limit:
             return None
-        s2 = self.point_noise_n**2
-        var_r = len(pn) * s2 * (1.0 + ratio * ratio) / (fn * fn)
+        var_r = float(self._ratio_variance(len(pn), fn, ratio))
         # a sliding patch's ratio is mu: it holds still over the window whatever F_n does
         # (3 sigma of the difference of two frames' log ratio, plus the model tolerance). A
         # change of F_n below slide_force_change says nothing; one above it but within the
         # ratio's noise can pass for a slide (one count of the 2F-85 moves F_n far more)
         drift = 3.0 * np.sqrt(2.0 * var_r) / ratio + self.slide_tolerance
-        informative = self.slide_force_change
         fn0, r0 = hist[0][0], hist[0][1]
         dlr = float(np.log(ratio / r0))
         dlf = float(np.log(fn / fn0))
-        steady_grip = abs(dlf) <= informative
+        steady_grip = abs(dlf) <= self.slide_force_change
         if steady_grip and dlr < -2.0 * drift:
             st.since_event = 0  # a flat patch whose ratio falls at a steady grip: mu is falling
         else:
             for h in hist[:-1]:
                 dlr_k = abs(np.log(ratio / h[1]))
                 dlf_k = abs(np.log(fn / h[0]))
-                if dlf_k > informative and dlr_k > 0.5 * dlf_k:
+                if dlf_k > self.slide_force_change and dlr_k > 0.5 * dlf_k:
                     st.since_event = _NEVER  # the ratio moved against the grip: it sticks
                     return None
                 if dlr_k > drift:
@@ -360,12 +363,12 @@ class FieldObservationModel:
         # would reward every mu above the bound and push the estimate to mu_max); the margin
         # keeps the noise of points sitting at their cap from creeping the bound up frame after
         # frame (a hair's violation in one frame of many is noise, not evidence)
-        # frame (a hair's violation in one frame of many is noise, not evidence)
-        # (log 2 Phi(x) >= 0 for x >= 0: only the violating entries need the costly log_ndtr)
+        # (log 2 Phi(x) is >= 0 for x >= 0, so capped to 0 there, and < 0 below: only the
+        # violating entries need the costly log_ndtr)
         x = z + self.bound_margin_sigmas
         viol = x < 0.0
         pen = np.zeros_like(x)
-        pen[viol] = np.minimum(log_ndtr(x[viol]) + _LOG2, 0.0)
+        pen[viol] = log_ndtr(x[viol]) + _LOG2
         ll = pen.sum(axis=1)
         if w.any():
             ll -= 0.5 * ((z * z) * w[None, :]).sum(axis=1)

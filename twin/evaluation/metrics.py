@@ -26,6 +26,7 @@ Per trial, beside the runner's summary:
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Iterable, Sequence
 from typing import Any
@@ -119,8 +120,8 @@ def _resolution_limited_fraction(
         pos, need = r.get("pos_cmd"), r.get("gt_min_normal_force_n")
         if pos is None or need is None or not math.isfinite(need):
             continue
-        looser = [c for c in counts if c < int(pos)]
-        flags.append(bool(looser) and force[looser[-1]] < need)
+        i = bisect.bisect_left(counts, int(pos))  # counts[i - 1]: the nearest looser one visited
+        flags.append(i > 0 and force[counts[i - 1]] < need)
     return (sum(flags) / len(flags)) if flags else None
 
 

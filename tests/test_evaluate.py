@@ -25,6 +25,7 @@ from twin.evaluation import (
     summarise_method,
     trial_metrics,
 )
+from twin.tabular import read_csv, write_csv
 
 BASE = {"name": "t", "trials": 4}
 
@@ -189,6 +190,15 @@ def test_resolution_limited_holds_are_told_apart() -> None:
     assert summ["resolution_limited_trials"] == 1
     assert summ["grip_ratio_median_held"] == pytest.approx(5.0)
     assert summ["grip_ratio_median_held_unlimited"] == pytest.approx(2.0)
+
+
+def test_trials_csv_reads_back_typed(tmp_path: Path) -> None:
+    rows = [
+        {"method": "a/b", "held": True, "grip_ratio_median": 1.25, "error": None},
+        {"method": "a/b", "held": False, "grip_ratio_median": None, "error": "RuntimeError: x"},
+    ]
+    write_csv(rows, tmp_path / "t.csv")
+    assert read_csv(tmp_path / "t.csv") == rows
 
 
 # -- end to end ----------------------------------------------------------------------------------------

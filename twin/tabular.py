@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["jsonable", "write_csv"]
+__all__ = ["jsonable", "read_csv", "write_csv"]
 
 
 def jsonable(x: Any) -> Any:
@@ -34,3 +34,21 @@ def write_csv(rows: Sequence[dict[str, Any]], path: Path) -> None:
         w.writeheader()
         for r in rows:
             w.writerow({k: ("" if v is None else v) for k, v in r.items()})
+
+
+def _cell(v: str) -> Any:
+    if v == "":
+        return None
+    if v in ("True", "False"):
+        return v == "True"
+    try:
+        return float(v)
+    except ValueError:
+        return v
+
+
+def read_csv(path: Path) -> list[dict[str, Any]]:
+    """The rows :func:`write_csv` wrote, typed back: '' -> None, True/False -> bool, numbers ->
+    float, anything else stays a string."""
+    with path.open(newline="") as fh:
+        return [{k: _cell(v) for k, v in r.items()} for r in csv.DictReader(fh)]

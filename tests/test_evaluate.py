@@ -143,9 +143,12 @@ def test_trial_metrics_and_summary() -> None:
     fn = [1.5] * 10 + [1.5, 1.6, 1.8, 1.9, 2.0, 2.1] + [2.1] * 4
     need = [1.0] * 10 + [2.0] * 10
     rows = _trace(fn, need)
+    for r in rows[:10]:
+        r["mu_ci_low"], r["mu_ci_high"] = 0.4, 0.7  # the true 0.5 inside the band
     for r in rows[10:]:
         r["gt_stick_fraction_1"] = 0.8  # a slip ring in the second half
         r["mu_hat"] = 0.5
+        r["mu_ci_low"], r["mu_ci_high"] = 0.55, 0.9  # ... and below it
     s = parse_suite({**BASE, "mass_step": {"probability": 1.0, "ramp_s": 0.1}})
     trial = replace(generate_trials(s)[0], mass_step_onset_s=1.0)
     m = trial_metrics(rows, {"held": True, "dropped": False, "grip_ratio_median": 1.2}, trial)
@@ -154,6 +157,8 @@ def test_trial_metrics_and_summary() -> None:
     assert m["mu_rel_err_slip_ring_median"] == pytest.approx(0.0)
     assert m["mu_rel_err_median"] == pytest.approx(0.05)
     assert m["grip_ratio_iqr"] is not None and m["grip_ratio_iqr"] > 0
+    assert m["mu_in_band_fraction"] == pytest.approx(0.5)
+    assert m["mu_below_band_fraction"] == pytest.approx(0.5)
     ok = {**m, "trial_mass_step": True, "error": ""}
     fail = {
         **m,
@@ -169,6 +174,7 @@ def test_trial_metrics_and_summary() -> None:
     assert summ["drop_rate"] == 0.5 and summ["held_rate"] == 0.5
     assert summ["load_steps"] == 2 and summ["load_step_failures"] == 1
     assert summ["load_step_response_median_s"] == pytest.approx(0.4)
+    assert summ["mu_below_band_fraction"] == pytest.approx(0.5)
 
 
 def test_resolution_limited_holds_are_told_apart() -> None:

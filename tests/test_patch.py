@@ -93,7 +93,12 @@ def _tangential_sweep(pm: PatchModel, depth_m: float, mu: float, shifts_m: np.nd
         radius = np.hypot(pts[:, 0], pts[:, 1])
         a = radius.max()
         cr = radius[st.stick[c]].max() if st.stick[c].any() else 0.0
-        out.append(dict(P=P, Q=Q, stick=pm.stick_fraction()[0], cf=m.cf(mu), a=a, c=cr, fz=force[:, 2], m=m))
+        out.append(
+            dict(
+                P=P, Q=Q, stick=pm.stick_fraction()[0], slip_load=pm.slip_load_fraction()[0],
+                cf=m.cf(mu), a=a, c=cr, fz=force[:, 2], m=m,
+            )
+        )  # fmt: skip
     return out
 
 
@@ -128,6 +133,10 @@ def test_stick_fraction_falls_continuously_and_follows_the_brush_closed_form():
     ca = np.array([r["c"] / r["a"] for r in res])[sel]
     err = ca - (1.0 - load[sel]) ** 0.25  # grid-quantised radii: 1 mm pitch on a ~6 mm contact radius
     assert abs(np.mean(err)) < 0.05 and np.max(np.abs(err)) < 0.25
+    # the share of the normal load on the slipping ring: (1 - s)^2 for paraboloid pressure
+    slip_load = np.array([r["slip_load"] for r in res])
+    assert slip_load[0] == 0.0 and slip_load[-1] > 0.95
+    assert np.max(np.abs(slip_load[sel] - (1.0 - pred) ** 2)) < 0.1
     # gross sliding carries (almost) the full friction force
     assert load[-1] > 0.93
 

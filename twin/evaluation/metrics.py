@@ -19,6 +19,9 @@ Per trial, beside the runner's summary:
   resolution, not the estimator; the summary reports the grip ratio over the trials that were
   not so limited too.
 * ``mu_rel_err_median``: median of |mu_hat - mu| / mu over lift..replace ticks.
+* ``mu_in_band_fraction`` / ``mu_below_band_fraction``: the fraction of lift..replace ticks whose
+  true mu lies inside the filter's 90 % credible band, and below it (the dangerous side: the
+  filter is sure of more friction than there is, and a risk-aware controller trusts it).
 * ``slip_ring_fraction``: the fraction of lift..replace ticks in contact whose ground truth shows
   a slip ring (``gt_stick_fraction_i < 1`` on either pad); ``mu_rel_err_slip_ring_median``: the
   relative mu error on those ticks only.
@@ -52,6 +55,11 @@ _RUN_KEYS = (
 
 def _finite(xs: Iterable[Any]) -> list[float]:
     return [float(x) for x in xs if x is not None and isinstance(x, int | float) and math.isfinite(x)]
+
+
+def _mean(xs: Iterable[Any]) -> float | None:
+    v = _finite(xs)
+    return float(np.mean(v)) if v else None
 
 
 def _median(xs: Iterable[Any]) -> float | None:
@@ -148,6 +156,8 @@ def trial_metrics(
     out["grip_ratio_iqr"] = _iqr(ratios)
     out["resolution_limited_fraction"] = _resolution_limited_fraction(rows, hold)
     rel = []
+    in_band = []
+    below_band = []
     rel_ring = []
     ring_ticks = 0
     contact_ticks = 0
@@ -156,6 +166,10 @@ def trial_metrics(
         e = abs(mh - mu) / mu if mu and mh is not None and math.isfinite(mh) else None
         if e is not None:
             rel.append(e)
+        lo, hi = r.get("mu_ci_low"), r.get("mu_ci_high")
+        if mu and lo is not None and hi is not None and math.isfinite(lo) and math.isfinite(hi):
+            in_band.append(lo <= mu <= hi)
+            below_band.append(mu < lo)
         fn = r.get("fn_n")
         if fn is None or not math.isfinite(fn) or fn <= 0:
             continue
@@ -168,6 +182,8 @@ def trial_metrics(
             if e is not None:
                 rel_ring.append(e)
     out["mu_rel_err_median"] = _median(rel)
+    out["mu_in_band_fraction"] = (sum(in_band) / len(in_band)) if in_band else None
+    out["mu_below_band_fraction"] = (sum(below_band) / len(below_band)) if below_band else None
     out["slip_ring_fraction"] = ring_ticks / contact_ticks if contact_ticks else None
     out["mu_rel_err_slip_ring_median"] = _median(rel_ring)
     t_hold = next((r["t_s"] for r in rows if r["phase"] == "hold"), None)
@@ -187,7 +203,7 @@ SUMMARY_FIELDS = (
     "method", "trials", "errors", "drop_rate", "held_rate", "max_slip_mm_median", "max_slip_mm_max",
     "grip_ratio_median", "grip_ratio_iqr", "grip_ratio_p90",
     "grip_ratio_median_held", "resolution_limited_trials", "grip_ratio_median_held_unlimited",
-    "mu_abs_err_median", "mu_rel_err_median",
+    "mu_abs_err_median", "mu_rel_err_median", "mu_in_band_fraction", "mu_below_band_fraction",
     "slip_ring_fraction_median", "mu_rel_err_slip_ring_median", "load_steps", "load_steps_outside_hold",
     "load_step_failures",
     "load_step_response_median_s", "load_step_response_p90_s",
@@ -205,7 +221,8 @@ def summarise_method(method: str, results: Sequence[dict[str, Any]]) -> dict[str
     grip_ratio_* are over the trials' medians (``grip_ratio_median_held``: held trials only, the
     figure the gentleness target is about; ``..._held_unlimited``: held trials whose hold was not
     resolution-limited, see :func:`trial_metrics`); the load-step figures are over the trials whose
-    step fell in the hold, and one whose response is None counts as a load-step failure; a trial
+    step fell in the hold, and one whose response is None counts as a load-step failure; the band
+    fractions are means over the trials (so that a trial counts by its share of ticks); a trial
     that raised counts only in ``errors``.
     """
     ok = [r for r in results if not r.get("error")]
@@ -238,6 +255,8 @@ def summarise_method(method: str, results: Sequence[dict[str, Any]]) -> dict[str
         "grip_ratio_median_held_unlimited": _median(gr_free),
         "mu_abs_err_median": _median(r.get("mu_abs_err_median") for r in ok),
         "mu_rel_err_median": _median(r.get("mu_rel_err_median") for r in ok),
+        "mu_in_band_fraction": _mean(r.get("mu_in_band_fraction") for r in ok),
+        "mu_below_band_fraction": _mean(r.get("mu_below_band_fraction") for r in ok),
         "slip_ring_fraction_median": _median(r.get("slip_ring_fraction") for r in ok),
         "mu_rel_err_slip_ring_median": _median(r.get("mu_rel_err_slip_ring_median") for r in ok),
         "load_steps": len(steps),

@@ -48,6 +48,7 @@ _MD_COLUMNS = (
     ("grip ratio median, held, not resolution-limited (limited trials)", None, "free"),
     ("mu abs err median", "mu_abs_err_median", ""),
     ("mu rel err median", "mu_rel_err_median", "pct"),
+    ("mu in 90 % band (below it)", None, "band"),
     ("slip-ring ticks", "slip_ring_fraction_median", "pct"),
     ("mu rel err, slip ring", "mu_rel_err_slip_ring_median", "pct"),
     ("load steps (failed)", None, "steps"),
@@ -70,6 +71,9 @@ def markdown_table(summaries: Sequence[dict[str, Any]]) -> str:
             elif kind == "free":
                 free, lim = s.get("grip_ratio_median_held_unlimited"), s.get("resolution_limited_trials")
                 cells.append(f"{_fmt(free)} ({lim})")
+            elif kind == "band":
+                inside, below = s.get("mu_in_band_fraction"), s.get("mu_below_band_fraction")
+                cells.append(f"{_fmt(inside, 'pct')} ({_fmt(below, 'pct')})")
             elif kind == "steps":
                 cells.append(f"{s['load_steps']} ({s['load_step_failures']})")
             elif kind == "resp":

@@ -125,6 +125,7 @@ class GroundTruth:
         slip_mm: per pad, tangential displacement of the object relative to the pad since the grasp
             was established (both pads in contact), in mm (0 before).
         stick_fraction: per pad, fraction of the contact points that stick (1 without contact).
+        slip_load_fraction: per pad, share of F_n carried by the slipping points (0 without contact).
         normal_force_n, tangential_force_n: per pad F_n = sum |f_n,i| and F_t = sum |f_t,i| (noise-free).
         held: the object is off the table and carried by both pads.
         dropped: it was held and then slid out or fell (latched until a new grasp).
@@ -140,6 +141,7 @@ class GroundTruth:
     mass_kg: float
     slip_mm: tuple[float, float]
     stick_fraction: tuple[float, float]
+    slip_load_fraction: tuple[float, float]
     normal_force_n: tuple[float, float]
     tangential_force_n: tuple[float, float]
     held: bool
@@ -356,6 +358,7 @@ class SimBackend(BackendBase):
             mass_kg=m,
             slip_mm=self._slip_mm(st.pos),
             stick_fraction=self.patch.stick_fraction(),
+            slip_load_fraction=self.patch.slip_load_fraction(),
             normal_force_n=fn,
             tangential_force_n=ft,
             held=self._held,

@@ -705,6 +705,21 @@ class PatchModel:
             (float(ft[~side].sum()), float(ft[side].sum())),
         )
 
+    def slip_load_fraction(self) -> tuple[float, float]:
+        """Per pad, the share of F_n carried by the slipping points (0.0 without contact)."""
+        st = self.last
+        if st is None or len(st.idx) == 0:
+            return (0.0, 0.0)
+        fn = np.einsum("ij,ij->i", st.force_on_object_n, st.normals)
+        side = st.idx >= self.n_per_pad
+        out = [0.0, 0.0]
+        for k in range(2):
+            m = side == bool(k)
+            tot = float(np.abs(fn[m]).sum())
+            if tot > 0.0:
+                out[k] = float(np.abs(fn[m & ~st.stick]).sum()) / tot
+        return (out[0], out[1])
+
     def stick_fraction(self) -> tuple[float, float]:
         """Fraction of the points in contact that stick, per pad (1.0 without contact)."""
         st = self.last

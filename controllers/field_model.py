@@ -51,6 +51,13 @@ bound in full stick; the posterior above the bound is then the prior's, which is
 controller should act on a conservative quantile (the ``risk_aware`` controller), and why the
 quantization memory of the controller matters on stiff contacts.
 
+The bound is not applied to each frame anew: a point's true force is the same on every frame
+while the field holds still and only the noise is new, so a bound per frame would count that
+noise as fresh evidence each frame, and a point on its cap that exceeds it by 2-3 sigma
+somewhere in a few hundred frames would lift the bound above the true mu for good (the
+Neyman-Scott trap). It is applied to the per-point averages since the field last changed
+(``_bound_increment``).
+
 Noise, in force space with the sensor's own per-point noise ``point_noise_n`` (per component):
 a tangential magnitude of a vector v plus 2-D Gaussian noise is biased upward but its square is
 not (E|v + n|^2 = |v|^2 + 2 sigma^2), so the magnitudes are de-biased in the square; a residual
@@ -93,6 +100,12 @@ class _SensorState:
     since_varied: int = _NEVER  # frames since the field's ratio clearly varied over the patch
     varied_ratio: float = 0.0  # the patch's ratio on that frame
     since_event: int = _NEVER  # frames since the last slide event (see _slide_test)
+    # the bound's window (see _bound_increment): per-point sums of |f_n| and of the tangential
+    # vectors over the frames since the field last changed, and the previous frame's averages
+    bound_sum_n: NDArray[np.float64] | None = None
+    bound_sum_v: NDArray[np.float64] | None = None
+    bound_count: int = 0
+    bound_prev: tuple[NDArray[np.float64], NDArray[np.float64], int] | None = None
 
 
 @dataclass
@@ -115,6 +128,12 @@ class FieldObservationModel:
             many sigmas of its residual.
         ring_ratio_fraction: a point scored as slipping gets the equality term only if its
             |f_t| / |f_n| is at least this fraction of the field's 95th-percentile ratio.
+        bound_window_frames: the bound is applied to per-point averages over at most this many
+            frames since the field last changed (1 = a bound per frame, as before: the true mu
+            then fell below the 90 % band on 24 % of the standard suite's holding ticks with
+            the risk-aware controller, 17 % with 30).
+        bound_change_p: a frame whose deviation from the window's averages is this improbable
+            under the noise (chi-square) starts a new window.
         bound_pull: weight of a weak equality term on the highest ratios (>= 0.9 x the 95th
             percentile) even without a slip verdict; 0 (the default) leaves the posterior open
             above its bound. On the standard evaluation suite 0.1 cut the drop rate with the
@@ -142,6 +161,8 @@ class FieldObservationModel:
     slide_min_ratio: float = 0.1
     slide_memory_frames: int = 15
     slide_max_noise: float = 0.3
+    bound_window_frames: int = 30
+    bound_change_p: float = 0.001
     name: str = "field"
     _state: dict[int, _SensorState] = field(default_factory=dict, compare=False, repr=False)
 
@@ -178,6 +199,13 @@ class FieldObservationModel:
             "slide_memory_frames",
             "an int >= 0",
         )
+        need(
+            isinstance(self.bound_window_frames, int) and self.bound_window_frames >= 1,
+            "bound_window_frames",
+            "an int >= 1",
+        )
+        need(0.0 < self.bound_change_p < 1.0, "bound_change_p", "in (0, 1)")
+        self._change_limits: dict[int, float] = {}
         self._flat_limit = float(chi2.ppf(0.99, self.slide_groups - 1))
         self._varied_limit = float(chi2.ppf(0.9999, self.slide_groups - 1))
 
@@ -335,6 +363,92 @@ class FieldObservationModel:
         st.sliding = True
         return ratio, var_r + (self.slide_tolerance * ratio) ** 2
 
+    # -- the bound ----------------------------------------------------------------------------
+    def _bound(
+        self, grid: NDArray[np.float64], pn: NDArray[np.float64], pt: NDArray[np.float64], frames: int
+    ) -> NDArray[np.float64]:
+        """Sum over points of the soft bound |f_t,i| <= mu |f_n,i| on ``grid``, for per-point
+        magnitudes averaged over ``frames`` frames (their noise is sigma / sqrt(frames))."""
+        sd = self.point_noise_n * np.sqrt((1.0 + grid * grid) / frames)[:, None]
+        # a point only counts against a mu its force clearly exceeds. log 2 Phi is 0 at its
+        # argument 0 and capped there, so being inside the cone earns nothing (plain log Phi
+        # would reward every mu above the bound and push the estimate to mu_max); the margin
+        # keeps the noise of points sitting at their cap from creeping the bound up (a hair's
+        # violation is noise, not evidence). log 2 Phi(x) is >= 0 for x >= 0, so capped to 0
+        # there, and < 0 below: only the violating entries need the costly log_ndtr
+        x = (grid[:, None] * pn[None, :] - pt[None, :]) / sd + self.bound_margin_sigmas
+        viol = x < 0.0
+        pen = np.zeros_like(x)
+        pen[viol] = log_ndtr(x[viol]) + _LOG2
+        return pen.sum(axis=1)
+
+    def _change_limit(self, dof: int) -> float:
+        lim = self._change_limits.get(dof)
+        if lim is None:
+            lim = self._change_limits[dof] = float(chi2.ppf(1.0 - self.bound_change_p, dof))
+        return lim
+
+    def _bound_increment(
+        self,
+        grid: NDArray[np.float64],
+        s: SensorContact,
+        index: int,
+        pn: NDArray[np.float64],
+        pt: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """This frame's share of the bound's log-likelihood.
+
+        A point's true force is the same on every frame while the field holds still; only the
+        noise is new. Applying the bound to every frame anew treats each frame's noise as fresh
+        evidence about one unknown per point (the Neyman-Scott trap): a point on its cap then
+        exceeds its cap by 2-3 sigma somewhere in a few hundred frames, and the bound climbs
+        above the true mu and stays there (on the standard suite the true mu fell below the 90 %
+        band on 21-24 % of the holding ticks). So the bound is applied to the per-point averages
+        over the frames since the field last changed (noise sigma / sqrt(n)), and each frame
+        contributes the change of that window's bound: over a window the contributions add up to
+        one bound on the averaged field. A window ends when the field changes beyond its noise
+        (chi-square of the frame against the window's averages at ``bound_change_p``) or after
+        ``bound_window_frames``; what it contributed stays, as evidence of its time.
+        """
+        v = s.tangential_vectors
+        if v is None:  # no vectors to average: one bound per frame
+            return self._bound(grid, pn, pt, 1)
+        st = self._state[index]
+        fn = s.point_normal_n
+        s2 = self.point_noise_n**2
+        floor = self.min_load_sigmas * self.point_noise_n
+        if st.bound_sum_n is None or st.bound_sum_v is None or len(st.bound_sum_n) != len(fn):
+            st.bound_sum_n, st.bound_sum_v = np.zeros(len(fn)), np.zeros(v.shape)
+            st.bound_count, st.bound_prev = 0, None
+        n = st.bound_count
+        if n > 0:
+            # does this frame belong to the window? chi-square of its deviation from the
+            # window's averages (3 components a point, each of variance sigma^2 (1 + 1/n))
+            mean_n = st.bound_sum_n / n
+            m = (fn > floor) | (mean_n > floor)
+            d2 = float(((fn[m] - mean_n[m]) ** 2).sum() + ((v[m] - st.bound_sum_v[m] / n) ** 2).sum())
+            dof = 3 * int(m.sum())
+            changed = dof > 0 and d2 / (s2 * (1.0 + 1.0 / n)) > self._change_limit(dof)
+            if changed or n >= self.bound_window_frames:
+                st.bound_sum_n[:] = 0.0
+                st.bound_sum_v[:] = 0.0
+                st.bound_count = n = 0
+                st.bound_prev = None
+        st.bound_sum_n += fn
+        st.bound_sum_v += v
+        st.bound_count = n = n + 1
+        mean_n = st.bound_sum_n / n
+        loaded = mean_n > floor
+        mv = st.bound_sum_v[loaded] / n
+        pn_w = mean_n[loaded]
+        pt_w = np.sqrt(np.maximum(np.einsum("ij,ij->i", mv, mv) - 2.0 * s2 / n, 0.0))
+        now = self._bound(grid, pn_w, pt_w, n)
+        prev = st.bound_prev
+        st.bound_prev = (pn_w, pt_w, n)
+        if prev is None:
+            return now
+        return now - self._bound(grid, *prev)
+
     # -- likelihood --------------------------------------------------------------------------
     def sensor_log_likelihood(
         self, grid: NDArray[np.float64], s: SensorContact, index: int = 0
@@ -356,21 +470,10 @@ class FieldObservationModel:
             # a weak "the highest ratios may be on their cap" pull: without it a posterior that is
             # only bounded below drifts optimistic while the surface wets and nothing moves
             w = np.maximum(w, np.where(ratio >= 0.9 * top, self.bound_pull, 0.0))
-        sd = self.point_noise_n * np.sqrt(1.0 + grid * grid)[:, None]
-        z = (grid[:, None] * pn[None, :] - pt[None, :]) / sd
-        # the bound: a point only counts against a mu its force clearly exceeds. log 2 Phi is 0 at
-        # its argument 0 and capped there, so being inside the cone earns nothing (plain log Phi
-        # would reward every mu above the bound and push the estimate to mu_max); the margin
-        # keeps the noise of points sitting at their cap from creeping the bound up frame after
-        # frame (a hair's violation in one frame of many is noise, not evidence)
-        # (log 2 Phi(x) is >= 0 for x >= 0, so capped to 0 there, and < 0 below: only the
-        # violating entries need the costly log_ndtr)
-        x = z + self.bound_margin_sigmas
-        viol = x < 0.0
-        pen = np.zeros_like(x)
-        pen[viol] = log_ndtr(x[viol]) + _LOG2
-        ll = pen.sum(axis=1)
+        ll = self._bound_increment(grid, s, index, pn, pt)
         if w.any():
+            sd = self.point_noise_n * np.sqrt(1.0 + grid * grid)[:, None]
+            z = (grid[:, None] * pn[None, :] - pt[None, :]) / sd
             ll -= 0.5 * ((z * z) * w[None, :]).sum(axis=1)
         ll *= self.tempering
         slide = self._slide_test(index, pn, pt)

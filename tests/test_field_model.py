@@ -72,6 +72,27 @@ def test_static_frames_give_only_the_lower_bound():
     assert est.ci_high > 1.5 * mu and est.std > 0.15  # nothing above it is ruled out
 
 
+def test_a_static_slip_ring_does_not_push_the_bound_above_mu():
+    """300 frames (10 s) of one field with a slip ring, fresh noise on each: the true mu stays
+    inside the posterior (its 1 % quantile within about 10 % of mu; an exact bound would put it
+    at mu plus 1 % of the open width above, 0.41). Applying the bound to each frame anew (a
+    window of one frame) counts the same points' noise as new evidence every frame and rules
+    the true mu out (1 % quantile 0.47-0.50 over seeds)."""
+    mu, normal = 0.4, 3.0
+
+    def low_quantile(window):
+        rng = np.random.default_rng(0)
+        model = FieldObservationModel(point_noise_n=NOISE, bound_window_frames=window)
+        pf = ParticleFilter(model, FilterConfig(sigma_p=0.005), rng=np.random.default_rng(1))
+        for _ in range(300):
+            pads = [brush_frame(mu, normal, 0.75 * mu * normal, noise_n=NOISE, rng=rng) for _ in range(2)]
+            pf.update(grasp_contact(pads))
+        return pf.quantile(0.01)
+
+    assert low_quantile(30) < 1.12 * mu
+    assert low_quantile(1) > 1.15 * mu
+
+
 def late_contact_frame(mu, normal_n, tangential_n, *, noise_n=0.0, rng=None):
     """Full stick where the rim, which touched last, carries half the shear of the centre: the
     pattern a single-frame model takes for a slip ring at a low mu."""
@@ -203,6 +224,8 @@ def test_slide_parameters_are_validated():
         ("slide_force_change", 0.0),
         ("slide_memory_frames", -1),
         ("slide_max_noise", 0.0),
+        ("bound_window_frames", 0),
+        ("bound_change_p", 1.0),
     ]:
         with pytest.raises(ValueError, match=key):
             FieldObservationModel(**{key: bad})

@@ -53,15 +53,18 @@ def main(argv: list[str] | None = None) -> int:
     res = breakdown(rows, args.by, sorted(args.edges))
     print(
         "| method | band | trials | held | drop rate | grip ratio median, held | held, not "
-        "resolution-limited (limited trials) | mu rel err median | mu rel err, slip ring |"
+        "resolution-limited (limited trials) | mu rel err median | mu rel err, slip ring | "
+        "mu rel err, loaded ring | mu in 90 % band (below it) |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in res:
         print(
             f"| {r['method']} | {r['band']} | {r['trials']} | {_f(r['held_rate'], True)} | "
             f"{_f(r['drop_rate'], True)} | {_f(r['grip_ratio_median_held'])} | "
             f"{_f(r['grip_ratio_median_held_unlimited'])} ({r['resolution_limited_trials']}) | "
-            f"{_f(r['mu_rel_err_median'], True)} | {_f(r['mu_rel_err_slip_ring_median'], True)} |"
+            f"{_f(r['mu_rel_err_median'], True)} | {_f(r['mu_rel_err_slip_ring_median'], True)} | "
+            f"{_f(r['mu_rel_err_loaded_ring_median'], True)} | "
+            f"{_f(r['mu_in_band_fraction'], True)} ({_f(r['mu_below_band_fraction'], True)}) |"
         )
     print(json.dumps(res))
     return 0

@@ -149,13 +149,17 @@ def test_trial_metrics_and_summary() -> None:
         r["gt_stick_fraction_1"] = 0.8  # a slip ring in the second half
         r["mu_hat"] = 0.5
         r["mu_ci_low"], r["mu_ci_high"] = 0.55, 0.9  # ... and below it
+    for r in rows[15:]:
+        r["gt_slip_load_fraction_1"] = 0.2  # the ring carries load in the last quarter
+        r["mu_hat"] = 0.6
     s = parse_suite({**BASE, "mass_step": {"probability": 1.0, "ramp_s": 0.1}})
     trial = replace(generate_trials(s)[0], mass_step_onset_s=1.0)
     m = trial_metrics(rows, {"held": True, "dropped": False, "grip_ratio_median": 1.2}, trial)
     assert m["load_step_response_s"] == pytest.approx(0.4) and m["load_step_in_hold"] is True
     assert m["slip_ring_fraction"] == pytest.approx(0.5)
-    assert m["mu_rel_err_slip_ring_median"] == pytest.approx(0.0)
-    assert m["mu_rel_err_median"] == pytest.approx(0.05)
+    assert m["mu_rel_err_slip_ring_median"] == pytest.approx(0.1)  # 5 ticks at 0, 5 at 0.2
+    assert m["mu_rel_err_loaded_ring_median"] == pytest.approx(0.2)
+    assert m["mu_rel_err_median"] == pytest.approx(0.1)
     assert m["grip_ratio_iqr"] is not None and m["grip_ratio_iqr"] > 0
     assert m["mu_in_band_fraction"] == pytest.approx(0.5)
     assert m["mu_below_band_fraction"] == pytest.approx(0.5)

@@ -24,7 +24,9 @@ Per trial, beside the runner's summary:
   filter is sure of more friction than there is, and a risk-aware controller trusts it).
 * ``slip_ring_fraction``: the fraction of lift..replace ticks in contact whose ground truth shows
   a slip ring (``gt_stick_fraction_i < 1`` on either pad); ``mu_rel_err_slip_ring_median``: the
-  relative mu error on those ticks only.
+  relative mu error on those ticks only; ``mu_rel_err_loaded_ring_median``: on the ticks whose
+  slipping points carry more than ``LOADED_RING`` of a pad's normal load
+  (``gt_slip_load_fraction_i``), a ring big enough to show in the field.
 """
 
 from __future__ import annotations
@@ -46,6 +48,8 @@ __all__ = [
 _HOLDING = ("lift", "hold", "replace")
 #: a trial whose hold was resolution-limited on more than this fraction of ticks is "limited"
 RESOLUTION_LIMITED = 0.5
+#: a slip ring whose points carry more than this share of a pad's F_n is "loaded"
+LOADED_RING = 0.05
 #: the runner summary's keys copied into each trial's row
 _RUN_KEYS = (
     "held", "dropped", "max_slip_mm", "mu_true_final", "mu_hat_final", "mu_abs_err_median",
@@ -159,6 +163,7 @@ def trial_metrics(
     in_band = []
     below_band = []
     rel_ring = []
+    rel_loaded_ring = []
     ring_ticks = 0
     contact_ticks = 0
     for r in holding:
@@ -181,11 +186,15 @@ def trial_metrics(
             ring_ticks += 1
             if e is not None:
                 rel_ring.append(e)
+                share = [v for k, v in r.items() if k.startswith("gt_slip_load_fraction") and v is not None]
+                if share and max(share) > LOADED_RING:
+                    rel_loaded_ring.append(e)
     out["mu_rel_err_median"] = _median(rel)
     out["mu_in_band_fraction"] = (sum(in_band) / len(in_band)) if in_band else None
     out["mu_below_band_fraction"] = (sum(below_band) / len(below_band)) if below_band else None
     out["slip_ring_fraction"] = ring_ticks / contact_ticks if contact_ticks else None
     out["mu_rel_err_slip_ring_median"] = _median(rel_ring)
+    out["mu_rel_err_loaded_ring_median"] = _median(rel_loaded_ring)
     t_hold = next((r["t_s"] for r in rows if r["phase"] == "hold"), None)
     out["hold_start_s"] = t_hold
     out["load_step_response_s"] = None
@@ -204,7 +213,8 @@ SUMMARY_FIELDS = (
     "grip_ratio_median", "grip_ratio_iqr", "grip_ratio_p90",
     "grip_ratio_median_held", "resolution_limited_trials", "grip_ratio_median_held_unlimited",
     "mu_abs_err_median", "mu_rel_err_median", "mu_in_band_fraction", "mu_below_band_fraction",
-    "slip_ring_fraction_median", "mu_rel_err_slip_ring_median", "load_steps", "load_steps_outside_hold",
+    "slip_ring_fraction_median", "mu_rel_err_slip_ring_median", "mu_rel_err_loaded_ring_median",
+    "load_steps", "load_steps_outside_hold",
     "load_step_failures",
     "load_step_response_median_s", "load_step_response_p90_s",
 )  # fmt: skip
@@ -259,6 +269,7 @@ def summarise_method(method: str, results: Sequence[dict[str, Any]]) -> dict[str
         "mu_below_band_fraction": _mean(r.get("mu_below_band_fraction") for r in ok),
         "slip_ring_fraction_median": _median(r.get("slip_ring_fraction") for r in ok),
         "mu_rel_err_slip_ring_median": _median(r.get("mu_rel_err_slip_ring_median") for r in ok),
+        "mu_rel_err_loaded_ring_median": _median(r.get("mu_rel_err_loaded_ring_median") for r in ok),
         "load_steps": len(steps),
         "load_steps_outside_hold": len(all_steps) - len(steps),
         "load_step_failures": sum(1 for x in resp if x is None),

@@ -196,10 +196,14 @@ def test_resolution_limited_holds_are_told_apart() -> None:
     rows[2]["fn_n"] = rows[3]["fn_n"] = 0.5  # now count 100 holds only 0.5 N
     limited = trial_metrics(rows, {"held": True, "dropped": False, "grip_ratio_median": 8.0})
     assert limited["resolution_limited_fraction"] == 1.0
+    rows[2]["pos_cmd"] = rows[3]["pos_cmd"] = 99  # the next count looser (100) was never visited:
+    unknown = trial_metrics(rows, {"held": True, "dropped": False, "grip_ratio_median": 8.0})
+    assert unknown["resolution_limited_fraction"] == 0.0  # it might have held: not limited
     summ = summarise_method("a/b", [{**limited, "error": ""}, {**free, "error": ""}])
     assert summ["resolution_limited_trials"] == 1
     assert summ["grip_ratio_median_held"] == pytest.approx(5.0)
     assert summ["grip_ratio_median_held_unlimited"] == pytest.approx(2.0)
+    assert summ["grip_ratio_floor_median"] == pytest.approx(0.5 * (8.0 + 1.0))  # limited 8.0, free 1.0
 
 
 def test_trials_csv_reads_back_typed(tmp_path: Path) -> None:

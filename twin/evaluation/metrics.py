@@ -12,8 +12,9 @@ Per trial, beside the runner's summary:
 * ``grip_ratio_median`` / ``grip_ratio_iqr``: fn_n / gt_min_normal_force_n over the hold ticks
   (as the runner's summary forms it).
 * ``resolution_limited_fraction``: the fraction of hold ticks on which no gentler position of
-  the gripper would have held: the nearest looser position count the trial visited gave a grip
-  force (its median over the trial until unload) below the least holding force of that tick.
+  the gripper would have held: the next looser position count (one count looser), as the trial
+  visited it, gave a grip force (its median over the trial until unload) below the least
+  holding force of that tick.
   On a light object against stiff pads one count of the 2F-85 (about 0.37 mm) spans several
   times the least holding force, so such a trial's grip ratio measures the gripper's
   resolution, not the estimator; the summary reports the grip ratio over the trials that were
@@ -117,7 +118,7 @@ def load_step_response_s(
 def _resolution_limited_fraction(
     rows: Sequence[dict[str, Any]], hold: Sequence[dict[str, Any]]
 ) -> float | None:
-    """See the module docstring: hold ticks whose nearest looser visited count could not hold."""
+    """See the module docstring: hold ticks whose next looser count, as visited, could not hold."""
     seen: dict[int, list[float]] = {}
     for r in rows:
         if r.get("phase") in ("unload", "release"):
@@ -133,7 +134,8 @@ def _resolution_limited_fraction(
         if pos is None or need is None or not math.isfinite(need):
             continue
         i = bisect.bisect_left(counts, int(pos))  # counts[i - 1]: the nearest looser one visited
-        flags.append(i > 0 and force[counts[i - 1]] < need)
+        # only the very next count (one count looser) says that no gentler position exists
+        flags.append(i > 0 and counts[i - 1] == int(pos) - 1 and force[counts[i - 1]] < need)
     return (sum(flags) / len(flags)) if flags else None
 
 
@@ -212,6 +214,7 @@ SUMMARY_FIELDS = (
     "method", "trials", "errors", "drop_rate", "held_rate", "max_slip_mm_median", "max_slip_mm_max",
     "grip_ratio_median", "grip_ratio_iqr", "grip_ratio_p90",
     "grip_ratio_median_held", "resolution_limited_trials", "grip_ratio_median_held_unlimited",
+    "grip_ratio_floor_median",
     "mu_abs_err_median", "mu_rel_err_median", "mu_in_band_fraction", "mu_below_band_fraction",
     "slip_ring_fraction_median", "mu_rel_err_slip_ring_median", "mu_rel_err_loaded_ring_median",
     "load_steps", "load_steps_outside_hold",
@@ -230,7 +233,9 @@ def summarise_method(method: str, results: Sequence[dict[str, Any]]) -> dict[str
 
     grip_ratio_* are over the trials' medians (``grip_ratio_median_held``: held trials only, the
     figure the gentleness target is about; ``..._held_unlimited``: held trials whose hold was not
-    resolution-limited, see :func:`trial_metrics`); the load-step figures are over the trials whose
+    resolution-limited, see :func:`trial_metrics`; ``grip_ratio_floor_median``: the median no
+    controller on this gripper could have gone below on these trials, a held limited trial
+    counting with its own ratio and any other with 1.0); the load-step figures are over the trials whose
     step fell in the hold, and one whose response is None counts as a load-step failure; the band
     fractions are means over the trials (so that a trial counts by its share of ticks); a trial
     that raised counts only in ``errors``.
@@ -245,6 +250,12 @@ def summarise_method(method: str, results: Sequence[dict[str, Any]]) -> dict[str
     gr_free = _finite(
         r.get("grip_ratio_median") for r, lim in zip(ok, limited, strict=True) if r.get("held") and not lim
     )
+    # the least suite median these trials allow: a held, resolution-limited trial cannot go
+    # below its own ratio (its next looser count could not hold); any other counts as 1.0
+    floor = [
+        float(r["grip_ratio_median"]) if lim and r.get("held") and r.get("grip_ratio_median") else 1.0
+        for r, lim in zip(ok, limited, strict=True)
+    ]
     all_steps = [r for r in ok if r.get("trial_mass_step")]
     steps = [r for r in all_steps if r.get("load_step_in_hold")]
     resp = [r.get("load_step_response_s") for r in steps]
@@ -263,6 +274,7 @@ def summarise_method(method: str, results: Sequence[dict[str, Any]]) -> dict[str
         "grip_ratio_median_held": _median(gr_held),
         "resolution_limited_trials": sum(limited),
         "grip_ratio_median_held_unlimited": _median(gr_free),
+        "grip_ratio_floor_median": _median(floor),
         "mu_abs_err_median": _median(r.get("mu_abs_err_median") for r in ok),
         "mu_rel_err_median": _median(r.get("mu_rel_err_median") for r in ok),
         "mu_in_band_fraction": _mean(r.get("mu_in_band_fraction") for r in ok),

@@ -532,3 +532,50 @@ def test_lost_and_reordered_datagrams_on_a_lossy_link(builtin_rig: Rig) -> None:
     assert 5 <= fresh <= 32  # about half the frames lose a datagram (19 per frame); the rest arrive
     r = b.health()["tactile"][SNS[0]]["receiver"]
     assert r["timeout"] + r["evicted"] + r["late"] >= 1
+
+
+def test_protective_stop_latches_refuses_arm_motion_and_keeps_the_grip(builtin_rig: Rig) -> None:
+    """The robot controller halts the arm (ur_rtde getSafetyMode() 3): the backend records it,
+    refuses arm motion until the next activate, and the gripper keeps regulating (an object is
+    not let go mid-air); activate refuses while the stop holds."""
+    rig = builtin_rig
+    b = active(rig)
+    b.write(Command(arm=ArmMotion("moveL", (0.45, 0.0, 0.2, math.pi, 0, 0), speed=0.05)))
+    assert rig.control.calls[-1][0] == "moveL" and b.health()["counters"]["arm_commands"] == 1
+    rig.control.triggerProtectiveStop()
+    b.read()
+    h = b.health()
+    assert h["arm_safety_mode"] == 3 and "protective stop" in h["arm_halted"]
+    assert h["counters"]["arm_safety_halts"] == 1
+    assert any("halted by the robot controller" in e for e in h["events"])
+    n_calls = len(rig.control.calls)
+    b.write(Command(arm=ArmMotion("moveL", (0.45, 0.0, 0.25, math.pi, 0, 0))))
+    assert len(rig.control.calls) == n_calls and b.health()["counters"]["arm_refused"] == 1
+    b.write(Command(GripperRequest(150, 50, 10)))  # the grip is still regulated
+    assert rig.server.sets()[-1].startswith("SET POS")
+    rig.control.unlockProtectiveStop()  # cleared on the pendant: still latched for this run
+    b.read()
+    b.write(Command(arm=ArmMotion("moveL", (0.45, 0.0, 0.25, math.pi, 0, 0))))
+    assert len(rig.control.calls) == n_calls and b.health()["counters"]["arm_safety_halts"] == 1
+    b.deactivate()
+    rig.control.triggerProtectiveStop()
+    with pytest.raises(RigConnectionError, match="protective stop"):
+        b.activate()
+    rig.control.unlockProtectiveStop()
+    b.activate()  # cleared: a new run may move the arm
+    b.write(Command(arm=ArmMotion("moveL", (0.45, 0.0, 0.2, math.pi, 0, 0), speed=0.05)))
+    assert rig.control.calls[-1][0] == "moveL"
+
+
+def test_a_motion_the_controller_rejects_is_counted_not_taken(builtin_rig: Rig) -> None:
+    rig = builtin_rig
+    b = active(rig)
+    rig.control._link.safety_mode = 2  # reduced mode: the arm still moves
+    b.read()
+    b.write(Command(arm=ArmMotion("moveL", (0.45, 0.0, 0.2, math.pi, 0, 0), speed=0.05)))
+    assert b.health()["arm_halted"] is None and b.health()["counters"]["arm_commands"] == 1
+    rig.control._link.safety_mode = 9  # a fault appears between the read and the write
+    b.write(Command(arm=ArmMotion("moveL", (0.45, 0.0, 0.25, math.pi, 0, 0), speed=0.05)))
+    c = b.health()["counters"]
+    assert c["arm_motion_rejected"] == 1 and c["arm_commands"] == 1 and c["arm_safety_halts"] == 1
+    assert "fault" in b.health()["arm_halted"]

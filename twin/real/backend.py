@@ -312,6 +312,15 @@ class RigConfig:
 # -------------------------------------------------------------------------------------------- backend
 
 _ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+#: ur_rtde ``getRobotMode()`` of a powered arm running its program
+_ROBOT_MODE_RUNNING = 7
+#: ``getSafetyMode()`` values the arm may move in (1 normal, 2 reduced), and the names of the others
+_SAFETY_MODES_OK = (1, 2)
+_SAFETY_MODE_NAMES = {
+    3: "protective stop", 4: "recovery", 5: "safeguard stop", 6: "system emergency stop",
+    7: "robot emergency stop", 8: "violation", 9: "fault", 10: "validate joint id",
+    11: "undefined safety mode", 12: "automatic mode safeguard stop", 13: "three-position enabling stop",
+}  # fmt: skip
 
 
 def _finite_frame(frame: Mapping[str, Any]) -> bool:
@@ -378,6 +387,8 @@ class RealBackend(BackendBase):
                 "arm_errors",
                 "arm_writes_dropped",
                 "safety_stops",
+                "arm_safety_halts",
+                "arm_motion_rejected",
                 "dry_run_commands",
             ),
             0,
@@ -395,6 +406,11 @@ class RealBackend(BackendBase):
         self._last_pos: int | None = None
         self._hold = False
         self._arm_stopped = False
+        # the robot controller itself halted the arm (protective stop, e-stop, not running):
+        # latched until the next activate, since the scenario's motion is void after it
+        self._arm_halted: str | None = None
+        self._arm_safety_mode: int | None = None
+        self._arm_robot_mode: int | None = None
         self._fault = 0
         self._gripper_ok = False
         self._gripper_retry_s = 0.0
@@ -536,7 +552,13 @@ class RealBackend(BackendBase):
                 self._read_gripper()
         self._last_pos = self._gripper_state.POS
         self._last_sent = None
+        self._arm_halted = None
         self._read_arm()
+        if self._arm_halted is not None and not rig.dry_run:
+            raise RigConnectionError(
+                f"{self.name}: the arm is not ready to move: {self._arm_halted}; clear it on the teach "
+                "pendant (or the dashboard server) and activate again"
+            )
         now = self._clock()
         self._last_fresh_s = [now, now]
         self._hold = self._arm_stopped = False
@@ -710,6 +732,34 @@ class RealBackend(BackendBase):
             self._arm_state = ArmState(pose, speed, q if len(q) == 6 else _ZERO6, stamp)
         else:
             self.counters["arm_errors"] += 1
+        self._check_arm_modes()
+
+    def _check_arm_modes(self) -> None:
+        """Latch a halt of the arm by the robot controller (safety mode other than normal or
+        reduced, or a robot mode other than running): arm writes are refused until the next
+        activate, the gripper keeps regulating its grip (an object is not let go mid-air), and
+        an event records it."""
+        r = self._receive
+        try:
+            safety = int(r.getSafetyMode()) if hasattr(r, "getSafetyMode") else None
+            robot = int(r.getRobotMode()) if hasattr(r, "getRobotMode") else None
+        except (RuntimeError, TypeError, ValueError):
+            self.counters["arm_errors"] += 1
+            return
+        self._arm_safety_mode, self._arm_robot_mode = safety, robot
+        why = None
+        if safety is not None and safety not in _SAFETY_MODES_OK:
+            why = f"safety mode {safety} ({_SAFETY_MODE_NAMES.get(safety, 'unknown')})"
+        elif robot is not None and robot != _ROBOT_MODE_RUNNING:
+            why = f"robot mode {robot} (not running)"
+        if why is not None and self._arm_halted is None:
+            self._arm_halted = why
+            self.counters["arm_safety_halts"] += 1
+            self._event(
+                f"arm: halted by the robot controller, {why}: arm writes refused until the next "
+                "activate; the gripper keeps its grip",
+                level=logging.ERROR,
+            )
 
     def _check_arm_link(self) -> None:
         c = self._control
@@ -815,6 +865,9 @@ class RealBackend(BackendBase):
         if not self._arm_ok or self._control is None:
             self.counters["arm_writes_dropped"] += 1
             return
+        if self._arm_halted is not None and a.kind != "stop":
+            self._refuse_arm(f"{a.kind} after the robot controller halted the arm ({self._arm_halted})")
+            return
         if self._arm_stopped and a.kind != "stop":
             self._refuse_arm(f"{a.kind} while a safety stop holds the arm")
             return
@@ -822,6 +875,7 @@ class RealBackend(BackendBase):
         clamped = acc > rig.max_acc_m_s2 or (a.kind in ("moveL", "servoL") and speed > rig.max_speed_m_s)
         acc = min(acc, rig.max_acc_m_s2)
         speed = min(speed, rig.max_speed_m_s)
+        ok = True
         try:
             if a.kind == "stop":
                 self._control.stopL(max(acc, rig.stop_acc_m_s2))
@@ -837,7 +891,7 @@ class RealBackend(BackendBase):
                         f"speedL from a TCP outside the workspace {self._arm_state.tcp_pose[:3]}"
                     )
                     return
-                self._control.speedL([*map(float, v), *map(float, a.target[3:])], acc, t)
+                ok = self._control.speedL([*map(float, v), *map(float, a.target[3:])], acc, t)
             else:
                 if not self._inside(a.target):
                     self._refuse_arm(
@@ -846,7 +900,7 @@ class RealBackend(BackendBase):
                     )
                     return
                 if a.kind == "moveL":
-                    self._control.moveL(list(a.target), speed, acc, True)
+                    ok = self._control.moveL(list(a.target), speed, acc, True)
                 else:
                     d = float(np.linalg.norm(np.subtract(a.target[:3], self._arm_state.tcp_pose[:3])))
                     if d > rig.max_servo_step_m:
@@ -854,11 +908,16 @@ class RealBackend(BackendBase):
                             f"servoL step of {d:.4f} m > max_servo_step_m {rig.max_servo_step_m}"
                         )
                         return
-                    self._control.servoL(
+                    ok = self._control.servoL(
                         list(a.target), speed, acc, a.time or 0.002, a.lookahead_time, a.gain
                     )
         except RuntimeError as e:
             self._arm_lost(f"{a.kind} failed: {e}")
+            return
+        if ok is False:  # ur_rtde: the controller did not take the command
+            self.counters["arm_motion_rejected"] += 1
+            self._event(f"arm: the robot controller rejected {a.kind}")
+            self._check_arm_modes()
             return
         self.counters["arm_commands"] += 1
         self.counters["arm_clamped"] += int(clamped)
@@ -877,6 +936,9 @@ class RealBackend(BackendBase):
             "arm_connected": self._arm_ok,
             "holding": self._hold,
             "arm_stopped": self._arm_stopped,
+            "arm_halted": self._arm_halted,
+            "arm_safety_mode": self._arm_safety_mode,
+            "arm_robot_mode": self._arm_robot_mode,
             "gripper_fault": self._fault,
             "counters": dict(self.counters),
             "tactile": {},

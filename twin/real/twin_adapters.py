@@ -19,11 +19,20 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["ROBOT_MODE_RUNNING", "TwinArmControl", "TwinArmReceive", "twin_arm_factory"]
+__all__ = [
+    "ROBOT_MODE_RUNNING",
+    "SAFETY_MODE_NORMAL",
+    "SAFETY_MODE_PROTECTIVE_STOP",
+    "TwinArmControl",
+    "TwinArmReceive",
+    "twin_arm_factory",
+]
 
 #: ``getRobotMode()`` of a powered, running arm (ur_rtde / URScript robot modes).
 ROBOT_MODE_RUNNING = 7
-_SAFETY_MODE_NORMAL = 1
+#: ``getSafetyMode()`` values (UR safety modes: 1 normal, 2 reduced, 3 protective stop, ...)
+SAFETY_MODE_NORMAL = 1
+SAFETY_MODE_PROTECTIVE_STOP = 3
 
 
 def _pose(values: Sequence[float], what: str) -> tuple[float, ...]:
@@ -40,6 +49,7 @@ class _Link:
         self.connected = True
         self.reconnect_allowed = True
         self.reconnects = 0
+        self.safety_mode = SAFETY_MODE_NORMAL
 
 
 class TwinArmControl:
@@ -75,6 +85,26 @@ class TwinArmControl:
             # ur_rtde raises RuntimeError from a motion call when the control script is not running
             raise RuntimeError("RTDE control interface is not connected (twin adapter)")
 
+    def _halted(self) -> bool:
+        """A protective stop holds the arm: motion calls do nothing and return False."""
+        return self._link.safety_mode not in (SAFETY_MODE_NORMAL, 2)
+
+    # -- safety ----------------------------------------------------------------------------------------
+    def triggerProtectiveStop(self) -> bool:
+        """ur_rtde: put the robot in a protective stop (here: halt the twin's TCP at once)."""
+        self._check()
+        self._link.safety_mode = SAFETY_MODE_PROTECTIVE_STOP
+        with self._lock:
+            self._sim.tcp.stop(100.0)
+        return True
+
+    def isProtectiveStopped(self) -> bool:
+        return self._link.safety_mode == SAFETY_MODE_PROTECTIVE_STOP
+
+    def unlockProtectiveStop(self) -> None:
+        """What the dashboard server's ``unlock protective stop`` does (a test helper here)."""
+        self._link.safety_mode = SAFETY_MODE_NORMAL
+
     def _record(self, name: str, *args: Any) -> None:
         self.calls.append((name, args))
 
@@ -89,6 +119,8 @@ class TwinArmControl:
         self._check()
         target = _pose(pose, "moveL pose")
         self._record("moveL", target, speed, acceleration, asynchronous)
+        if self._halted():
+            return False
         with self._lock:
             self._sim.tcp.move_l(target, float(speed), float(acceleration))
         if not asynchronous:  # ur_rtde blocks until the move is done
@@ -113,6 +145,8 @@ class TwinArmControl:
         self._check()
         target = _pose(pose, "servoL pose")
         self._record("servoL", target, speed, acceleration, time, lookahead_time, gain)
+        if self._halted():
+            return False
         with self._lock:
             self._sim.tcp.servo_l(target, float(speed), float(acceleration), float(lookahead_time))
         return True
@@ -121,6 +155,8 @@ class TwinArmControl:
         self._check()
         twist = _pose(xd, "speedL xd")
         self._record("speedL", twist, acceleration, time)
+        if self._halted():
+            return False
         with self._lock:
             self._sim.tcp.speed_l(twist, float(acceleration), float(time))
         return True
@@ -207,7 +243,7 @@ class TwinArmReceive:
         return ROBOT_MODE_RUNNING if self._link.connected else 3  # 3 = power off
 
     def getSafetyMode(self) -> int:
-        return _SAFETY_MODE_NORMAL
+        return self._link.safety_mode
 
     def getSpeedScaling(self) -> float:
         return 1.0

@@ -32,7 +32,6 @@ Per trial, beside the runner's summary:
 
 from __future__ import annotations
 
-import bisect
 import math
 from collections.abc import Iterable, Sequence
 from typing import Any
@@ -65,6 +64,16 @@ def _finite(xs: Iterable[Any]) -> list[float]:
 def _mean(xs: Iterable[Any]) -> float | None:
     v = _finite(xs)
     return float(np.mean(v)) if v else None
+
+
+def _share(flags: Sequence[bool]) -> float | None:
+    """The fraction of ``flags`` that are true (None for none)."""
+    return (sum(flags) / len(flags)) if flags else None
+
+
+def _per_pad(r: dict[str, Any], key: str) -> list[Any]:
+    """A row's per-pad ground-truth values ``gt_<key>_0``, ``gt_<key>_1`` that are set."""
+    return [v for k, v in r.items() if k.startswith(f"gt_{key}") and v is not None]
 
 
 def _median(xs: Iterable[Any]) -> float | None:
@@ -127,20 +136,19 @@ def _resolution_limited_fraction(
         if pos is not None and fn is not None and math.isfinite(fn):
             seen.setdefault(int(pos), []).append(float(fn))
     force = {p: float(np.median(v)) for p, v in seen.items()}
-    counts = sorted(force)
     flags = []
     for r in hold:
         pos, need = r.get("pos_cmd"), r.get("gt_min_normal_force_n")
         if pos is None or need is None or not math.isfinite(need):
             continue
-        i = bisect.bisect_left(counts, int(pos))  # counts[i - 1]: the nearest looser one visited
-        # only the very next count (one count looser) says that no gentler position exists
-        flags.append(i > 0 and counts[i - 1] == int(pos) - 1 and force[counts[i - 1]] < need)
-    return (sum(flags) / len(flags)) if flags else None
+        # only the very next count (one count looser), if it was visited, says that no gentler
+        # position exists
+        flags.append(force.get(int(pos) - 1, math.inf) < need)
+    return _share(flags)
 
 
 def _slip_ring(r: dict[str, Any]) -> bool | None:
-    fr = [v for k, v in r.items() if k.startswith("gt_stick_fraction") and v is not None]
+    fr = _per_pad(r, "stick_fraction")
     if not fr:
         return None
     return min(fr) < 1.0 - 1e-9
@@ -188,12 +196,12 @@ def trial_metrics(
             ring_ticks += 1
             if e is not None:
                 rel_ring.append(e)
-                share = [v for k, v in r.items() if k.startswith("gt_slip_load_fraction") and v is not None]
+                share = _per_pad(r, "slip_load_fraction")
                 if share and max(share) > LOADED_RING:
                     rel_loaded_ring.append(e)
     out["mu_rel_err_median"] = _median(rel)
-    out["mu_in_band_fraction"] = (sum(in_band) / len(in_band)) if in_band else None
-    out["mu_below_band_fraction"] = (sum(below_band) / len(below_band)) if below_band else None
+    out["mu_in_band_fraction"] = _share(in_band)
+    out["mu_below_band_fraction"] = _share(below_band)
     out["slip_ring_fraction"] = ring_ticks / contact_ticks if contact_ticks else None
     out["mu_rel_err_slip_ring_median"] = _median(rel_ring)
     out["mu_rel_err_loaded_ring_median"] = _median(rel_loaded_ring)

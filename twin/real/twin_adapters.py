@@ -23,6 +23,7 @@ __all__ = [
     "ROBOT_MODE_RUNNING",
     "SAFETY_MODE_NORMAL",
     "SAFETY_MODE_PROTECTIVE_STOP",
+    "SAFETY_MODE_REDUCED",
     "TwinArmControl",
     "TwinArmReceive",
     "twin_arm_factory",
@@ -32,6 +33,7 @@ __all__ = [
 ROBOT_MODE_RUNNING = 7
 #: ``getSafetyMode()`` values (UR safety modes: 1 normal, 2 reduced, 3 protective stop, ...)
 SAFETY_MODE_NORMAL = 1
+SAFETY_MODE_REDUCED = 2
 SAFETY_MODE_PROTECTIVE_STOP = 3
 
 
@@ -87,7 +89,7 @@ class TwinArmControl:
 
     def _halted(self) -> bool:
         """A protective stop holds the arm: motion calls do nothing and return False."""
-        return self._link.safety_mode not in (SAFETY_MODE_NORMAL, 2)
+        return self._link.safety_mode not in (SAFETY_MODE_NORMAL, SAFETY_MODE_REDUCED)
 
     # -- safety ----------------------------------------------------------------------------------------
     def triggerProtectiveStop(self) -> bool:

@@ -690,16 +690,20 @@ class PatchModel:
             out.append((force_g[sl] @ R, disp_g[sl] @ R * 1e3, normals_g[sl] @ R))
         return out
 
-    def pad_normal_tangential_n(self) -> tuple[tuple[float, float], tuple[float, float]]:
-        """Per pad (F_n = sum f_n,i, F_t = sum |f_t,i|) of the last step, noise-free."""
+    def _last_normal_forces(self) -> tuple[PatchStep, NDArray[np.float64], NDArray[np.bool_]] | None:
+        """(last step, per-point f_n,i, True for the right pad's points), None without contact."""
         st = self.last
         if st is None or len(st.idx) == 0:
+            return None
+        return st, np.einsum("ij,ij->i", st.force_on_object_n, st.normals), st.idx >= self.n_per_pad
+
+    def pad_normal_tangential_n(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """Per pad (F_n = sum f_n,i, F_t = sum |f_t,i|) of the last step, noise-free."""
+        last = self._last_normal_forces()
+        if last is None:
             return (0.0, 0.0), (0.0, 0.0)
-        Nc = st.normals
-        f = st.force_on_object_n
-        fn = np.einsum("ij,ij->i", f, Nc)
-        ft = np.linalg.norm(f - fn[:, None] * Nc, axis=1)
-        side = st.idx >= self.n_per_pad
+        st, fn, side = last
+        ft = np.linalg.norm(st.force_on_object_n - fn[:, None] * st.normals, axis=1)
         return (
             (float(fn[~side].sum()), float(fn[side].sum())),
             (float(ft[~side].sum()), float(ft[side].sum())),
@@ -707,11 +711,10 @@ class PatchModel:
 
     def slip_load_fraction(self) -> tuple[float, float]:
         """Per pad, the share of F_n carried by the slipping points (0.0 without contact)."""
-        st = self.last
-        if st is None or len(st.idx) == 0:
+        last = self._last_normal_forces()
+        if last is None:
             return (0.0, 0.0)
-        fn = np.einsum("ij,ij->i", st.force_on_object_n, st.normals)
-        side = st.idx >= self.n_per_pad
+        st, fn, side = last
         out = [0.0, 0.0]
         for k in range(2):
             m = side == bool(k)

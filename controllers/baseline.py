@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from controllers.contact import GraspContact
-from controllers.errors import ConfigError
+from controllers.errors import ConfigError, brief
 from controllers.grasp import GraspConfig, GraspController
 
 __all__ = ["FixedForceConfig", "FixedForceController"]
@@ -25,11 +25,11 @@ class FixedForceConfig:
 
     def __post_init__(self) -> None:
         if not self.force_set_n > 0.0:
-            raise ConfigError(f"force_set_n must be > 0, got {self.force_set_n!r}")
+            raise ConfigError(f"force_set_n must be > 0, got {brief(self.force_set_n)}")
         if not self.gain_mm_per_n > 0.0:
-            raise ConfigError(f"gain_mm_per_n must be > 0, got {self.gain_mm_per_n!r}")
+            raise ConfigError(f"gain_mm_per_n must be > 0, got {brief(self.gain_mm_per_n)}")
         if not self.tolerance_n >= 0.0:
-            raise ConfigError(f"tolerance_n must be >= 0, got {self.tolerance_n!r}")
+            raise ConfigError(f"tolerance_n must be >= 0, got {brief(self.tolerance_n)}")
 
 
 class FixedForceController(GraspController):

@@ -36,7 +36,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controllers.errors import ConfigError, InvalidFrameError
+from controllers.errors import ConfigError, InvalidFrameError, brief
 
 __all__ = [
     "DEFAULT_CONTACT_THRESHOLD_N",
@@ -113,9 +113,9 @@ def contact_coefficient(tangential_force_n: float, normal_force_n: float, mu: fl
     (see :class:`SensorContact`), so a zero normal force here is a programming error.
     """
     if not 0.0 < mu < np.inf:
-        raise ConfigError(f"mu must be a positive finite number, got {mu!r}")
+        raise ConfigError(f"mu must be a positive finite number, got {brief(mu)}")
     if not normal_force_n > 0.0:
-        raise ConfigError(f"normal_force_n must be > 0 to form cf, got {normal_force_n!r}")
+        raise ConfigError(f"normal_force_n must be > 0 to form cf, got {brief(normal_force_n)}")
     return min(1.0, max(0.0, 1.0 - tangential_force_n / (mu * normal_force_n)))
 
 
@@ -176,9 +176,9 @@ def sensor_contact(
             every pressing point).
     """
     if not contact_threshold_n >= 0.0:
-        raise ConfigError(f"contact_threshold_n must be >= 0, got {contact_threshold_n!r}")
+        raise ConfigError(f"contact_threshold_n must be >= 0, got {brief(contact_threshold_n)}")
     if not point_threshold_n >= 0.0:
-        raise ConfigError(f"point_threshold_n must be >= 0, got {point_threshold_n!r}")
+        raise ConfigError(f"point_threshold_n must be >= 0, got {brief(point_threshold_n)}")
     f = _as_points("forces", forces)
     n = _as_points("normals", normals)
     if f.shape != n.shape:

@@ -7,6 +7,43 @@ is a fixed set of valid choices, lists them.
 
 from __future__ import annotations
 
+import reprlib
+from typing import Any
+
+__all__ = [
+    "ConfigError",
+    "ControllerError",
+    "InvalidFrameError",
+    "PhaseError",
+    "UnknownNameError",
+    "brief",
+]
+
+_REPR = reprlib.Repr()
+_REPR.maxstring = 60
+_REPR.maxother = 60
+_REPR.maxlong = 40
+_REPR.maxlevel = 3
+for _attr in ("maxlist", "maxtuple", "maxdict", "maxset", "maxfrozenset", "maxdeque", "maxarray"):
+    setattr(_REPR, _attr, 6)
+
+
+def brief(value: Any, *, limit: int = 80, quote: bool = True) -> str:
+    """A bounded rendering of ``value`` for an error message: its repr (``str`` when not ``quote``),
+    cut to at most ``limit`` characters. The work is bounded too: long strings, deep or long
+    containers and huge ints are cut before they are rendered (``reprlib``), since a value from a
+    config file or a datagram can be arbitrarily large."""
+    try:
+        if quote:
+            text = _REPR.repr(value)
+        elif isinstance(value, str):
+            text = value[: limit + 1]
+        else:
+            text = _REPR.repr(value)
+    except Exception:  # a huge int (over Python's digit limit), a broken __repr__
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
 
 class ControllerError(Exception):
     """Root of every error raised by :mod:`controllers`."""
@@ -27,7 +64,7 @@ class UnknownNameError(ControllerError, KeyError):
         self.kind = kind
         self.name = name
         self.known = sorted(known)
-        super().__init__(f"unknown {kind} {name!r}; known: {', '.join(self.known)}")
+        super().__init__(f"unknown {kind} {brief(name)}; known: {', '.join(self.known)}")
 
     def __str__(self) -> str:  # KeyError would quote the whole message
         return str(self.args[0])

@@ -78,12 +78,18 @@ from scipy.special import log_ndtr
 from scipy.stats import chi2
 
 from controllers.contact import GraspContact, SensorContact
-from controllers.errors import ConfigError
+from controllers.errors import ConfigError, brief
 
 __all__ = ["FieldObservationModel"]
 
 _LOG2 = float(np.log(2.0))
 _NEVER = 1 << 30  # a frame count that stands for "not since the contact began"
+
+
+#: Upper bounds on the sizes that allocate memory or time per update (a config file is untrusted):
+#: windows of frames (at 30 Hz, 1000 frames is half a minute) and the mu grid.
+MAX_WINDOW_FRAMES = 1000
+MAX_GRID_POINTS = 10_000
 
 
 @dataclass
@@ -169,40 +175,52 @@ class FieldObservationModel:
     def __post_init__(self) -> None:
         def need(ok: bool, key: str, what: str) -> None:
             if not ok:
-                raise ConfigError(f"{key} must be {what}, got {getattr(self, key)!r}")
+                raise ConfigError(f"{key} must be {what}, got {brief(getattr(self, key))}")
 
         need(self.point_noise_n > 0.0, "point_noise_n", "> 0")
         need(self.min_load_sigmas >= 0.0, "min_load_sigmas", ">= 0")
-        need(isinstance(self.window_frames, int) and self.window_frames >= 1, "window_frames", "an int >= 1")
+        need(
+            isinstance(self.window_frames, int) and 1 <= self.window_frames <= MAX_WINDOW_FRAMES,
+            "window_frames",
+            f"an int in 1..{MAX_WINDOW_FRAMES}",
+        )
         need(self.min_increment_sigmas >= 0.0, "min_increment_sigmas", ">= 0")
         need(0.0 < self.stick_fraction <= 1.0, "stick_fraction", "in (0, 1]")
         need(0.0 <= self.score_memory < 1.0, "score_memory", "in [0, 1)")
         need(0.0 < self.slip_score < 1.0, "slip_score", "in (0, 1)")
         need(0.0 < self.tempering <= 1.0, "tempering", "in (0, 1]")
-        need(isinstance(self.grid_points, int) and self.grid_points >= 8, "grid_points", "an int >= 8")
+        need(
+            isinstance(self.grid_points, int) and 8 <= self.grid_points <= MAX_GRID_POINTS,
+            "grid_points",
+            f"an int in 8..{MAX_GRID_POINTS}",
+        )
         need(self.bound_margin_sigmas >= 0.0, "bound_margin_sigmas", ">= 0")
         need(0.0 <= self.ring_ratio_fraction <= 1.0, "ring_ratio_fraction", "in [0, 1]")
         need(0.0 <= self.bound_pull <= 1.0, "bound_pull", "in [0, 1]")
         need(self.slide_weight >= 0.0, "slide_weight", ">= 0")
-        need(isinstance(self.slide_groups, int) and self.slide_groups >= 2, "slide_groups", "an int >= 2")
+        need(
+            isinstance(self.slide_groups, int) and 2 <= self.slide_groups <= 64,
+            "slide_groups",
+            "an int in 2..64",
+        )
         need(self.slide_tolerance >= 0.0, "slide_tolerance", ">= 0")
         need(
-            isinstance(self.slide_window_frames, int) and self.slide_window_frames >= 1,
+            isinstance(self.slide_window_frames, int) and 1 <= self.slide_window_frames <= MAX_WINDOW_FRAMES,
             "slide_window_frames",
-            "an int >= 1",
+            f"an int in 1..{MAX_WINDOW_FRAMES}",
         )
         need(self.slide_force_change > 0.0, "slide_force_change", "> 0")
         need(self.slide_min_ratio >= 0.0, "slide_min_ratio", ">= 0")
         need(self.slide_max_noise > 0.0, "slide_max_noise", "> 0")
         need(
-            isinstance(self.slide_memory_frames, int) and self.slide_memory_frames >= 0,
+            isinstance(self.slide_memory_frames, int) and 0 <= self.slide_memory_frames <= MAX_WINDOW_FRAMES,
             "slide_memory_frames",
-            "an int >= 0",
+            f"an int in 0..{MAX_WINDOW_FRAMES}",
         )
         need(
-            isinstance(self.bound_window_frames, int) and self.bound_window_frames >= 1,
+            isinstance(self.bound_window_frames, int) and 1 <= self.bound_window_frames <= MAX_WINDOW_FRAMES,
             "bound_window_frames",
-            "an int >= 1",
+            f"an int in 1..{MAX_WINDOW_FRAMES}",
         )
         need(0.0 < self.bound_change_p < 1.0, "bound_change_p", "in (0, 1)")
         self._change_limits: dict[int, float] = {}

@@ -60,7 +60,7 @@ from typing import Any
 import numpy as np
 
 from controllers.contact import DEFAULT_CONTACT_THRESHOLD_N, GraspContact
-from controllers.errors import ConfigError, PhaseError
+from controllers.errors import ConfigError, PhaseError, brief
 from controllers.robotiq_units import (
     FORCE_RANGE_N,
     STROKE_MM,
@@ -123,7 +123,7 @@ class GraspConfig:
     def __post_init__(self) -> None:
         def need(cond: bool, key: str, what: str) -> None:
             if not cond:
-                raise ConfigError(f"{key} must be {what}, got {getattr(self, key)!r}")
+                raise ConfigError(f"{key} must be {what}, got {brief(getattr(self, key))}")
 
         need(0.0 < self.cf_target < 1.0, "cf_target", "in (0, 1)")
         need(
@@ -247,7 +247,8 @@ class GraspController:
         if phase not in _REQUESTABLE[self.phase]:
             allowed = sorted(p.value for p in _REQUESTABLE[self.phase] | {Phase.RELEASE})
             raise PhaseError(
-                f"cannot request {phase.value!r} in phase {self.phase.value!r}; allowed: {', '.join(allowed)}"
+                f"cannot request {brief(phase.value)} in phase {brief(self.phase.value)}; "
+                f"allowed: {', '.join(allowed)}"
             )
         if phase is Phase.LIFT and not (self.phase is Phase.LOAD and (self.load_done or force)):
             self._lift_requested = True

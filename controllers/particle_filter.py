@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controllers.contact import GraspContact
-from controllers.errors import ConfigError, UnknownNameError
+from controllers.errors import ConfigError, UnknownNameError, brief
 from controllers.field_model import FieldObservationModel
 from controllers.resampling import get_resampler
 
@@ -72,9 +72,9 @@ class PaperObservationModel:
 
     def __post_init__(self) -> None:
         if not self.sigma_o > 0.0:
-            raise ConfigError(f"sigma_o must be > 0, got {self.sigma_o!r}")
+            raise ConfigError(f"sigma_o must be > 0, got {brief(self.sigma_o)}")
         if not 0.0 <= self.cf_target < 1.0:
-            raise ConfigError(f"cf_target must be in [0, 1), got {self.cf_target!r}")
+            raise ConfigError(f"cf_target must be in [0, 1), got {brief(self.cf_target)}")
 
     def log_likelihood(self, mu: NDArray[np.float64], contact: GraspContact) -> NDArray[np.float64]:
         ll = np.zeros_like(mu)
@@ -102,6 +102,12 @@ def make_observation_model(name: str, **params: float) -> ObservationModel:
     return factory(**params)
 
 
+#: The most particles a filter may have: a tick of 100 000 takes a few ms, well inside the 33 ms budget;
+#: far more would overrun it (and a config file is untrusted: 10^8 particles is gigabytes).
+MAX_PARTICLES = 100_000
+MAX_HISTOGRAM_BINS = 10_000
+
+
 @dataclass(frozen=True, slots=True)
 class FilterConfig:
     """Particle filter parameters (the paper's M, mu_min, mu_max, sigma_p; resampling)."""
@@ -116,20 +122,25 @@ class FilterConfig:
     credible_mass: float = 0.90
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.n_particles, int) and self.n_particles >= 2):
-            raise ConfigError(f"n_particles must be an int >= 2, got {self.n_particles!r}")
+        if not (isinstance(self.n_particles, int) and 2 <= self.n_particles <= MAX_PARTICLES):
+            raise ConfigError(
+                f"n_particles must be an int in 2..{MAX_PARTICLES}, got {brief(self.n_particles)}"
+            )
         if not 0.0 < self.mu_min < self.mu_max or not np.isfinite(self.mu_max):
             raise ConfigError(
-                f"need 0 < mu_min < mu_max < inf, got mu_min={self.mu_min!r}, mu_max={self.mu_max!r}"
+                f"need 0 < mu_min < mu_max < inf, got mu_min={brief(self.mu_min)}, "
+                f"mu_max={brief(self.mu_max)}"
             )
         if not self.sigma_p >= 0.0:
-            raise ConfigError(f"sigma_p must be >= 0, got {self.sigma_p!r}")
+            raise ConfigError(f"sigma_p must be >= 0, got {brief(self.sigma_p)}")
         if not 0.0 < self.ess_fraction <= 1.0:
-            raise ConfigError(f"ess_fraction must be in (0, 1], got {self.ess_fraction!r}")
-        if not (isinstance(self.histogram_bins, int) and self.histogram_bins >= 1):
-            raise ConfigError(f"histogram_bins must be an int >= 1, got {self.histogram_bins!r}")
+            raise ConfigError(f"ess_fraction must be in (0, 1], got {brief(self.ess_fraction)}")
+        if not (isinstance(self.histogram_bins, int) and 1 <= self.histogram_bins <= MAX_HISTOGRAM_BINS):
+            raise ConfigError(
+                f"histogram_bins must be an int in 1..{MAX_HISTOGRAM_BINS}, got {brief(self.histogram_bins)}"
+            )
         if not 0.0 < self.credible_mass < 1.0:
-            raise ConfigError(f"credible_mass must be in (0, 1), got {self.credible_mass!r}")
+            raise ConfigError(f"credible_mass must be in (0, 1), got {brief(self.credible_mass)}")
         get_resampler(self.resampler)  # raises with the known names
 
 
@@ -258,7 +269,7 @@ class ParticleFilter:
     def quantile(self, q: float) -> float:
         """Posterior quantile of mu (e.g. q = 0.1 for a conservative estimate)."""
         if not 0.0 <= q <= 1.0:
-            raise ConfigError(f"quantile q must be in [0, 1], got {q!r}")
+            raise ConfigError(f"quantile q must be in [0, 1], got {brief(q)}")
         return float(weighted_quantile(self.particles, self.weights, q))
 
     def _summarise(self, w: NDArray[np.float64], updated: bool) -> Estimate:

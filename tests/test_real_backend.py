@@ -491,7 +491,8 @@ def test_bad_datagrams_through_the_backend_receive_path(builtin_rig: Rig) -> Non
         TAC3D_DATAGRAM_HEADER.pack(79, 1, 1) + b"x" * 10,
         TAC3D_DATAGRAM_HEADER.pack(80, 2, 7) + b"x",  # index beyond N
         header_only,  # truncated: the data never come (lost)
-        *reversed(good),  # reordered datagrams of a frame whose index is old (a reordered frame)
+        # a good frame of a known SN from another address than its sensor's (source pinning)
+        *encode_tac3d_frame(synthetic_tac3d_frame(SNS[0], index=10**6, timestamp_s=2.0), serial=83),
         *encode_tac3d_frame(synthetic_tac3d_frame("AD2-0001X", index=10**6, timestamp_s=2.0), serial=81),
         *encode_tac3d_frame(
             {
@@ -503,6 +504,9 @@ def test_bad_datagrams_through_the_backend_receive_path(builtin_rig: Rig) -> Non
         ),
     ]
     _send(port, junk)
+    assert rig.emulator is not None
+    for d in reversed(good):  # from the sensor's own address: a frame whose index is old (reordered)
+        rig.emulator.send_raw(SNS[0], d)
     obs = read_for(b, 0.5)
     assert sum(o.tactile_fresh[0] for o in obs) >= 10  # the good stream goes on
     r = b.health()["tactile"][SNS[0]]["receiver"]
@@ -515,6 +519,7 @@ def test_bad_datagrams_through_the_backend_receive_path(builtin_rig: Rig) -> Non
         "stale",
         "unknown_sn",
         "non_finite",
+        "foreign_source",
     ):
         assert r[reason] >= 1, (reason, r)
     assert b.health()["tactile_rejected"] >= 8

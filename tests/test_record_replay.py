@@ -254,10 +254,15 @@ def test_cli_unwritable_record_path_exits_2_before_the_run(tmp_path, capsys):
     from twin.cli import main
 
     t0 = time.monotonic()
-    assert main(["run", "--scenario", SCENARIO, "--record", str(tmp_path / "nope" / "x.mcap")]) == 2
+    (tmp_path / "a_file").write_text("")  # a folder that cannot be made: its parent is a file
+    assert main(["run", "--scenario", SCENARIO, "--record", str(tmp_path / "a_file" / "x.mcap")]) == 2
     err = capsys.readouterr().err
-    assert "cannot record to" in err and "does not exist" in err
+    assert "argument --record" in err and "not a writable folder" in err and len(err.splitlines()) == 1
     assert time.monotonic() - t0 < 5.0
+    # a missing folder is made before the run
+    assert main(["run", "--scenario", SCENARIO, "--duration", "0.1", "-q", "--record",
+                 str(tmp_path / "new" / "x.mcap")]) == 0  # fmt: skip
+    assert (tmp_path / "new" / "x.mcap").stat().st_size > 0
 
 
 class _FillsUp:

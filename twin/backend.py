@@ -25,7 +25,7 @@ from typing import Any, Literal, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from twin.errors import BackendStateError, UnknownBackendError
+from twin.errors import BackendStateError, UnknownBackendError, brief
 
 __all__ = [
     "BACKENDS",
@@ -115,7 +115,7 @@ class GripperRequest:
         for key in ("POS", "SPE", "FOR"):
             v = getattr(self, key)
             if not (isinstance(v, int | np.integer) and 0 <= int(v) <= 255):
-                raise ValueError(f"GripperRequest.{key} must be an int in 0-255, got {v!r}")
+                raise ValueError(f"GripperRequest.{key} must be an int in 0-255, got {brief(v)}")
 
 
 ArmMotionKind = Literal["moveL", "servoL", "speedL", "stop"]
@@ -141,7 +141,9 @@ class ArmMotion:
 
     def __post_init__(self) -> None:
         if self.kind not in ("moveL", "servoL", "speedL", "stop"):
-            raise ValueError(f"ArmMotion.kind must be one of moveL, servoL, speedL, stop; got {self.kind!r}")
+            raise ValueError(
+                f"ArmMotion.kind must be one of moveL, servoL, speedL, stop; got {brief(self.kind)}"
+            )
         if self.kind != "stop" and len(self.target) != 6:
             raise ValueError(f"ArmMotion.target for {self.kind} needs 6 values, got {len(self.target)}")
         if not all(np.isfinite(self.target)):
@@ -230,7 +232,7 @@ class BackendBase:
         if self.state not in allowed:
             want = " or ".join(sorted(s.value for s in allowed))
             raise BackendStateError(
-                f"{self.name}: {what}() refused in state {self.state.value!r} (needs {want})"
+                f"{self.name}: {what}() refused in state {brief(self.state.value)} (needs {want})"
             )
 
     # hooks

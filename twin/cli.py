@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from controllers import ControllerError
+from twin.cliargs import OneLineParser, duration_s, output_file, port, seed
 from twin.errors import TwinError
 from twin.tabular import jsonable, write_csv
 
@@ -109,10 +110,21 @@ def cmd_run(args: argparse.Namespace) -> int:
             from twin.dashboard import Dashboard
         except ModuleNotFoundError as e:
             raise TwinError(f"--dashboard: the dashboard is not available ({e})") from None
+        from twin.backend import GroundTruthSource
         from twin.estimators import ESTIMATORS
 
         choices = (args.estimator, *sorted(set(ESTIMATORS) - {args.estimator}))
-        dashboard = Dashboard(host=args.host, port=args.port, read_only=args.read_only, estimators=choices)
+        # a backend without ground truth drives hardware: its dashboard watches unless told otherwise
+        read_only = args.read_only or (
+            not isinstance(backend, GroundTruthSource) and not args.dashboard_control
+        )
+        if read_only and not args.read_only:
+            print(
+                f"dashboard: read-only on the {backend.name} backend "
+                "(--dashboard-control enables its controls)",
+                file=sys.stderr,
+            )
+        dashboard = Dashboard(host=args.host, port=args.port, read_only=read_only, estimators=choices)
         sinks.append(dashboard.publish)
         commands = dashboard.commands
         print(f"dashboard: {dashboard.url}", flush=True)
@@ -321,7 +333,7 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m twin", description="Gentle grasp: twin, real rig, tools.")
+    p = OneLineParser(prog="python -m twin", description="Gentle grasp: twin, real rig, tools.")
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -333,7 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scenario", default="cup_watering", help="a packaged scenario name or a YAML path")
     r.add_argument("--estimator", default="paper", help="observation model name; default paper")
     r.add_argument("--controller", default="paper", help="controller name; default paper")
-    r.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
+    r.add_argument("--seed", type=seed, default=None, help="random seed (default: the scenario's)")
     pace = r.add_mutually_exclusive_group()
     pace.add_argument("--realtime", action="store_true", help="hold the control rate against the wall clock")
     pace.add_argument("--fast", action="store_true", help="as fast as possible (default)")
@@ -342,15 +354,30 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--gui", action="store_true", help="open PyBullet's own window (needs a display)")
     r.add_argument("--dashboard", action="store_true", help="serve the live dashboard (viser)")
     r.add_argument("--host", default="127.0.0.1", help="dashboard bind address; default 127.0.0.1")
-    r.add_argument("--port", type=int, default=8080, help="dashboard port; default 8080")
+    r.add_argument("--port", type=port, default=8080, help="dashboard port; default 8080")
     r.add_argument("--read-only", action="store_true", help="dashboard without controls")
-    r.add_argument("--linger", action="store_true", help="keep the dashboard up after the run")
-    r.add_argument("--summary", metavar="PATH", help="write the summary JSON here")
     r.add_argument(
-        "--trace", metavar="CSV", help="write every tick (measurements, estimate, command, truth) here"
+        "--dashboard-control",
+        action="store_true",
+        help="give the dashboard its controls on a backend that drives hardware (read-only by default)",
     )
-    r.add_argument("--duration", type=float, default=None, help="stop after this many seconds of run time")
-    r.add_argument("--record", metavar="MCAP", help="record every tick to this MCAP file (docs/recording.md)")
+    r.add_argument("--linger", action="store_true", help="keep the dashboard up after the run")
+    r.add_argument("--summary", metavar="PATH", type=output_file, help="write the summary JSON here")
+    r.add_argument(
+        "--trace",
+        metavar="CSV",
+        type=output_file,
+        help="write every tick (measurements, estimate, command, truth) here",
+    )
+    r.add_argument(
+        "--duration", type=duration_s, default=None, help="stop after this many seconds of run time"
+    )
+    r.add_argument(
+        "--record",
+        metavar="MCAP",
+        type=output_file,
+        help="record every tick to this MCAP file (docs/recording.md)",
+    )
     r.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     r.set_defaults(func=cmd_run)
 
@@ -360,17 +387,25 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--scenario", default=None, help="override the scenario recorded in the file")
     rp.add_argument("--estimator", default=None, help="observation model name (default: the recorded one)")
     rp.add_argument("--controller", default=None, help="controller name (default: the recorded one)")
-    rp.add_argument("--seed", type=int, default=None, help="random seed (default: the recorded one)")
-    rp.add_argument("--summary", metavar="PATH", help="write the summary JSON (with the comparison) here")
-    rp.add_argument("--trace", metavar="CSV", help="write every replayed tick here")
-    rp.add_argument("--record", metavar="MCAP", help="record the replay too")
+    rp.add_argument("--seed", type=seed, default=None, help="random seed (default: the recorded one)")
+    rp.add_argument(
+        "--summary",
+        metavar="PATH",
+        type=output_file,
+        help="write the summary JSON (with the comparison) here",
+    )
+    rp.add_argument("--trace", metavar="CSV", type=output_file, help="write every replayed tick here")
+    rp.add_argument("--record", metavar="MCAP", type=output_file, help="record the replay too")
     rp.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     rp.set_defaults(func=cmd_replay)
 
     pl = sub.add_parser("plot", help="the paper's figures from a recording")
     pl.add_argument("recording", metavar="RUN.mcap", help="a recording made with run --record")
     pl.add_argument(
-        "--out", metavar="PNG", help="figure 1 here, figure 2 beside it as <stem>_cf.png (default: RUN.png)"
+        "--out",
+        metavar="PNG",
+        type=output_file,
+        help="figure 1 here, figure 2 beside it as <stem>_cf.png (default: RUN.png)",
     )
     pl.set_defaults(func=cmd_plot)
 
@@ -395,7 +430,10 @@ _PLUGIN_COMMANDS = ("twin.evaluate", "twin.real.cli")
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # --help (0) or a bad argument (2, one line already on stderr)
+        return e.code if isinstance(e.code, int) else 2
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
     )

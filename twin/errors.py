@@ -2,6 +2,17 @@
 
 from __future__ import annotations
 
+from controllers.errors import brief
+
+__all__ = [
+    "BackendStateError",
+    "SensorTimeoutError",
+    "TwinConfigError",
+    "TwinError",
+    "UnknownBackendError",
+    "brief",
+]
+
 
 class TwinError(Exception):
     """Root of every error raised by :mod:`twin`."""
@@ -17,7 +28,7 @@ class UnknownBackendError(TwinError, KeyError):
     def __init__(self, name: str, known: list[str]) -> None:
         self.name = name
         self.known = sorted(known)
-        super().__init__(f"unknown backend {name!r}; known: {', '.join(self.known) or '(none)'}")
+        super().__init__(f"unknown backend {brief(name)}; known: {', '.join(self.known) or '(none)'}")
 
     def __str__(self) -> str:
         return str(self.args[0])

@@ -22,10 +22,12 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from twin.cliargs import int_in, output_dir, seed
+from twin.errors import TwinError
 from twin.evaluation.execute import Progress, run_local, run_ray
 from twin.evaluation.metrics import summarise_method
 from twin.evaluation.report import markdown_table, plot_outcomes, plot_paper_figure, write_csv, write_json
-from twin.evaluation.suite import Suite, generate_trials, load_suite
+from twin.evaluation.suite import MAX_TRIALS, Suite, generate_trials, load_suite
 
 __all__ = ["EvaluationResult", "make_tasks", "register_cli", "run_suite"]
 
@@ -154,7 +156,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         suite = replace(suite, trials=args.trials)
     if args.seed is not None:
         suite = replace(suite, seed=args.seed)
-    out = Path(args.out) if args.out else Path("out") / "eval" / suite.name
+    if args.out:
+        out = args.out
+    else:
+        try:
+            out = output_dir(str(Path("out") / "eval" / suite.name))
+        except argparse.ArgumentTypeError as e:
+            raise TwinError(f"the default output folder: {e}; pass --out") from None
     res = run_suite(
         suite,
         out=out,
@@ -179,14 +187,20 @@ def register_cli(subparsers: Any) -> None:
     e.add_argument(
         "--suite", default="smoke", help="a suite name in twin/suites/ or a YAML path; default smoke"
     )
-    e.add_argument("--out", metavar="DIR", help="output directory (default out/eval/<suite>)")
-    e.add_argument("--workers", type=int, default=None, help="parallel workers (default os.cpu_count())")
+    e.add_argument(
+        "--out", metavar="DIR", type=output_dir, help="output directory (default out/eval/<suite>)"
+    )
+    e.add_argument(
+        "--workers", type=int_in(1, 256), default=None, help="parallel workers (default os.cpu_count())"
+    )
     e.add_argument(
         "--ray", metavar="ADDRESS", default=None,
         help="run the trials as Ray tasks on this cluster address, or 'local' to start a local instance",
     )  # fmt: skip
-    e.add_argument("--trials", type=int, default=None, help="override the suite's trial count")
-    e.add_argument("--seed", type=int, default=None, help="override the suite's master seed")
+    e.add_argument(
+        "--trials", type=int_in(1, MAX_TRIALS), default=None, help="override the suite's trial count"
+    )
+    e.add_argument("--seed", type=seed, default=None, help="override the suite's master seed")
     e.add_argument("--no-figures", action="store_true", help="skip the paper-figure runs and plots")
     e.add_argument("--strict", action="store_true", help="exit 1 if any run raised")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress line, no table")

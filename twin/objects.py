@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from twin.errors import TwinConfigError
+from twin.errors import TwinConfigError, brief
 
 __all__ = [
     "DEFAULT_CATALOGUE",
@@ -84,10 +84,13 @@ class Schedule:
 
 def _number(value: Any, key: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise TwinConfigError(f"{key} must be a number, got {value!r}")
-    v = float(value)
+        raise TwinConfigError(f"{key} must be a number, got {brief(value)}")
+    try:
+        v = float(value)
+    except OverflowError:  # an int too large for a float
+        v = math.inf
     if not math.isfinite(v):
-        raise TwinConfigError(f"{key} must be finite, got {value!r}")
+        raise TwinConfigError(f"{key} must be finite, got {brief(value)}")
     return v
 
 
@@ -106,7 +109,7 @@ def parse_schedule(
     elif isinstance(value, Mapping):
         if set(value) != {"schedule"}:
             raise TwinConfigError(
-                f"{key} must be a number or {{schedule: [[t_s, value], ...]}}, got keys {sorted(value)}"
+                f"{key} must be a number or {{schedule: [[t_s, value], ...]}}, got keys {brief(list(value))}"
             )
         knots = value["schedule"]
         if not isinstance(knots, list | tuple) or len(knots) == 0:
@@ -115,7 +118,7 @@ def parse_schedule(
         vs: list[float] = []
         for i, knot in enumerate(knots):
             if not isinstance(knot, list | tuple) or len(knot) != 2:
-                raise TwinConfigError(f"{key}.schedule[{i}] must be a [t_s, value] pair, got {knot!r}")
+                raise TwinConfigError(f"{key}.schedule[{i}] must be a [t_s, value] pair, got {brief(knot)}")
             ts.append(_number(knot[0], f"{key}.schedule[{i}][0]"))
             vs.append(_number(knot[1], f"{key}.schedule[{i}][1]"))
         for i in range(1, len(ts)):
@@ -186,11 +189,11 @@ def _parse_size(shape: str, raw: Mapping[str, Any], key: str) -> dict[str, Any]:
     size: dict[str, Any] = {}
     for name in SHAPES[shape]:
         if name not in raw:
-            raise TwinConfigError(f"{key}.{name} is required for shape {shape!r}")
+            raise TwinConfigError(f"{key}.{name} is required for shape {brief(shape)}")
         v = raw[name]
         if name in ("half_extents_m", "semi_axes_m"):
             if not isinstance(v, list | tuple) or len(v) != 3:
-                raise TwinConfigError(f"{key}.{name} must be a list of 3 numbers, got {v!r}")
+                raise TwinConfigError(f"{key}.{name} must be a list of 3 numbers, got {brief(v)}")
             vals = [_number(x, f"{key}.{name}[{i}]") for i, x in enumerate(v)]
             if min(vals) <= 0:
                 raise TwinConfigError(f"{key}.{name} must be > 0, got {vals}")
@@ -209,7 +212,7 @@ def _parse_object(name: str, raw: Any) -> ObjectSpec:
         raise TwinConfigError(f"{key} must be a mapping, got {type(raw).__name__}")
     shape = raw.get("shape")
     if shape not in SHAPES:
-        raise TwinConfigError(f"{key}.shape must be one of {', '.join(SHAPES)}; got {shape!r}")
+        raise TwinConfigError(f"{key}.shape must be one of {', '.join(SHAPES)}; got {brief(shape)}")
     size = _parse_size(shape, raw, key)
     if "mass_kg" in raw:
         mass = parse_schedule(raw["mass_kg"], f"{key}.mass_kg", minimum=0.0, strict_min=True)
@@ -267,7 +270,7 @@ def load_catalogue(path: str | Path | None = None) -> dict[str, ObjectSpec]:
     p = Path(path) if path is not None else DEFAULT_CATALOGUE
     raw = read_yaml(p, "object catalogue")
     if not isinstance(raw, Mapping) or not isinstance(raw.get("objects"), Mapping):
-        raise TwinConfigError(f"object catalogue {str(p)!r} needs a top-level 'objects' mapping")
+        raise TwinConfigError(f"object catalogue {brief(str(p))} needs a top-level 'objects' mapping")
     return {str(name): _parse_object(str(name), entry) for name, entry in raw["objects"].items()}
 
 
@@ -277,5 +280,5 @@ def get_object(
     """One object by name, with optional ``mu`` / ``mass_kg`` overrides; unknown names list the known ones."""
     cat = catalogue if catalogue is not None else load_catalogue()
     if name not in cat:
-        raise TwinConfigError(f"object: unknown object {name!r}; known: {', '.join(sorted(cat))}")
+        raise TwinConfigError(f"object: unknown object {brief(name)}; known: {', '.join(sorted(cat))}")
     return cat[name].with_overrides(**overrides)

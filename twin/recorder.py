@@ -38,7 +38,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from twin.errors import TwinError
+from twin.errors import TwinError, brief
 
 __all__ = [
     "SCHEMAS",
@@ -509,7 +509,7 @@ class Recorder:
         self.fsync = fsync
         kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
         if compression not in kinds:
-            raise RecordingError(f"compression {compression!r} unknown; known: {', '.join(kinds)}")
+            raise RecordingError(f"compression {brief(compression)} unknown; known: {', '.join(kinds)}")
         if chunk_size <= 0:
             raise RecordingError(f"chunk_size must be > 0 bytes, got {chunk_size}")
         self._check_path(min_free_bytes)
@@ -711,6 +711,10 @@ class Recording:
         return len(self.topic("/controller"))
 
 
+#: the bytes an MCAP file starts and ends with
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
 def iter_messages(
     path: str | os.PathLike[str], *, state: Recording | None = None
 ) -> Iterator[tuple[str, int, dict[str, Any]]]:
@@ -735,6 +739,7 @@ def iter_messages(
         reader = StreamReader(fh, validate_crcs=True)
         records = reader.records
         n = 0
+        footer = False
         while True:
             try:
                 rec = next(records)
@@ -766,7 +771,10 @@ def iter_messages(
                     break
                 yield topic, rec.log_time, body
             elif isinstance(rec, Footer):
-                st.complete = True
+                footer = True
+        # complete: a footer, nothing wrong after it, and the closing magic as the file's last bytes
+        fh.seek(max(0, p.stat().st_size - len(_MCAP_MAGIC)))
+        st.complete = footer and st.error is None and fh.read() == _MCAP_MAGIC
 
 
 def read_recording(path: str | os.PathLike[str]) -> Recording:

@@ -35,8 +35,9 @@ from twin.backend import (
     Observation,
     register_backend,
 )
-from twin.errors import TwinConfigError
+from twin.errors import TwinConfigError, brief
 from twin.recorder import Recording, decode_frame, read_recording, tactile_topic
+from twin.validate import key_names
 
 __all__ = ["ReplayBackend", "compare_replay", "recorded_ticks"]
 
@@ -134,14 +135,14 @@ class ReplayBackend(BackendBase):
         unknown = set(config) - _KNOWN_KEYS
         if unknown:
             raise TwinConfigError(
-                f"unknown replay config key(s) {sorted(unknown)}; known: {', '.join(sorted(_KNOWN_KEYS))}"
+                f"unknown replay config key(s) {key_names(unknown)}; known: {', '.join(sorted(_KNOWN_KEYS))}"
             )
         if "path" not in config:
             raise TwinConfigError("replay needs config key 'path' (the .mcap recording)")
         path = Path(str(config["path"]))
         loop = config.get("loop", False)
         if not isinstance(loop, bool):
-            raise TwinConfigError(f"loop must be true or false, got {loop!r}")
+            raise TwinConfigError(f"loop must be true or false, got {brief(loop)}")
         rec = read_recording(path)
         ticks = recorded_ticks(rec)
         if not ticks:

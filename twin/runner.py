@@ -42,6 +42,7 @@ from twin.backend import (
     Observation,
     frame_forces_normals,
 )
+from twin.errors import brief
 from twin.estimators import ESTIMATORS, GraspStack, make_stack
 from twin.scenario import Scenario
 from twin.sequencer import Sequencer
@@ -156,7 +157,7 @@ class Runner:
                 elif name == "estimator":
                     if value not in ESTIMATORS:
                         raise ValueError(
-                            f"unknown estimator {value!r}; known: {', '.join(sorted(ESTIMATORS))}"
+                            f"unknown estimator {brief(value)}; known: {', '.join(sorted(ESTIMATORS))}"
                         )
                     self.estimator_name = str(value)  # takes effect at the next start or reset
                 elif name in ("cf_target", "kp_mm"):

@@ -45,9 +45,10 @@ from typing import Any
 
 from controllers import ControllerError, FilterConfig, GraspConfig, Phase
 from controllers.baseline import FixedForceConfig
-from twin.errors import TwinConfigError
+from twin.errors import TwinConfigError, brief
 from twin.objects import Schedule, load_catalogue, parse_schedule
-from twin.validate import check_keys, mapping, number
+from twin.validate import check_keys, integer, mapping, number
+from twin.validate import seed as validate_seed
 from twin.yamlfiles import list_named, load_named
 
 __all__ = [
@@ -65,6 +66,11 @@ SCENARIO_DIR = Path(__file__).with_name("scenarios")
 UNTIL = ("contact", "load_done", "arm_done", "duration", "unloaded")
 #: the risk-aware controller forms cf with this posterior quantile of mu unless a scenario says
 DEFAULT_MU_QUANTILE = 0.1
+#: Bounds that keep an untrusted scenario file from asking for unbounded time or memory: a run of at
+#: most a day, a loop of at most 1 kHz (the rig's sensors send 30 Hz), at most 10 000 arm moves a step.
+MAX_DURATION_S = 86_400.0
+MAX_CONTROL_HZ = 1000.0
+MAX_ARM_MOVES = 10_000
 #: observation models whose parameters a scenario may set under ``estimator.<name>``
 _ESTIMATOR_MODEL_KEYS = ("paper", "field")
 
@@ -158,7 +164,7 @@ def _parse_risk(raw: Any) -> dict[str, Any]:
     if "mu_quantile" in m:
         q = number(m["mu_quantile"], "risk.mu_quantile", minimum=0.0)
         if not q < 1.0:
-            raise TwinConfigError(f"risk.mu_quantile must be in [0, 1), got {q!r}")
+            raise TwinConfigError(f"risk.mu_quantile must be in [0, 1), got {brief(q)}")
     return dict(m)
 
 
@@ -170,9 +176,11 @@ def _parse_moves(raw: Any, key: str) -> tuple[ArmMove, ...]:
         raise TwinConfigError(
             f"{key}.moves must be a non-empty list of {{to: [dx, dy, dz], speed, acceleration}}"
         )
-    repeat = m.get("repeat", 1)
-    if isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 1:
-        raise TwinConfigError(f"{key}.repeat must be an int >= 1, got {repeat!r}")
+    repeat = integer(m.get("repeat", 1), f"{key}.repeat", minimum=1, maximum=MAX_ARM_MOVES)
+    if len(moves_raw) * repeat > MAX_ARM_MOVES:
+        raise TwinConfigError(
+            f"{key}: {len(moves_raw)} moves x repeat {repeat} is more than {MAX_ARM_MOVES} moves in one step"
+        )
     moves = []
     for i, mv in enumerate(moves_raw):
         k = f"{key}.moves[{i}]"
@@ -180,7 +188,7 @@ def _parse_moves(raw: Any, key: str) -> tuple[ArmMove, ...]:
         check_keys(mm, k, {"to", "speed", "acceleration"})
         to = mm.get("to")
         if not isinstance(to, list | tuple) or len(to) != 3:
-            raise TwinConfigError(f"{k}.to must be [dx, dy, dz] in m, got {to!r}")
+            raise TwinConfigError(f"{k}.to must be [dx, dy, dz] in m, got {brief(to)}")
         off = tuple(number(x, f"{k}.to[{j}]") for j, x in enumerate(to))
         moves.append(
             ArmMove(
@@ -200,7 +208,7 @@ def _parse_step(raw: Any, i: int) -> Step:
         phase = Phase(m.get("phase"))
     except ValueError:
         raise TwinConfigError(
-            f"{key}.phase must be one of {', '.join(p.value for p in Phase)}; got {m.get('phase')!r}"
+            f"{key}.phase must be one of {', '.join(p.value for p in Phase)}; got {brief(m.get('phase'))}"
         ) from None
     moves = _parse_moves(m["arm"], f"{key}.arm") if "arm" in m else ()
     default_until = {Phase.REACH: "contact", Phase.LOAD: "load_done", Phase.UNLOAD: "unloaded"}.get(
@@ -208,7 +216,7 @@ def _parse_step(raw: Any, i: int) -> Step:
     )
     until = m.get("until", default_until)
     if until not in UNTIL:
-        raise TwinConfigError(f"{key}.until must be one of {', '.join(UNTIL)}; got {until!r}")
+        raise TwinConfigError(f"{key}.until must be one of {', '.join(UNTIL)}; got {brief(until)}")
     duration = m.get("duration_s")
     if duration is not None:
         duration = number(duration, f"{key}.duration_s", minimum=0.0)
@@ -238,18 +246,16 @@ def parse_scenario(raw: Any, *, source: str = "") -> Scenario:
     obj = m.get("object")
     catalogue = load_catalogue()
     if obj not in catalogue:
-        raise TwinConfigError(f"object must be one of {', '.join(sorted(catalogue))}; got {obj!r}")
+        raise TwinConfigError(f"object must be one of {', '.join(sorted(catalogue))}; got {brief(obj)}")
     steps_raw = m.get("steps")
     if not isinstance(steps_raw, list) or not steps_raw:
         raise TwinConfigError("steps is required and must be a non-empty list")
     steps = tuple(_parse_step(s, i) for i, s in enumerate(steps_raw))
     if steps[0].phase is not Phase.REACH:
-        raise TwinConfigError(f"steps[0].phase must be reach, got {steps[0].phase.value!r}")
+        raise TwinConfigError(f"steps[0].phase must be reach, got {brief(steps[0].phase.value)}")
     start = mapping(m.get("start", {}), "start")
     check_keys(start, "start", {"gripper_width_mm"})
-    seed = m.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise TwinConfigError(f"seed must be an int >= 0, got {seed!r}")
+    seed = validate_seed(m.get("seed", 0))
     noise = m.get("sensor_noise_n")
     return Scenario(
         name=name,
@@ -261,8 +267,12 @@ def parse_scenario(raw: Any, *, source: str = "") -> Scenario:
         if "mass_kg" in m
         else None,
         sensor_noise_n=None if noise is None else number(noise, "sensor_noise_n", minimum=0.0),
-        duration_s=number(m.get("duration_s", 60.0), "duration_s", minimum=0.0, strict=True),
-        control_hz=number(m.get("control_hz", 30.0), "control_hz", minimum=0.0, strict=True),
+        duration_s=number(
+            m.get("duration_s", 60.0), "duration_s", minimum=0.0, strict=True, maximum=MAX_DURATION_S
+        ),
+        control_hz=number(
+            m.get("control_hz", 30.0), "control_hz", minimum=0.0, strict=True, maximum=MAX_CONTROL_HZ
+        ),
         seed=seed,
         gripper_width_mm=number(start.get("gripper_width_mm", 80.0), "start.gripper_width_mm", minimum=0.0),
         grasp=_dataclass_params(m.get("grasp", {}), "grasp", GraspConfig),

@@ -1,36 +1,155 @@
-"""Loading the project's YAML files (scenarios, suites, catalogues) with errors that say which
-file and what went wrong."""
+"""The project's one YAML reader, for every file (scenarios, suites, catalogues, rig and backend
+configs) and every datagram header (Tac3D) it parses.
+
+Every input is untrusted, so parsing is bounded before anything is built:
+
+* size: a file is read through a capped read (``MAX_FILE_BYTES``), a text is refused above its cap;
+* shape: aliases are refused (an "alias bomb" of nested anchors expands a kilobyte into gigabytes),
+  and so are documents nested deeper than ``max_depth`` or with more than ``max_nodes`` nodes; the
+  check runs on the parser's event stream, which is iterative, so nothing is composed or built
+  before the document passed it;
+* errors are one line, name the source and never render an unbounded value.
+
+Scalars resolve as in YAML 1.1 (PyYAML's safe schema), plus the YAML 1.2 float forms without a dot
+(``1e9``, ``2E-3``), which YAML 1.1 leaves as strings although every config writer means a number.
+"""
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
 import yaml
 
-from twin.errors import TwinConfigError
+from twin.errors import TwinConfigError, brief
 
-__all__ = ["list_named", "load_named", "read_mapping", "read_yaml", "resolve_named"]
+__all__ = [
+    "MAX_FILE_BYTES",
+    "list_named",
+    "load_named",
+    "parse_yaml",
+    "read_mapping",
+    "read_yaml",
+    "resolve_named",
+]
 
 T = TypeVar("T")
 
+#: the largest YAML file the project reads (the packaged ones are a few kB)
+MAX_FILE_BYTES = 1 << 20
+#: nesting depth (mappings and sequences) a config file may have; the deepest packaged one has 4
+MAX_DEPTH = 32
+#: scalars, mappings and sequences a config file may hold
+MAX_NODES = 200_000
 
-def read_yaml(path: Path, kind: str) -> Any:
-    """The parsed YAML of ``path``; a missing file or bad YAML is a TwinConfigError naming ``kind``."""
+try:  # libyaml's parser is about 10x faster than the pure-Python one
+    _BaseLoader: Any = yaml.CSafeLoader
+except AttributeError:  # pragma: no cover - depends on how PyYAML was built
+    _BaseLoader = yaml.SafeLoader
+
+
+class _Loader(_BaseLoader):  # type: ignore[misc, valid-type]
+    """PyYAML's safe loader with YAML 1.2's dot-less float forms."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+_NODE_EVENTS = (yaml.ScalarEvent, yaml.MappingStartEvent, yaml.SequenceStartEvent)
+
+
+def _problem(e: BaseException) -> str:
+    """One line for a parse error: the problem and where (line, column), no source snippet."""
+    if isinstance(e, yaml.MarkedYAMLError):
+        what = e.problem or e.context or type(e).__name__
+        mark = e.problem_mark or e.context_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        text = f"{what}{where}"
+    else:
+        text = f"{type(e).__name__}: {e}"
+    return brief(" ".join(text.split()), limit=160, quote=False)
+
+
+def parse_yaml(
+    text: str | bytes,
+    source: str,
+    *,
+    max_bytes: int = MAX_FILE_BYTES,
+    max_depth: int = MAX_DEPTH,
+    max_nodes: int = MAX_NODES,
+) -> Any:
+    """The value of one YAML document in ``text`` (bytes must be UTF-8); ``source`` names it in errors.
+
+    Raises :class:`TwinConfigError` (one line) for text over ``max_bytes``, an alias, nesting deeper than
+    ``max_depth``, more than ``max_nodes`` nodes, more than one document, or anything PyYAML refuses.
+    """
+    if len(text) > max_bytes:
+        raise TwinConfigError(f"{source} is larger than {max_bytes} bytes")
+    if isinstance(text, bytes):
+        try:
+            text = text.decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise TwinConfigError(f"{source} is not UTF-8 text (byte {e.start})") from None
+    if "\x00" in text:
+        raise TwinConfigError(f"{source} is not text (it holds a NUL byte)")
+    depth = nodes = documents = 0
     try:
-        return yaml.safe_load(path.read_text())
+        for event in yaml.parse(text, Loader=_Loader):
+            if isinstance(event, yaml.AliasEvent):
+                raise TwinConfigError(f"{source}: YAML aliases (*name) are not accepted")
+            if isinstance(event, _NODE_EVENTS):
+                nodes += 1
+                if nodes > max_nodes:
+                    raise TwinConfigError(f"{source}: more than {max_nodes} YAML nodes")
+            if isinstance(event, yaml.CollectionStartEvent):
+                depth += 1
+                if depth > max_depth:
+                    raise TwinConfigError(f"{source}: YAML nested deeper than {max_depth} levels")
+            elif isinstance(event, yaml.CollectionEndEvent):
+                depth -= 1
+            elif isinstance(event, yaml.DocumentStartEvent):
+                documents += 1
+                if documents > 1:
+                    raise TwinConfigError(f"{source}: more than one YAML document")
+        return yaml.load(text, Loader=_Loader)  # a safe loader, on a document that passed the checks
+    except TwinConfigError:
+        raise
+    except (yaml.YAMLError, ValueError, TypeError, OverflowError, RecursionError) as e:
+        # ValueError: e.g. an int over Python's 4300-digit limit; TypeError: an unhashable mapping key
+        raise TwinConfigError(f"{source} is not valid YAML: {_problem(e)}") from None
+
+
+def read_yaml(path: str | Path, kind: str) -> Any:
+    """The parsed YAML of the file at ``path``; every failure (missing, a directory, too large, not text,
+    bad YAML) is a one-line TwinConfigError naming ``kind`` and the path."""
+    p = Path(path)
+    source = f"{kind} {brief(str(p))}"
+    try:
+        with p.open("rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
     except FileNotFoundError:
-        raise TwinConfigError(f"{kind} {str(path)!r} not found") from None
-    except yaml.YAMLError as e:
-        raise TwinConfigError(f"{kind} {str(path)!r} is not valid YAML: {e}") from None
+        raise TwinConfigError(f"{source} not found") from None
+    except IsADirectoryError:
+        raise TwinConfigError(f"{source} is a directory, not a YAML file") from None
+    except OSError as e:
+        raise TwinConfigError(f"{source} cannot be read: {e.strerror or type(e).__name__}") from None
+    return parse_yaml(data, source)
 
 
 def read_mapping(path: str | Path, kind: str) -> dict[str, Any]:
     """A YAML file that must hold a mapping (an empty file is an empty mapping)."""
-    raw = read_yaml(Path(path), kind) or {}
+    raw = read_yaml(Path(path), kind)
+    if raw is None:
+        raw = {}
     if not isinstance(raw, dict):
-        raise TwinConfigError(f"{kind} {str(path)!r} must hold a mapping, got {type(raw).__name__}")
+        raise TwinConfigError(
+            f"{kind} {brief(str(path))} must hold a mapping, got {type(raw).__name__}"
+        )
     return raw
 
 
@@ -42,15 +161,25 @@ def list_named(directory: Path) -> list[str]:
 def resolve_named(name_or_path: str | Path, directory: Path, kind: str) -> Path:
     """``directory/<name>.yaml`` for a packaged name, else the path itself; an unknown name is a
     TwinConfigError listing the known ones."""
-    p = Path(name_or_path)
-    if p.suffix not in (".yaml", ".yml") and not p.exists():
-        p = directory / f"{name_or_path}.yaml"
-        if not p.exists():
+    text = str(name_or_path)
+    if not text or "\x00" in text or len(text) > 4096:
+        raise TwinConfigError(f"{kind}: not a name or a path: {brief(text)}")
+    p = Path(text)
+    if p.suffix not in (".yaml", ".yml") and not _exists(p):
+        p = directory / f"{text}.yaml"
+        if not _exists(p):
             raise TwinConfigError(
-                f"unknown {kind} {str(name_or_path)!r}; known: {', '.join(list_named(directory))} "
+                f"unknown {kind} {brief(str(name_or_path))}; known: {', '.join(list_named(directory))} "
                 "(or a path to a YAML file)"
             )
     return p
+
+
+def _exists(p: Path) -> bool:
+    try:
+        return p.exists()
+    except OSError:  # a name too long for the file system
+        return False
 
 
 def load_named(name_or_path: str | Path, directory: Path, kind: str, parse: Callable[..., T]) -> T:
@@ -61,4 +190,4 @@ def load_named(name_or_path: str | Path, directory: Path, kind: str, parse: Call
     try:
         return parse(raw, source=str(p))
     except TwinConfigError as e:
-        raise TwinConfigError(f"{p.name}: {e}") from None
+        raise TwinConfigError(f"{brief(p.name, quote=False)}: {e}") from None

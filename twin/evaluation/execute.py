@@ -17,6 +17,8 @@ import traceback
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from twin.errors import brief
+
 __all__ = ["Progress", "run_local", "run_ray", "run_task"]
 
 #: row columns a figure task returns (the paper's figure needs no more)
@@ -68,7 +70,7 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
             out["trace"] = {c: [_clean(r.get(c)) for r in res.rows] for c in FIGURE_COLUMNS}
             out["summary"] = {k: _clean(v) for k, v in res.summary.items() if k not in ("events", "counters")}
         else:
-            raise ValueError(f"unknown task kind {task['kind']!r}")
+            raise ValueError(f"unknown task kind {brief(task['kind'])}")
     except Exception as e:  # one bad trial must not stop the suite: report it
         out["error"] = f"{type(e).__name__}: {e}"
         out["traceback"] = traceback.format_exc(limit=6)

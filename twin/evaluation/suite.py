@@ -63,9 +63,10 @@ from typing import Any
 
 import numpy as np
 
-from twin.errors import TwinConfigError
-from twin.scenario import SCENARIO_DIR, Scenario, parse_scenario
-from twin.validate import check_keys, mapping, number
+from twin.errors import TwinConfigError, brief
+from twin.scenario import MAX_DURATION_S, SCENARIO_DIR, Scenario, parse_scenario
+from twin.validate import check_keys, integer, mapping, number
+from twin.validate import seed as validate_seed
 from twin.yamlfiles import list_named, load_named, read_mapping, resolve_named
 
 __all__ = [
@@ -82,6 +83,8 @@ __all__ = [
 ]
 
 SUITE_DIR = Path(__file__).resolve().parent.parent / "suites"
+#: the most trials one suite may ask for (a 1000-trial sweep of four methods takes about an hour here)
+MAX_TRIALS = 100_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -182,7 +185,7 @@ class Trial:
 def _range(v: Any, key: str, *, minimum: float | None = None, maximum: float | None = None) -> Range:
     if isinstance(v, list | tuple):
         if len(v) != 2:
-            raise TwinConfigError(f"{key} must be [low, high] or a number, got {v!r}")
+            raise TwinConfigError(f"{key} must be [low, high] or a number, got {brief(v)}")
         lo, hi = number(v[0], f"{key}[0]"), number(v[1], f"{key}[1]")
     else:
         lo = hi = number(v, key)
@@ -198,7 +201,7 @@ def _range(v: Any, key: str, *, minimum: float | None = None, maximum: float | N
 def _probability(v: Any, key: str) -> float:
     p = number(v, key, minimum=0.0)
     if p > 1.0:
-        raise TwinConfigError(f"{key} must be in [0, 1], got {p!r}")
+        raise TwinConfigError(f"{key} must be in [0, 1], got {brief(p)}")
     return p
 
 
@@ -206,7 +209,7 @@ def _names(v: Any, key: str) -> tuple[str, ...]:
     if isinstance(v, str):
         v = [v]
     if not isinstance(v, list) or not v or not all(isinstance(x, str) and x for x in v):
-        raise TwinConfigError(f"{key} must be a name or a non-empty list of names, got {v!r}")
+        raise TwinConfigError(f"{key} must be a name or a non-empty list of names, got {brief(v)}")
     return tuple(v)
 
 
@@ -241,12 +244,10 @@ def parse_suite(raw: Any, *, source: str = "") -> Suite:
     name = m.get("name")
     if not isinstance(name, str) or not name:
         raise TwinConfigError("name is required and must be a non-empty string")
-    trials = m.get("trials")
-    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
-        raise TwinConfigError(f"trials is required and must be an int >= 1, got {trials!r}")
-    seed = m.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise TwinConfigError(f"seed must be an int >= 0, got {seed!r}")
+    if "trials" not in m:
+        raise TwinConfigError(f"trials is required: an int in 1..{MAX_TRIALS}")
+    trials = integer(m["trials"], "trials", minimum=1, maximum=MAX_TRIALS)
+    seed = validate_seed(m.get("seed", 0))
     kw: dict[str, Any] = {"name": name, "trials": trials, "seed": seed, "source": source}
     kw["description"] = str(m.get("description", ""))
     if "methods" in m:
@@ -261,11 +262,11 @@ def parse_suite(raw: Any, *, source: str = "") -> Suite:
             est, ctl = mm.get("estimator", "paper"), mm.get("controller", "paper")
             if not _known_estimator(est):
                 raise TwinConfigError(
-                    f"{k}.estimator must be one of {', '.join(sorted(ESTIMATORS))}; got {est!r}"
+                    f"{k}.estimator must be one of {', '.join(sorted(ESTIMATORS))}; got {brief(est)}"
                 )
             if ctl not in CONTROLLERS:
                 raise TwinConfigError(
-                    f"{k}.controller must be one of {', '.join(sorted(CONTROLLERS))}; got {ctl!r}"
+                    f"{k}.controller must be one of {', '.join(sorted(CONTROLLERS))}; got {brief(ctl)}"
                 )
             methods.append(Method(str(est), str(ctl)))
         if len(set(methods)) != len(methods):
@@ -278,17 +279,17 @@ def parse_suite(raw: Any, *, source: str = "") -> Suite:
         try:
             parse_scenario(braw, source=bsrc)
         except TwinConfigError as e:
-            raise TwinConfigError(f"base {b!r}: {e}") from None
+            raise TwinConfigError(f"base {brief(b)}: {e}") from None
         phases = [s.get("phase") for s in braw.get("steps", []) if isinstance(s, dict)]
         if "lift" not in phases:
-            raise TwinConfigError(f"base {b!r}: needs a lift step (the trial's hold follows it)")
+            raise TwinConfigError(f"base {brief(b)}: needs a lift step (the trial's hold follows it)")
     if "objects" in m:
         objs = _names(m["objects"], "objects")
         cat = load_catalogue()
         for o in objs:
             if o not in cat:
                 raise TwinConfigError(
-                    f"objects: {o!r} is not in the catalogue; known: {', '.join(sorted(cat))}"
+                    f"objects: {brief(o)} is not in the catalogue; known: {', '.join(sorted(cat))}"
                 )
         kw["objects"] = objs
     if "mu" in m:
@@ -331,15 +332,20 @@ def parse_suite(raw: Any, *, source: str = "") -> Suite:
         if "repeat" in s:
             r = s["repeat"]
             rr = r if isinstance(r, list) else [r, r]
-            if len(rr) != 2 or not all(isinstance(x, int) and not isinstance(x, bool) and x >= 1 for x in rr):
-                raise TwinConfigError(f"shake.repeat must be an int >= 1 or [low, high] of ints, got {r!r}")
+            ints = all(isinstance(x, int) and not isinstance(x, bool) and 1 <= x <= 1000 for x in rr)
+            if len(rr) != 2 or not ints:
+                raise TwinConfigError(
+                    f"shake.repeat must be an int in 1..1000 or [low, high] of such ints, got {brief(r)}"
+                )
             if rr[0] > rr[1]:
-                raise TwinConfigError(f"shake.repeat must have low <= high, got {r!r}")
+                raise TwinConfigError(f"shake.repeat must have low <= high, got {brief(r)}")
             kw["shake_repeat"] = (rr[0], rr[1])
     if "sensor_noise_n" in m:
         kw["sensor_noise_n"] = _range(m["sensor_noise_n"], "sensor_noise_n", minimum=0.0)
     if "duration_s" in m:
-        kw["duration_s"] = number(m["duration_s"], "duration_s", minimum=0.0, strict=True)
+        kw["duration_s"] = number(
+            m["duration_s"], "duration_s", minimum=0.0, strict=True, maximum=MAX_DURATION_S
+        )
     if "figures" in m:
         figs = m["figures"]
         kw["figures"] = () if figs in ([], None) else _names(figs, "figures")

@@ -66,11 +66,11 @@ from twin.backend import (
     TactileFrame,
     register_backend,
 )
-from twin.errors import SensorTimeoutError, TwinConfigError, TwinError
+from twin.errors import SensorTimeoutError, TwinConfigError, TwinError, brief
 from twin.real.errors import GripperError, RigConnectionError
 from twin.real.robotiq_client import FAULT_CODES, ROBOTIQ_PORT, RobotiqClient
 from twin.real.tac3d_protocol import TAC3D_REQUIRED_FIELDS
-from twin.validate import number
+from twin.validate import key_names, number
 
 __all__ = ["RIG_KEYS", "TWIN_ONLY_KEYS", "HilRealBackend", "RealBackend", "RigConfig", "ur_rtde_factory"]
 
@@ -137,22 +137,48 @@ def _section(config: Mapping[str, Any], name: str) -> dict[str, Any]:
     unknown = set(sec) - _SECTION_KEYS[name]
     if unknown:
         raise TwinConfigError(
-            f"unknown rig config key(s) {', '.join(f'{name}.{k}' for k in sorted(unknown))}; "
+            f"unknown rig config key(s) {key_names(f'{name}.{brief(k, quote=False)}' for k in unknown)}; "
             f"known in {name}: {', '.join(sorted(_SECTION_KEYS[name]))}"
         )
     return dict(sec)
 
 
+#: Plausibility bounds of the rig's numbers, (upper bound, why): a typo such as ``force_cap_n: 1e6``
+#: must not silently lift a safety limit to the hardware's maximum. The ranges are the datasheets'
+#: (2F-85: 20-235 N grip force; UR5e: 1 m/s typical TCP speed) or a generous multiple of the default.
+RIG_BOUNDS: dict[str, tuple[float, str]] = {
+    "limits.max_speed_m_s": (1.0, "the UR5e's typical TCP speed"),
+    "limits.max_acc_m_s2": (5.0, "about 4x ur_rtde's default tool acceleration of 1.2"),
+    "limits.force_cap_n": (235.0, "the 2F-85's grip force range is 20-235 N"),
+    "limits.max_servo_step_m": (0.05, "a servoL target is a step of one control tick"),
+    "limits.max_speed_time_s": (5.0, "a speedL command lasts one or a few control ticks"),
+    "watchdog.stale_frame_s": (2.0, "the sensors send 30 frames a second"),
+    "watchdog.arm_stop_after_s": (5.0, "the arm must stop soon after the sensors fall silent"),
+    "watchdog.stop_acc_m_s2": (10.0, "ur_rtde's stopL deceleration"),
+    "gripper.timeout_s": (30.0, "a reply of the URCap server takes milliseconds"),
+    "gripper.activate_timeout_s": (60.0, "activation takes a few seconds"),
+    "tactile.first_frame_timeout_s": (60.0, "a running sensor sends 30 frames a second"),
+    "tactile.frame_timeout_s": (2.0, "a running sensor sends 30 frames a second"),
+}
+#: the lower bound of the gripper force cap: FOR 0 is the 2F-85's least force, 20 N
+MIN_FORCE_CAP_N = 20.0
+#: every workspace coordinate lies within this distance of the base (the UR5e reaches 0.85 m)
+MAX_WORKSPACE_M = 1.0
+
+
 def _number(
     sec: Mapping[str, Any], key: str, default: float, what: str, *, lo: float = 0.0, strict: bool = True
 ) -> float:
-    return number(sec.get(key, default), f"rig config {what}.{key}:", minimum=lo, strict=strict)
+    hi, why = RIG_BOUNDS.get(f"{what}.{key}", (None, ""))
+    return number(
+        sec.get(key, default), f"rig config {what}.{key}:", minimum=lo, strict=strict, maximum=hi, why=why
+    )
 
 
 def _bool(config: Mapping[str, Any], key: str, default: bool, what: str = "") -> bool:
     v = config.get(key, default)
     if not isinstance(v, bool):
-        raise TwinConfigError(f"rig config {what}{key}: must be true or false, got {v!r}")
+        raise TwinConfigError(f"rig config {what}{key}: must be true or false, got {brief(v)}")
     return v
 
 
@@ -198,28 +224,33 @@ class RigConfig:
         unknown = set(config) - RIG_KEYS - TWIN_ONLY_KEYS
         if unknown:
             raise TwinConfigError(
-                f"unknown rig config key(s) {', '.join(sorted(map(str, unknown)))}; known: "
+                f"unknown rig config key(s) {key_names(unknown)}; known: "
                 f"{', '.join(sorted(RIG_KEYS))} (and the twin's {', '.join(sorted(TWIN_ONLY_KEYS))}, ignored)"
             )
         ip = config.get("robot_ip")
         if not isinstance(ip, str) or not ip:
-            raise TwinConfigError(f"rig config robot_ip: required, the UR controller's address; got {ip!r}")
+            raise TwinConfigError(
+                f"rig config robot_ip: required, the UR controller's address; got {brief(ip)}"
+            )
         rtde = _section(config, "rtde")
         freq = rtde.get("frequency_hz", -1.0)
-        if isinstance(freq, bool) or not isinstance(freq, int | float) or not (freq == -1 or freq > 0):
-            raise TwinConfigError(f"rig config rtde.frequency_hz: must be > 0 or -1, got {freq!r}")
+        if isinstance(freq, bool) or not isinstance(freq, int | float) or not (freq == -1 or 0 < freq <= 500):
+            raise TwinConfigError(
+                f"rig config rtde.frequency_hz: must be in (0, 500] (the e-Series' RTDE rate) or -1, "
+                f"got {brief(freq)}"
+            )
         g = _section(config, "gripper")
         host = g.get("host") or ip
         if not isinstance(host, str):
-            raise TwinConfigError(f"rig config gripper.host: must be a string, got {host!r}")
+            raise TwinConfigError(f"rig config gripper.host: must be a string, got {brief(host)}")
         port = g.get("port", ROBOTIQ_PORT)
-        if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
-            raise TwinConfigError(f"rig config gripper.port: must be a TCP port number, got {port!r}")
+        if isinstance(port, bool) or not isinstance(port, int) or not 1 <= port <= 65535:
+            raise TwinConfigError(f"rig config gripper.port: must be a TCP port number, got {brief(port)}")
         t = _section(config, "tactile")
         source = t.get("source", "builtin")
         if source not in ("builtin", "vendor"):
             raise TwinConfigError(
-                f"rig config tactile.source: must be one of builtin, vendor; got {source!r}"
+                f"rig config tactile.source: must be one of builtin, vendor; got {brief(source)}"
             )
         sensors_raw = t.get("sensors")
         if not isinstance(sensors_raw, list) or len(sensors_raw) != 2:
@@ -229,19 +260,22 @@ class RigConfig:
         sensors = []
         for i, s in enumerate(sensors_raw):
             if not isinstance(s, Mapping) or set(s) - {"SN", "port", "side"}:
-                extra = sorted(set(s) - {"SN", "port", "side"}) if isinstance(s, Mapping) else s
+                extra = key_names(set(s) - {"SN", "port", "side"}) if isinstance(s, Mapping) else brief(s)
                 raise TwinConfigError(
-                    f"rig config tactile.sensors[{i}]: needs exactly SN, port, side; unknown: {extra!r}"
+                    f"rig config tactile.sensors[{i}]: needs exactly SN, port, side; unknown: {extra}"
                 )
             sn, sport, side = s.get("SN"), s.get("port"), s.get("side")
             if not isinstance(sn, str) or not sn:
                 raise TwinConfigError(
-                    f"rig config tactile.sensors[{i}].SN: a non-empty string (quote it: '0001'), got {sn!r}"
+                    f"rig config tactile.sensors[{i}].SN: a non-empty string (quote it: '0001'), "
+                    f"got {brief(sn)}"
                 )
             if isinstance(sport, bool) or not isinstance(sport, int) or not 0 <= sport <= 65535:
-                raise TwinConfigError(f"rig config tactile.sensors[{i}].port: a UDP port, got {sport!r}")
+                raise TwinConfigError(f"rig config tactile.sensors[{i}].port: a UDP port, got {brief(sport)}")
             if side not in _SIDES:
-                raise TwinConfigError(f"rig config tactile.sensors[{i}].side: left or right, got {side!r}")
+                raise TwinConfigError(
+                    f"rig config tactile.sensors[{i}].side: left or right, got {brief(side)}"
+                )
             sensors.append(SensorSpec(sn, sport, side))
         if {s.side for s in sensors} != set(_SIDES) or sensors[0].sn == sensors[1].sn:
             raise TwinConfigError("rig config tactile.sensors: one left and one right sensor, distinct SNs")
@@ -251,7 +285,7 @@ class RigConfig:
         if not isinstance(ws, Mapping) or set(ws) != {"x_m", "y_m", "z_m"}:
             raise TwinConfigError(
                 "rig config limits.workspace: a mapping of x_m, y_m, z_m: [min, max] (m, "
-                f"robot base frame); got {ws!r}"
+                f"robot base frame); got {brief(ws)}"
             )
         box = []
         for axis in ("x_m", "y_m", "z_m"):
@@ -259,17 +293,21 @@ class RigConfig:
             if (
                 not isinstance(lo_hi, list | tuple)
                 or len(lo_hi) != 2
-                or not all(isinstance(v, int | float) and math.isfinite(v) for v in lo_hi)
+                or not all(
+                    isinstance(v, int | float) and not isinstance(v, bool) and abs(v) <= MAX_WORKSPACE_M
+                    for v in lo_hi
+                )
                 or not lo_hi[0] < lo_hi[1]
             ):
                 raise TwinConfigError(
-                    f"rig config limits.workspace.{axis}: [min, max] with min < max, got {lo_hi!r}"
+                    f"rig config limits.workspace.{axis}: [min, max] in m with min < max, each within "
+                    f"+-{MAX_WORKSPACE_M} m of the base (the UR5e reaches 0.85 m), got {brief(lo_hi)}"
                 )
             box.append((float(lo_hi[0]), float(lo_hi[1])))
         steps = lim.get("max_gripper_step_counts", 20)
         if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= 255:
             raise TwinConfigError(
-                f"rig config limits.max_gripper_step_counts: an int in 1..255, got {steps!r}"
+                f"rig config limits.max_gripper_step_counts: an int in 1..255, got {brief(steps)}"
             )
         wd = _section(config, "watchdog")
         stale = _number(wd, "stale_frame_s", 0.2, "watchdog")
@@ -279,7 +317,7 @@ class RigConfig:
                 f"rig config watchdog.arm_stop_after_s ({arm_stop}) must be >= "
                 f"watchdog.stale_frame_s ({stale})"
             )
-        cap = _number(lim, "force_cap_n", 40.0, "limits")
+        cap = _number(lim, "force_cap_n", 40.0, "limits", lo=MIN_FORCE_CAP_N, strict=False)
         return cls(
             robot_ip=ip,
             rtde_frequency_hz=float(freq),
@@ -513,7 +551,7 @@ class RealBackend(BackendBase):
                 frame = self._source(i).wait_for_frame(s.sn, timeout_s=rig.first_frame_timeout_s)
             except SensorTimeoutError as e:
                 raise SensorTimeoutError(
-                    f"{self.name}: no Tac3D frame from {s.side} sensor SN {s.sn!r} on UDP port {s.port} "
+                    f"{self.name}: no Tac3D frame from {s.side} sensor SN {brief(s.sn)} on UDP port {s.port} "
                     f"within {rig.first_frame_timeout_s} s: is its core running with -i <this host> "
                     f"-p {s.port}? ({e})"
                 ) from None
@@ -533,7 +571,7 @@ class RealBackend(BackendBase):
                         )
                     except SensorTimeoutError as e:
                         raise SensorTimeoutError(
-                            f"{self.name}: sensor {s.sn!r} (port {s.port}) stopped sending after $C: {e}"
+                            f"{self.name}: sensor {brief(s.sn)} (port {s.port}) stopped sending after $C: {e}"
                         ) from None
                     idx = f.get("index")
                     self._frames[i] = f

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from twin.errors import TwinError
+from twin.errors import TwinError, brief
 
 __all__ = [
     "GripperConnectionError",
@@ -43,7 +43,7 @@ class Tac3DUnknownSensorError(Tac3DError, KeyError):
     def __init__(self, sn: str, known: Iterable[str], *, what: str = "configured") -> None:
         self.sn = sn
         self.known = sorted(known)
-        super().__init__(f"unknown Tac3D sensor SN {sn!r}; {what}: {', '.join(self.known) or '(none)'}")
+        super().__init__(f"unknown Tac3D sensor SN {brief(sn)}; {what}: {', '.join(self.known) or '(none)'}")
 
     def __str__(self) -> str:
         return str(self.args[0])

@@ -24,6 +24,7 @@ from collections.abc import Callable
 
 from controllers import robotiq_units as _units
 from twin.backend import GripperState
+from twin.errors import brief
 from twin.real.errors import (
     GripperConnectionError,
     GripperFaultError,
@@ -112,7 +113,7 @@ _GET_REPLY = re.compile(rb"^([A-Z]{3}) (-?\d+)$")
 
 def _check_value(name: str, value: object) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise ValueError(f"{name} must be an int, got {value!r}")
+        raise ValueError(f"{name} must be an int, got {brief(value)}")
     hi = 1 if name in _BINARY_VARIABLES else 255
     if not 0 <= value <= hi:
         raise ValueError(f"{name} must be in 0..{hi}, got {value}")
@@ -121,7 +122,7 @@ def _check_value(name: str, value: object) -> int:
 
 def _check_variable(name: str, known: tuple[str, ...], what: str) -> str:
     if name not in known:
-        raise ValueError(f"unknown Robotiq variable {name!r} for {what}; valid: {', '.join(known)}")
+        raise ValueError(f"unknown Robotiq variable {brief(name)} for {what}; valid: {', '.join(known)}")
     return name
 
 
@@ -141,7 +142,7 @@ class RobotiqClient:
         connect: bool = True,
     ) -> None:
         if not timeout_s > 0:
-            raise ValueError(f"timeout_s must be > 0, got {timeout_s!r}")
+            raise ValueError(f"timeout_s must be > 0, got {brief(timeout_s)}")
         self.host = host
         self.port = int(port)
         self.timeout_s = float(timeout_s)
@@ -222,14 +223,15 @@ class RobotiqClient:
         if left <= 0:
             self.close()  # a late reply would desynchronise the stream
             raise GripperTimeoutError(f"no complete reply to {what} within {self.timeout_s} s (got "
-                                      f"{bytes(self._buf)!r}); connection closed, call reconnect()")
+                                      f"{brief(bytes(self._buf))}); connection closed, call reconnect()")
         try:
             sock.settimeout(left)
             data = sock.recv(4096)
         except TimeoutError:
             self.close()
             raise GripperTimeoutError(f"no complete reply to {what} within {self.timeout_s} s (got "
-                                      f"{bytes(self._buf)!r}); connection closed, call reconnect()") from None
+                                      f"{brief(bytes(self._buf))}); connection closed, "
+                                      "call reconnect()") from None
         except OSError as e:
             raise self._lost(f"recv failed: {e}", e) from e
         if not data:
@@ -245,7 +247,7 @@ class RobotiqClient:
         if reply != b"ack":
             rest = bytes(self._buf)
             self._buf.clear()
-            raise GripperProtocolError(f"{what}: expected the reply b'ack', got {reply + rest!r}")
+            raise GripperProtocolError(f"{what}: expected the reply b'ack', got {brief(reply + rest)}")
 
     def _read_line(self, deadline: float, what: str) -> bytes:
         while True:
@@ -258,7 +260,7 @@ class RobotiqClient:
                 junk = bytes(self._buf[:64])
                 self._buf.clear()
                 raise GripperProtocolError(f"{what}: reply of more than 1024 bytes without a newline: "
-                                           f"{junk!r}...")
+                                           f"{brief(junk)}...")
             self._fill(deadline, what)
 
     # ------------------------------------------------------------------------------------- registers
@@ -297,7 +299,7 @@ class RobotiqClient:
                 m = _GET_REPLY.match(line)
                 if m is None or m.group(1).decode() != name:
                     self._buf.clear()
-                    raise GripperProtocolError(f"GET {name}: expected b'{name} <int>', got {line!r}")
+                    raise GripperProtocolError(f"GET {name}: expected b'{name} <int>', got {brief(line)}")
                 out[name] = int(m.group(2))
         return out
 

@@ -33,10 +33,11 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
-import yaml
 
 from twin.backend import TACTILE_ARRAY_KEYS, TACTILE_RESULTANT_KEYS
+from twin.errors import TwinConfigError, brief
 from twin.real.errors import Tac3DDecodeError, Tac3DEncodeError
+from twin.yamlfiles import parse_yaml
 
 __all__ = [
     "REJECTION_REASONS",
@@ -76,10 +77,12 @@ INITIALIZE_PROGRESS = "InitializeProgress"
 _HEADER_KEYS = frozenset({"SN", "index", "timestamp", "sendTimestamp", "recvTimestamp", "msg", "message"})
 _F64 = np.dtype("<f8")
 
-try:  # the libyaml loader is about 10x faster; fall back to the pure-Python one
-    _YamlLoader: Any = yaml.CSafeLoader
-except AttributeError:  # pragma: no cover - depends on how PyYAML was built
-    _YamlLoader = yaml.SafeLoader
+#: Bounds on a header's YAML: one datagram's bytes, mapping > data list > item mapping, and a node count
+#: far above a real header's (about 10 per field) that still keeps the parse well under a millisecond.
+_HEADER_MAX_DEPTH = 4
+_HEADER_MAX_NODES = 1000
+#: Data datagrams a frame may announce: a 20 x 20 sensor's frame needs about 40; this is 1.4 MB a frame.
+TAC3D_MAX_FRAME_DATAGRAMS = 1024
 
 
 def parse_datagram_header(datagram: bytes) -> tuple[int, int, int]:
@@ -112,11 +115,11 @@ def _as_matrix(name: str, value: Any, *, allow_non_finite: bool) -> np.ndarray:
     try:
         a = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as e:
-        raise Tac3DEncodeError(f"frame field {name!r} is not a float64 matrix: {e}") from None
+        raise Tac3DEncodeError(f"frame field {brief(name)} is not a float64 matrix: {e}") from None
     if a.ndim != 2:
-        raise Tac3DEncodeError(f"frame field {name!r} must be 2-D (height x width), got shape {a.shape}")
+        raise Tac3DEncodeError(f"frame field {brief(name)} must be 2-D (height x width), got shape {a.shape}")
     if not allow_non_finite and not np.isfinite(a).all():
-        raise Tac3DEncodeError(f"frame field {name!r} holds NaN or inf")
+        raise Tac3DEncodeError(f"frame field {brief(name)} holds NaN or inf")
     return a
 
 
@@ -135,7 +138,7 @@ def encode_tac3d_frame(
     through (to test receivers). Raises :class:`Tac3DEncodeError` on a frame that cannot be encoded.
     """
     if not (isinstance(serial, int) and 0 <= serial <= 0xFFFFFFFF):
-        raise Tac3DEncodeError(f"serial must be an int in 0..2**32-1, got {serial!r}")
+        raise Tac3DEncodeError(f"serial must be an int in 0..2**32-1, got {brief(serial)}")
     missing = [k for k in ("SN", "index") if k not in frame]
     if "timestamp" not in frame and "sendTimestamp" not in frame:
         missing.append("timestamp")
@@ -145,16 +148,16 @@ def encode_tac3d_frame(
                                f"and {', '.join(TAC3D_REQUIRED_FIELDS)}")
     sn = frame["SN"]
     if not isinstance(sn, str) or not sn:
-        raise Tac3DEncodeError(f"frame SN must be a non-empty str, got {sn!r}")
+        raise Tac3DEncodeError(f"frame SN must be a non-empty str, got {brief(sn)}")
     index = frame["index"]
     if isinstance(index, bool) or not isinstance(index, int | np.integer):
-        raise Tac3DEncodeError(f"frame index must be an int, got {index!r}")
+        raise Tac3DEncodeError(f"frame index must be an int, got {brief(index)}")
     timestamp = float(frame.get("timestamp", frame.get("sendTimestamp")))
     if not math.isfinite(timestamp):
-        raise Tac3DEncodeError(f"frame timestamp must be finite, got {timestamp!r}")
+        raise Tac3DEncodeError(f"frame timestamp must be finite, got {brief(timestamp)}")
     msg = frame.get("msg", frame.get("message", "")) or ""
     if not isinstance(msg, str):
-        raise Tac3DEncodeError(f"frame msg must be a str, got {msg!r}")
+        raise Tac3DEncodeError(f"frame msg must be a str, got {brief(msg)}")
 
     names = list(TAC3D_REQUIRED_FIELDS) + [k for k in frame if k not in _HEADER_KEYS and k not in
                                            TAC3D_REQUIRED_FIELDS]
@@ -169,7 +172,7 @@ def encode_tac3d_frame(
             spec = f"type: mat, dtype: f64, width: {a.shape[1]}, height: {a.shape[0]}"
         elif isinstance(value, float | np.floating):
             if not allow_non_finite and not math.isfinite(value):
-                raise Tac3DEncodeError(f"frame field {name!r} is {value!r}")
+                raise Tac3DEncodeError(f"frame field {brief(name)} is {brief(value)}")
             blob = struct.pack("<d", float(value))
             spec = "type: f64, dtype: f64, width: 1, height: 1"
         elif isinstance(value, int | np.integer) and not isinstance(value, bool):
@@ -179,8 +182,8 @@ def encode_tac3d_frame(
             blob = bytes(value)
             spec = "type: img, dtype: u8, width: 0, height: 0"
         else:
-            raise Tac3DEncodeError(f"frame field {name!r} of type {type(value).__name__} cannot be encoded; "
-                                   "use a 2-D float array, a float, an int or bytes")
+            raise Tac3DEncodeError(f"frame field {brief(name)} of type {type(value).__name__} "
+                                   "cannot be encoded; use a 2-D float array, a float, an int or bytes")
         items.append(f"- {{name: {_yaml_str(name)}, {spec}, offset: {offset}, length: {len(blob)}}}\n")
         blobs.append(blob)
         offset += len(blob)
@@ -208,7 +211,8 @@ def _int_field(item: Mapping[str, Any], key: str) -> int:
     v = item.get(key)
     if isinstance(v, bool) or not isinstance(v, int) or v < 0:
         raise Tac3DDecodeError("bad_fields",
-                               f"data item {item.get('name')!r}: {key} must be an int >= 0, got {v!r}")
+                               f"data item {brief(item.get('name'))}: {key} must be an int >= 0, "
+                               f"got {brief(v)}")
     return v
 
 
@@ -226,26 +230,32 @@ def decode_tac3d_frame(
     ``InitializeProgress`` is not 100 is decoded normally; the reassembler drops it.
     """
     try:
-        head = yaml.load(header.decode("ascii"), Loader=_YamlLoader)  # a safe loader
-    except (UnicodeDecodeError, yaml.YAMLError, RecursionError, ValueError) as e:
-        raise Tac3DDecodeError("bad_yaml", f"header is not ASCII YAML: {type(e).__name__}: {e}") from None
+        text = header.decode("ascii")
+    except UnicodeDecodeError as e:
+        raise Tac3DDecodeError("bad_yaml", f"header is not ASCII (byte {e.start})") from None
+    try:  # bounded: no aliases, shallow, few nodes (twin.yamlfiles)
+        head = parse_yaml(text, "header", max_bytes=TAC3D_CHUNK_BYTES, max_depth=_HEADER_MAX_DEPTH,
+                          max_nodes=_HEADER_MAX_NODES)
+    except TwinConfigError as e:
+        raise Tac3DDecodeError("bad_yaml", str(e)) from None
     if not isinstance(head, dict):
         raise Tac3DDecodeError("bad_header", f"header is a {type(head).__name__}, not a mapping")
     sn, index, stamp, msg, data = (head.get(k) for k in ("SN", "index", "timestamp", "msg", "data"))
     if not isinstance(sn, str) or not sn:
-        raise Tac3DDecodeError("bad_header", f"header SN must be a non-empty string, got {sn!r}")
+        raise Tac3DDecodeError("bad_header", f"header SN must be a non-empty string, got {brief(sn)}")
     if expected_sns is not None and sn not in expected_sns:
-        raise Tac3DDecodeError("unknown_sn", f"SN {sn!r} is not one of {', '.join(sorted(expected_sns))}")
+        raise Tac3DDecodeError("unknown_sn", f"SN {brief(sn)} is not one of "
+                               f"{', '.join(sorted(expected_sns))}")
     if isinstance(index, bool) or not isinstance(index, int):
-        raise Tac3DDecodeError("bad_header", f"header index must be an int, got {index!r}")
+        raise Tac3DDecodeError("bad_header", f"header index must be an int, got {brief(index)}")
     if isinstance(stamp, bool) or not isinstance(stamp, int | float):
-        raise Tac3DDecodeError("bad_header", f"header timestamp must be a number, got {stamp!r}")
+        raise Tac3DDecodeError("bad_header", f"header timestamp must be a number, got {brief(stamp)}")
     if not math.isfinite(stamp):
-        raise Tac3DDecodeError("non_finite", f"header timestamp is {stamp!r}")
+        raise Tac3DDecodeError("non_finite", f"header timestamp is {brief(stamp)}")
     if msg is None:  # cores before 3.3.0 send no msg
         msg = ""
     if not isinstance(msg, str):
-        raise Tac3DDecodeError("bad_header", f"header msg must be a string, got {msg!r}")
+        raise Tac3DDecodeError("bad_header", f"header msg must be a string, got {brief(msg)}")
     if not isinstance(data, list) or not all(isinstance(item, dict) for item in data):
         raise Tac3DDecodeError("bad_header", "header data must be a list of mappings")
 
@@ -254,33 +264,33 @@ def decode_tac3d_frame(
     for item in data:
         name, kind = item.get("name"), item.get("type")
         if not isinstance(name, str) or not name or name in frame:
-            raise Tac3DDecodeError("bad_fields", f"data item name {name!r} is missing, not a string or "
+            raise Tac3DDecodeError("bad_fields", f"data item name {brief(name)} is missing, not a string or "
                                    "repeated")
         offset, length = _int_field(item, "offset"), _int_field(item, "length")
         if offset + length > len(payload):
-            raise Tac3DDecodeError("bad_fields", f"field {name!r} spans bytes {offset}..{offset + length} "
-                                   f"of a {len(payload)}-byte payload")
+            raise Tac3DDecodeError("bad_fields", f"field {brief(name)} spans bytes "
+                                   f"{offset}..{offset + length} of a {len(payload)}-byte payload")
         if kind == "mat":
             if item.get("dtype") != "f64":  # the SDK skips matrices of other dtypes
                 logger.debug("Tac3D %s: skipping field %r of dtype %r", sn, name, item.get("dtype"))
                 continue
             width, height = _int_field(item, "width"), _int_field(item, "height")
             if length != width * height * 8:
-                raise Tac3DDecodeError("bad_fields", f"field {name!r}: {height}x{width} f64 needs "
+                raise Tac3DDecodeError("bad_fields", f"field {brief(name)}: {height}x{width} f64 needs "
                                        f"{width * height * 8} bytes, header says {length}")
             value: Any = np.frombuffer(payload, dtype=_F64, count=width * height, offset=offset)
             value = value.reshape(height, width)
             if not np.isfinite(value).all():
-                raise Tac3DDecodeError("non_finite", f"field {name!r} holds NaN or inf")
+                raise Tac3DDecodeError("non_finite", f"field {brief(name)} holds NaN or inf")
         elif kind == "f64":
             if length != 8:
-                raise Tac3DDecodeError("bad_fields", f"f64 field {name!r} needs 8 bytes, not {length}")
+                raise Tac3DDecodeError("bad_fields", f"f64 field {brief(name)} needs 8 bytes, not {length}")
             value = struct.unpack_from("<d", payload, offset)[0]
             if not math.isfinite(value):
-                raise Tac3DDecodeError("non_finite", f"field {name!r} is {value!r}")
+                raise Tac3DDecodeError("non_finite", f"field {brief(name)} is {brief(value)}")
         elif kind == "i32":
             if length != 4:
-                raise Tac3DDecodeError("bad_fields", f"i32 field {name!r} needs 4 bytes, not {length}")
+                raise Tac3DDecodeError("bad_fields", f"i32 field {brief(name)} needs 4 bytes, not {length}")
             value = struct.unpack_from("<i", payload, offset)[0]
         elif kind == "img":  # the SDK decodes it with cv2.imdecode; we hand over the encoded bytes
             value = np.frombuffer(payload, dtype=np.uint8, count=length, offset=offset)
@@ -293,10 +303,10 @@ def decode_tac3d_frame(
     for name in required_fields:
         value = frame.get(name)
         if not isinstance(value, np.ndarray) or value.dtype != _F64 or value.ndim != 2:
-            raise Tac3DDecodeError("bad_fields", f"frame lacks the f64 matrix {name!r}")
+            raise Tac3DDecodeError("bad_fields", f"frame lacks the f64 matrix {brief(name)}")
         want_rows = 1 if name in _RESULTANT_FIELDS else n_points
         if value.shape[1] != 3 or (want_rows is not None and value.shape[0] != want_rows):
-            raise Tac3DDecodeError("bad_fields", f"field {name!r} has shape {value.shape}, expected "
+            raise Tac3DDecodeError("bad_fields", f"field {brief(name)} has shape {value.shape}, expected "
                                    f"({want_rows if want_rows is not None else 'N'}, 3)")
         if name in _PER_POINT_FIELDS:
             n_points = value.shape[0]
@@ -328,6 +338,8 @@ class Tac3DCounters:
     unknown_sn: int = 0  #: SN not among the expected ones
     non_finite: int = 0  #: NaN or inf in a field or the timestamp
     stale: int = 0  #: frame index not newer than the last one delivered for that SN (reordered frames)
+    too_large: int = 0  #: a datagram announcing more than max_frame_datagrams data datagrams
+    foreign_source: int = 0  #: a frame of an SN whose frames come from another address (see source pinning)
 
     @property
     def rejected(self) -> int:
@@ -362,7 +374,15 @@ class Tac3DReassembler:
     * ``max_pending_frames``: partial frames held at once; the oldest is evicted beyond it;
     * ``stale_window_frames``: a frame whose index is at most this many behind the newest delivered for its
       SN is stale (reordered); a larger step back is taken as a restarted core and accepted;
-    * ``required_fields``: matrices a frame must carry.
+    * ``required_fields``: matrices a frame must carry;
+    * ``max_frame_datagrams``: a frame announcing more data datagrams is refused at its first datagram, so
+      a sender cannot make the reassembler hold gigabytes of partial frames;
+    * ``source_silence_s``: source pinning. Each SN is pinned to the address its first delivered frame came
+      from; frames of that SN from any other address are rejected (``foreign_source``) until the pinned
+      source has been silent this long (a restarted sensor core may send from a new port). The default,
+      0.5 s, is longer than the real backend's watchdog hold (0.2 s), so a new source can only take over
+      a sensor whose silence has already stopped the gripper. None turns pinning off. A frame fed
+      without an address is not pinned.
     """
 
     def __init__(
@@ -374,11 +394,13 @@ class Tac3DReassembler:
         stale_window_frames: int = 64,
         required_fields: Iterable[str] = TAC3D_REQUIRED_FIELDS,
         start_time_s: float | None = None,
+        max_frame_datagrams: int = TAC3D_MAX_FRAME_DATAGRAMS,
+        source_silence_s: float | None = 0.5,
     ) -> None:
         if not partial_timeout_s > 0:
-            raise ValueError(f"partial_timeout_s must be > 0, got {partial_timeout_s!r}")
+            raise ValueError(f"partial_timeout_s must be > 0, got {brief(partial_timeout_s)}")
         if max_pending_frames < 1:
-            raise ValueError(f"max_pending_frames must be >= 1, got {max_pending_frames!r}")
+            raise ValueError(f"max_pending_frames must be >= 1, got {brief(max_pending_frames)}")
         self.expected_sns = None if expected_sns is None else frozenset(expected_sns)
         self.partial_timeout_s = float(partial_timeout_s)
         self.max_pending_frames = int(max_pending_frames)
@@ -389,6 +411,9 @@ class Tac3DReassembler:
         self._pending: OrderedDict[int, _Partial] = OrderedDict()
         self._finished: OrderedDict[int, float] = OrderedDict()  # serial -> time it was finished
         self._last_index: OrderedDict[str, int] = OrderedDict()  # SN -> newest index delivered
+        self.max_frame_datagrams = int(max_frame_datagrams)
+        self.source_silence_s = None if source_silence_s is None else float(source_silence_s)
+        self._sources: dict[str, tuple[Any, float]] = {}  # SN -> (pinned address, its last frame's time)
 
     @property
     def pending_frames(self) -> int:
@@ -443,6 +468,9 @@ class Tac3DReassembler:
         if index > n_data:
             self._reject("bad_index", f"serial {serial}: index {index} > N {n_data}", addr)
             return None
+        if n_data > self.max_frame_datagrams:
+            self._reject("too_large", f"serial {serial}: N {n_data} > {self.max_frame_datagrams}", addr)
+            return None
         chunk = bytes(datagram[TAC3D_DATAGRAM_HEADER_BYTES:])
         if not chunk or (0 < index < n_data and len(chunk) != TAC3D_CHUNK_BYTES):
             self._reject("bad_chunk_size", f"serial {serial}: chunk {index}/{n_data} has {len(chunk)} bytes "
@@ -484,6 +512,12 @@ class Tac3DReassembler:
             return None
 
         sn, index = frame["SN"], frame["index"]
+        if self.source_silence_s is not None and addr is not None:
+            pinned = self._sources.get(sn)
+            if pinned is not None and pinned[0] != addr and now_s - pinned[1] <= self.source_silence_s:
+                self._reject("foreign_source", f"{brief(sn)} frame from {brief(addr)}; its frames come from "
+                             f"{brief(pinned[0])}", addr)
+                return None
         last = self._last_index.get(sn)
         if last is not None and last - self.stale_window_frames <= index <= last:
             self._reject("stale", f"{sn} frame {index} arrived after frame {last}", addr)
@@ -498,6 +532,9 @@ class Tac3DReassembler:
         self._last_index[sn] = index
         self._last_index.move_to_end(sn)
         if len(self._last_index) > 256:  # bounded even if garbage SNs pour in
-            self._last_index.popitem(last=False)
+            forgotten, _ = self._last_index.popitem(last=False)
+            self._sources.pop(forgotten, None)
+        if addr is not None:
+            self._sources[sn] = (addr, now_s)
         self.counters.frames += 1
         return frame

@@ -21,7 +21,7 @@ import warnings
 from collections.abc import Callable, Iterable
 from typing import Any, Protocol, runtime_checkable
 
-from twin.errors import SensorTimeoutError
+from twin.errors import SensorTimeoutError, brief
 from twin.real.errors import Tac3DSdkUnavailableError, Tac3DUnknownSensorError
 from twin.real.tac3d_protocol import (
     TAC3D_CALIBRATE_COMMAND,
@@ -55,7 +55,7 @@ class _NewestFrames:
     def __init__(self, sensors: Iterable[str] | None) -> None:
         self.sensors = None if sensors is None else tuple(sensors)
         if self.sensors is not None and (not self.sensors or len(set(self.sensors)) != len(self.sensors)):
-            raise ValueError(f"sensors must be distinct SNs (or None for any), got {self.sensors!r}")
+            raise ValueError(f"sensors must be distinct SNs (or None for any), got {brief(self.sensors)}")
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
         self._frames: dict[str, tuple[Frame, float, Address]] = {}
@@ -91,8 +91,9 @@ class _NewestFrames:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     raise SensorTimeoutError(
-                        f"no {'new ' if newer_than_index is not None else ''}Tac3D frame from {sn!r} within "
-                        f"{timeout_s} s (frames seen from: {', '.join(sorted(self._frames)) or 'none'})")
+                        f"no {'new ' if newer_than_index is not None else ''}Tac3D frame from {brief(sn)} "
+                        f"within {timeout_s} s (frames seen from: "
+                        f"{', '.join(sorted(self._frames)) or 'none'})")
                 self._cond.wait(left)
             return dict(self._frames[sn][0])
 
@@ -357,5 +358,5 @@ def make_tac3d_source(kind: str = "builtin", **options: Any) -> Tac3DSource:
     try:
         factory = kinds[kind]
     except KeyError:
-        raise ValueError(f"unknown Tac3D receiver {kind!r}; known: {', '.join(kinds)}") from None
+        raise ValueError(f"unknown Tac3D receiver {brief(kind)}; known: {', '.join(kinds)}") from None
     return factory(**options)

@@ -61,12 +61,12 @@ from twin.backend import (
     TactileFrame,
     register_backend,
 )
-from twin.errors import BackendStateError, TwinConfigError
+from twin.errors import BackendStateError, TwinConfigError, brief
 from twin.objects import ObjectSpec, Schedule, get_object, load_catalogue, parse_schedule
 from twin.sim.kinematics import GripperServo, TcpTrajectory, matrix_to_rotvec
 from twin.sim.patch import ObjectGeometry, PadParams, PatchModel, _sum_cross
 from twin.sim.world import GRAVITY_M_S2, TABLE_CENTRE_XY_M, TCP_OFFSET_M, SimWorld
-from twin.validate import number
+from twin.validate import key_names, number
 
 __all__ = ["SENSOR_SERIALS", "GroundTruth", "SimBackend"]
 
@@ -166,9 +166,9 @@ def _vec(cfg: Mapping[str, Any], key: str, n: int) -> tuple[float, ...] | None:
     try:
         arr = tuple(float(x) for x in v)
     except (TypeError, ValueError):
-        raise TwinConfigError(f"{key} must be a list of {n} numbers, got {v!r}") from None
+        raise TwinConfigError(f"{key} must be a list of {n} numbers, got {brief(v)}") from None
     if len(arr) != n or not all(math.isfinite(x) for x in arr):
-        raise TwinConfigError(f"{key} must be a list of {n} finite numbers, got {v!r}")
+        raise TwinConfigError(f"{key} must be a list of {n} finite numbers, got {brief(v)}")
     return arr
 
 
@@ -185,12 +185,12 @@ class SimBackend(BackendBase):
         unknown = set(config) - _KNOWN_KEYS
         if unknown:
             raise TwinConfigError(
-                f"unknown sim config key(s) {sorted(unknown)}; known: {', '.join(sorted(_KNOWN_KEYS))}"
+                f"unknown sim config key(s) {key_names(unknown)}; known: {', '.join(sorted(_KNOWN_KEYS))}"
             )
         cat = load_catalogue(config["catalogue"]) if "catalogue" in config else None
         name = config.get("object", "cup")
         if not isinstance(name, str):
-            raise TwinConfigError(f"object must be a catalogue name (str), got {name!r}")
+            raise TwinConfigError(f"object must be a catalogue name (str), got {brief(name)}")
         spec = get_object(name, catalogue=cat, mu=config.get("mu"), mass_kg=config.get("mass_kg"))
         compliance = _num(config, "compliance_mm_per_n", spec.compliance_mm_per_n, lo=0.0, strict=False)
         self.physics_hz = _num(config, "physics_hz", 240.0, lo=0.0)
@@ -208,11 +208,11 @@ class SimBackend(BackendBase):
         else:
             seed = config.get("seed", 0)
             if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
-                raise TwinConfigError(f"seed must be an int, got {seed!r}")
+                raise TwinConfigError(f"seed must be an int, got {brief(seed)}")
             self._rng = np.random.default_rng(int(seed))
         ra = config.get("read_advances", "frame")
         if ra not in ("frame", "none"):
-            raise TwinConfigError(f"read_advances must be one of frame, none; got {ra!r}")
+            raise TwinConfigError(f"read_advances must be one of frame, none; got {brief(ra)}")
         self.read_advances = ra
         pad_cfg = config.get("pad", {})
         if not isinstance(pad_cfg, Mapping):
@@ -220,7 +220,7 @@ class SimBackend(BackendBase):
         known_pad = {f.name for f in fields(PadParams)}
         if set(pad_cfg) - known_pad:
             raise TwinConfigError(
-                f"unknown pad key(s) {sorted(set(pad_cfg) - known_pad)}; known: {sorted(known_pad)}"
+                f"unknown pad key(s) {key_names(set(pad_cfg) - known_pad)}; known: {sorted(known_pad)}"
             )
         self.pad = PadParams(**pad_cfg)
         self.implicit = bool(config.get("implicit", True))
@@ -320,7 +320,7 @@ class SimBackend(BackendBase):
         """Advance the simulation by ``duration_s`` (whole physics steps); only while active."""
         if self.state is not LifecycleState.ACTIVE:
             raise BackendStateError(
-                f"{self.name}: step() refused in state {self.state.value!r} (needs active)"
+                f"{self.name}: step() refused in state {brief(self.state.value)} (needs active)"
             )
         n = max(1, round(duration_s * self.physics_hz))
         for _ in range(n):

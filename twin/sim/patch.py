@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from twin.errors import TwinConfigError
+from twin.errors import TwinConfigError, brief
 
 __all__ = [
     "ObjectGeometry",
@@ -75,11 +75,11 @@ class PadParams:
         ):
             v = getattr(self, key)
             if not (np.isfinite(v) and v > 0):
-                raise TwinConfigError(f"pad.{key} must be a positive number, got {v!r}")
+                raise TwinConfigError(f"pad.{key} must be a positive number, got {brief(v)}")
         for key in ("normal_damping_s", "shear_damping_s"):
             v = getattr(self, key)
             if not (np.isfinite(v) and v >= 0):
-                raise TwinConfigError(f"pad.{key} must be >= 0, got {v!r}")
+                raise TwinConfigError(f"pad.{key} must be >= 0, got {brief(v)}")
         if self.rows < 2 or self.cols < 2:
             raise TwinConfigError(f"pad grid must be at least 2 x 2, got {self.rows} x {self.cols}")
         half_diag = 0.5 * self.pitch_mm * np.hypot(self.rows - 1, self.cols - 1)
@@ -128,7 +128,7 @@ class ObjectGeometry:
             self._e = np.asarray(size["semi_axes_m"], dtype=np.float64)
         else:
             raise TwinConfigError(
-                f"object shape must be one of sphere, cylinder, box, ellipsoid; got {shape!r}"
+                f"object shape must be one of sphere, cylinder, box, ellipsoid; got {brief(shape)}"
             )
 
     def sdf(self, q: F64) -> F64:
@@ -272,7 +272,7 @@ class PatchModel:
     def set_object_compliance(self, compliance_mm_per_n: float) -> None:
         """Series compliance of the object surface per point (mm/N; 0 = rigid)."""
         if not (np.isfinite(compliance_mm_per_n) and compliance_mm_per_n >= 0):
-            raise TwinConfigError(f"compliance_mm_per_n must be >= 0, got {compliance_mm_per_n!r}")
+            raise TwinConfigError(f"compliance_mm_per_n must be >= 0, got {brief(compliance_mm_per_n)}")
         c_obj = compliance_mm_per_n * 1e-3  # m/N
         self.kn = 1.0 / (1.0 / self.kn_pad + c_obj)
         self.kt = 1.0 / (1.0 / self.kt_pad + c_obj)

@@ -265,7 +265,7 @@ def test_output_paths_are_checked_before_the_run(tmp_path: Path, capsys: Any) ->
     [
         ("limits", "force_cap_n", 1e6, "limits.force_cap_n: must be <= 235.0 (the 2F-85's grip force"),
         ("limits", "force_cap_n", 5.0, "limits.force_cap_n: must be >= 20.0"),
-        ("limits", "max_speed_m_s", 100, "limits.max_speed_m_s: must be <= 1.0 (the UR5e's typical TCP speed)"),
+        ("limits", "max_speed_m_s", 100, "limits.max_speed_m_s: must be <= 1.0 (the UR5e's typical TCP"),
         ("limits", "max_acc_m_s2", 1000, "limits.max_acc_m_s2: must be <= 5.0"),
         ("limits", "max_servo_step_m", 1.0, "limits.max_servo_step_m: must be <= 0.05"),
         ("watchdog", "stale_frame_s", 60, "watchdog.stale_frame_s: must be <= 2.0"),

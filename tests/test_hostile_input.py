@@ -5,6 +5,7 @@ emulators' port checks, idle timeout and connection cap in test_emulator_hardeni
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import resource
 import socket
@@ -377,6 +378,34 @@ def test_bomb_on_the_sensor_port_does_not_delay_the_next_frame() -> None:
             assert time.monotonic() - t0 < 1 / 30  # within one frame period
         assert rx.counters().bad_yaml == 3
         assert rss_mib() - rss0 < 20
+
+
+@pytest.mark.skipif(importlib.util.find_spec("PyTac3D") is None, reason="no pytac3d")
+def test_vendor_sdk_is_screened_from_bombs_and_short_datagrams() -> None:
+    """The vendor SDK's own receive thread dies on a short datagram or a header whose SN is not a string,
+    and expands aliases; the adapter screens every datagram before the SDK sees it, and counts it."""
+    from twin.real.tac3d_emulator import synthetic_tac3d_frame
+    from twin.real.tac3d_protocol import encode_tac3d_frame
+    from twin.real.tac3d_receiver import VendorTac3DReceiver
+
+    rx = VendorTac3DReceiver(port=0, bind_ip="127.0.0.1", sensors=["L"])
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            target = ("127.0.0.1", rx.port)
+            rss0 = rss_mib()
+            for i in range(1, 4):
+                tx.sendto(_bomb_datagram(1000 + i), target)
+                tx.sendto(b"\x01\x02", target)
+                t0 = time.monotonic()
+                frame = synthetic_tac3d_frame("L", index=i, timestamp_s=i / 30)
+                for d in encode_tac3d_frame(frame, serial=i):
+                    tx.sendto(d, target)
+                got = rx.wait_for_frame("L", timeout_s=1.0, newer_than_index=i - 1 if i > 1 else None)
+                assert got["index"] == i and time.monotonic() - t0 < 1 / 30
+            assert rx.receiving and rx.screened == {"bad_yaml": 3, "short": 3} and rx.rejected == 6
+            assert rss_mib() - rss0 < 20
+    finally:
+        rx.close()
 
 
 def test_bomb_stream_through_hil_keeps_the_loop_ticking() -> None:

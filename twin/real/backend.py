@@ -995,8 +995,10 @@ class RealBackend(BackendBase):
                         entry["receiver"] = {k: getattr(c, k) for k in c.__dataclass_fields__}
                         entry["rejected"] = c.rejected
                     elif hasattr(src, "ignored_frames"):
-                        entry["rejected"] = int(src.ignored_frames)
+                        entry["rejected"] = int(getattr(src, "rejected", src.ignored_frames))
                         entry["receiving"] = bool(getattr(src, "receiving", True))
+                        if hasattr(src, "screened"):
+                            entry["screened"] = dict(src.screened)
                 out["tactile"][s.sn] = entry
             # two sensors on one port share a receiver: count its rejections once
             seen: set[int] = set()

@@ -54,6 +54,7 @@ __all__ = [
     "decode_tac3d_frame",
     "encode_tac3d_frame",
     "parse_datagram_header",
+    "screen_datagram",
 ]
 
 logger = logging.getLogger(__name__)
@@ -311,6 +312,40 @@ def decode_tac3d_frame(
         if name in _PER_POINT_FIELDS:
             n_points = value.shape[0]
     return frame
+
+
+def screen_datagram(datagram: bytes, *, max_frame_datagrams: int = TAC3D_MAX_FRAME_DATAGRAMS) -> str | None:
+    """Why ``datagram`` must not reach a less careful parser, as a :class:`Tac3DCounters` reason, or None.
+
+    The vendor SDK's receive thread dies on one short datagram, an index beyond its count or a header
+    whose SN is not a string, and its YAML reader expands aliases; this checks, in bounded time, the
+    framing and (on a header datagram) that the YAML is bounded and holds a string SN and an int index.
+    """
+    size = len(datagram)
+    if size < TAC3D_DATAGRAM_HEADER_BYTES:
+        return "short"
+    if size > TAC3D_MAX_DATAGRAM_BYTES:
+        return "oversized"
+    _serial, n_data, index = TAC3D_DATAGRAM_HEADER.unpack_from(datagram)
+    if index > n_data:
+        return "bad_index"
+    if n_data > max_frame_datagrams:
+        return "too_large"
+    chunk = datagram[TAC3D_DATAGRAM_HEADER_BYTES:]
+    if not chunk or (0 < index < n_data and len(chunk) != TAC3D_CHUNK_BYTES):
+        return "bad_chunk_size"
+    if index == 0:
+        try:
+            head = parse_yaml(bytes(chunk).decode("ascii"), "header", max_bytes=TAC3D_CHUNK_BYTES,
+                              max_depth=_HEADER_MAX_DEPTH, max_nodes=_HEADER_MAX_NODES)
+        except (UnicodeDecodeError, TwinConfigError):
+            return "bad_yaml"
+        if not isinstance(head, dict):
+            return "bad_header"
+        sn, idx = head.get("SN"), head.get("index")
+        if not isinstance(sn, str) or not sn or isinstance(idx, bool) or not isinstance(idx, int):
+            return "bad_header"
+    return None
 
 
 # --------------------------------------------------------------------------------------------- reassemble

@@ -18,6 +18,7 @@ import socket
 import threading
 import time
 import warnings
+from collections import Counter
 from collections.abc import Callable, Iterable
 from typing import Any, Protocol, runtime_checkable
 
@@ -29,6 +30,7 @@ from twin.real.tac3d_protocol import (
     TAC3D_REQUIRED_FIELDS,
     Tac3DCounters,
     Tac3DReassembler,
+    screen_datagram,
 )
 
 __all__ = ["Tac3DReceiver", "Tac3DSource", "VendorTac3DReceiver", "make_tac3d_source"]
@@ -259,23 +261,43 @@ class VendorTac3DReceiver:
                 f"the Tac3D vendor SDK is not importable ({e}); install the hardware extra: "
                 "pip install 'gentle-grasp[hardware]' (pytac3d 3.3.0.9, Python < 3.12), or use Tac3DReceiver"
             ) from e
+        #: datagrams kept from the SDK by :func:`~twin.real.tac3d_protocol.screen_datagram`, by reason
+        self.screened: Counter[str] = Counter()
         base_udp = sdk.UDP_Manager
+        screen = self._screen
         with _SDK_PATCH_LOCK, warnings.catch_warnings():
             warnings.simplefilter("ignore", DeprecationWarning)  # the SDK calls Thread.setDaemon
-            if bind_ip:
 
-                class _BoundUDPManager(base_udp):  # type: ignore[misc, valid-type]
-                    def __init__(self, callback: Any, isServer: bool = False, ip: str = "", port: int = 8083,
-                                 frequency: int = 50, inet: int = 4) -> None:
-                        super().__init__(callback, isServer=isServer, ip=bind_ip, port=port,
-                                         frequency=frequency, inet=inet)
+            class _ScreenedUDPManager(base_udp):  # type: ignore[misc, valid-type]
+                """The SDK's UDP manager with every datagram screened before the SDK parses it (and, with
+                ``bind_ip``, bound to that address)."""
 
-                setattr(sdk, "UDP_Manager", _BoundUDPManager)  # noqa: B010
+                def __init__(self, callback: Any, isServer: bool = False, ip: str = "", port: int = 8083,
+                             frequency: int = 50, inet: int = 4) -> None:
+                    super().__init__(screen(callback), isServer=isServer, ip=bind_ip or ip, port=port,
+                                     frequency=frequency, inet=inet)
+
+            setattr(sdk, "UDP_Manager", _ScreenedUDPManager)  # noqa: B010
             try:
                 self._sensor = sdk.Sensor(recvCallback=self._on_frame, port=port, maxQSize=max_queue_size)
             finally:
                 setattr(sdk, "UDP_Manager", base_udp)  # noqa: B010
         self._closed = False
+
+    def _screen(self, sdk_callback: Callable[[bytes, Any], None]) -> Callable[[bytes, Any], None]:
+        def screened(data: bytes, addr: Any) -> None:
+            reason = screen_datagram(data)
+            if reason is None:
+                sdk_callback(data, addr)
+            else:
+                self.screened[reason] += 1
+
+        return screened
+
+    @property
+    def rejected(self) -> int:
+        """Datagrams kept from the SDK and frames of SNs not in ``sensors``."""
+        return sum(self.screened.values()) + self.ignored_frames
 
     @property
     def port(self) -> int:

@@ -8,22 +8,59 @@ only appends to ring buffers under a lock and returns: it never blocks the contr
 separate thread redraws at ``rate_hz`` (15 Hz by default). Operator controls (start, stop,
 reset, cf_target, K_p, estimator) are put on :attr:`Dashboard.commands`, a thread-safe queue
 the runner drains at the start of each tick.
+
+Who the dashboard obeys. A websocket client can press every control, so the server answers a
+websocket upgrade with HTTP 403 unless
+
+* its ``Origin`` (sent by every browser on every websocket upgrade) is the page's own origin,
+  i.e. names the host:port of the request's ``Host`` header: a page of any other site, or of
+  another port on this machine, open in the operator's browser cannot drive the robot;
+* with a token (always when the dashboard listens beyond loopback, see :class:`Dashboard`) it
+  carries the token, in the query string (``?token=``, for scripts) or in the cookie that the page
+  got when it was opened from the URL with the token: viser's client builds its websocket URL from
+  the page's URL without the query string, so the cookie is what carries the token from a browser;
+* without a token (loopback only) its ``Host`` names loopback (``localhost``, ``127.0.0.1``,
+  ...): a page of a foreign site whose name was re-pointed at 127.0.0.1 (DNS rebinding) sends
+  a matching ``Origin`` and ``Host``, but not a loopback ``Host``.
+
+An upgrade without ``Origin`` comes from a local process, not from a browser (browsers cannot
+omit it). On loopback without a token it is accepted: a process on this machine can reach the
+robot's own interfaces anyway. With a token it must carry the token. With a token the page itself
+is served only to a request carrying the token, so the URL without it shows why instead of a page
+that never connects. Refusals are counted (:attr:`Dashboard.refused_connections`) and logged once
+per reason.
+
+The checks sit in front of viser's own request handler (``process_request`` of
+``websockets.asyncio.server.serve``, which viser uses and offers no hook for):
+:func:`_start_viser` wraps ``serve`` while its own :class:`viser.ViserServer` starts, and fails
+at construction if a viser or websockets upgrade moved that call.
 """
 
 from __future__ import annotations
 
+import errno
+import hmac
+import http
 import ipaddress
 import logging
+import operator
 import queue
+import re
+import secrets
+import socket
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 
-__all__ = ["Dashboard", "heatmap_rgb"]
+from twin.errors import TwinConfigError, TwinError, brief
+
+__all__ = ["Dashboard", "DashboardStartError", "heatmap_rgb"]
 
 log = logging.getLogger(__name__)
 URDF_DIR = Path(__file__).resolve().parents[2] / "urdf"
@@ -69,8 +106,18 @@ def _rotvec_to_matrix(rv: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(th) * kx + (1 - np.cos(th)) * kx @ kx
 
 
+class DashboardStartError(TwinError, RuntimeError):
+    """viser's server did not come up, or came up without the dashboard's connection checks."""
+
+
 class Dashboard:
-    """A viser server fed from loop snapshots. ``host`` other than loopback prints a warning."""
+    """A viser server fed from loop snapshots.
+
+    ``host`` other than loopback prints a warning and needs a token: ``token=None`` then makes one
+    (``secrets.token_urlsafe(16)``); an explicit ``token`` is enforced on loopback too. :attr:`url`
+    carries it. ``port`` 0 takes an ephemeral port; a busy one is skipped upwards (viser's
+    behaviour); one that cannot be listened on at all raises :class:`~twin.errors.TwinConfigError`.
+    """
 
     def __init__(
         self,
@@ -81,20 +128,26 @@ class Dashboard:
         rate_hz: float = 15.0,
         estimators: tuple[str, ...] = ("paper",),
         show_3d: bool = True,
+        token: str | None = None,
     ) -> None:
         import viser
 
         self._viser = viser
+        port = _check_port(port)
+        self.token: str | None = _resolve_token(host, token)
         if not _is_loopback(host):
             print(
-                f"WARNING: the dashboard listens on {host}: anyone who can reach this address can "
-                f"{'watch' if read_only else 'watch and control'} the robot. "
+                f"WARNING: the dashboard listens on {host}: anyone who can reach this address and has "
+                f"its URL (it carries the token) can {'watch' if read_only else 'watch and control'} "
+                "the robot, and the connection is plain http (the token can be read on the network). "
                 "Use --read-only on shared networks.",
                 flush=True,
             )
         self.read_only = read_only
         self.commands: queue.Queue[tuple[str, Any]] = queue.Queue()
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        _check_bindable(host, port)
+        self._gate = _Gate(token=self.token)
+        self.server = _start_viser(viser, host, port, self._gate)
         self.host = host
         self.port = self.server.get_port()
         self.rate_hz = rate_hz
@@ -117,7 +170,21 @@ class Dashboard:
     @property
     def url(self) -> str:
         host = "localhost" if _is_loopback(self.host) else self.host
-        return f"http://{host}:{self.port}"
+        if ":" in host:
+            host = f"[{host}]"
+        base = f"http://{host}:{self.port}"
+        return f"{base}/?token={self.token}" if self.token is not None else base
+
+    @property
+    def refused_connections(self) -> int:
+        """How many requests were answered 403 (foreign Origin, missing or wrong token, ...)."""
+        return self._gate.refused
+
+    @property
+    def refusals(self) -> dict[str, int]:
+        """:attr:`refused_connections` by reason."""
+        with self._gate.lock:
+            return dict(self._gate.by_reason)
 
     # -- producer side (the control loop) --------------------------------------------------------
     def publish(self, snap: Any) -> None:
@@ -382,3 +449,292 @@ def _is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+def _is_loopback_name(name: str | None) -> bool:
+    """A ``Host`` name that only ever means this machine: no DNS answer can re-point it."""
+    if not name:
+        return False
+    return name == "localhost" or name.endswith(".localhost") or _is_loopback(name)
+
+
+# -- who may connect --------------------------------------------------------------------------------
+TOKEN_RE = re.compile(r"[A-Za-z0-9._~-]{16,256}")  # safe unescaped in a URL query and a cookie value
+COOKIE_PREFIX = "twin_dashboard_token_"  # + the port: cookies are per host, not per host:port
+PORT_SCAN = 1000  # viser tries this many ports upwards from the requested one when it is busy
+START_TIMEOUT_S = 30.0
+_DEFAULT_PORT = {"http": 80, "https": 443}
+
+
+def _check_port(port: Any) -> int:
+    try:
+        if isinstance(port, bool):
+            raise TypeError
+        p = operator.index(port)
+    except TypeError:
+        p = None
+    if p is None or not 0 <= p <= 65535:
+        raise TwinConfigError(f"dashboard port must be 0..65535, got {brief(port, limit=40)}")
+    return p
+
+
+def _resolve_token(host: str, token: str | None) -> str | None:
+    """The token the dashboard enforces: ``token`` itself, checked; a fresh one beyond loopback."""
+    if token is None:
+        return None if _is_loopback(host) else secrets.token_urlsafe(16)
+    if not isinstance(token, str) or not TOKEN_RE.fullmatch(token):
+        got = f"{len(token)} characters" if isinstance(token, str) else f"a {type(token).__name__}"
+        # the value itself is not shown: it is meant to be a secret
+        raise TwinConfigError(f"dashboard token must be 16..256 characters of A-Z a-z 0-9 . _ ~ -, got {got}")
+    return token
+
+
+def _check_bindable(host: str, port: int) -> None:
+    """Raise :class:`TwinConfigError` unless viser will find a port to listen on.
+
+    viser skips a port it cannot bind and tries the next, up to ``PORT_SCAN`` of them, and never
+    reports failure: past 65535 its server thread dies, after the last try it just ends, and
+    either way its constructor waits forever. So the same search is done here first, binding
+    the way asyncio's ``create_server`` does (every address ``host`` resolves to,
+    ``SO_REUSEADDR``), and any error other than a busy port (an address not on this machine, a
+    name that does not resolve, a privileged port) is reported as it is.
+    """
+    last = port if port == 0 else min(port + PORT_SCAN - 1, 65535)
+    for p in range(port, last + 1):
+        try:
+            _try_bind(host, p)
+            return
+        except OSError as e:
+            if e.errno != errno.EADDRINUSE:
+                raise TwinConfigError(
+                    f"dashboard cannot listen on {host[:60]}:{p}: {e.strerror or e}"
+                ) from None
+    raise TwinConfigError(f"dashboard cannot listen on {host[:60]}: ports {port}..{last} are all in use")
+
+
+def _try_bind(host: str, port: int) -> None:
+    infos = socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    for family, type_, proto, _, addr in dict.fromkeys(infos):
+        try:
+            s = socket.socket(family, type_, proto)
+        except OSError:  # a family this machine lacks (no IPv6): asyncio skips it too
+            continue
+        with s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            if family == socket.AF_INET6 and hasattr(socket, "IPPROTO_IPV6"):
+                s.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
+            s.bind(addr)
+
+
+def _same_origin(origin: str, host: str) -> bool:
+    """Whether ``origin`` (an ``Origin`` header) names the host:port of ``host`` (a ``Host`` header)."""
+    try:
+        o = urlsplit(origin)
+        h = urlsplit("//" + host)
+        if o.scheme not in _DEFAULT_PORT or not o.hostname or o.path or o.query or o.fragment:
+            return False
+        if o.username is not None or h.username is not None or h.path or h.query or h.fragment:
+            return False
+        default = _DEFAULT_PORT[o.scheme]
+        o_port = default if o.port is None else o.port
+        h_port = default if h.port is None else h.port
+    except ValueError:  # a port that is not a number or out of range
+        return False
+    return o.hostname == h.hostname and o_port == h_port
+
+
+class _Gate:
+    """The dashboard's checks on each HTTP request viser's server receives (see the module's
+    docstring), and the count of refusals. Runs on viser's event-loop thread."""
+
+    def __init__(self, *, token: str | None) -> None:
+        self.token = token
+        self.hooked = False  # set once viser's server has been built with :meth:`wrap`
+        self.refused = 0
+        self.by_reason: dict[str, int] = {}
+        self.lock = threading.Lock()
+
+    def wrap(self, inner: Callable[[Any, Any], Any] | None) -> Callable[[Any, Any], Any]:
+        """A ``process_request`` for ``websockets.asyncio.server.serve``: viser's own (``inner``:
+        a file for a page request, ``None`` to go on with the websocket handshake), refused with
+        403 where the checks say so."""
+
+        def process_request(connection: Any, request: Any) -> Any:
+            response = inner(connection, request) if inner is not None else None
+            port = int(connection.local_address[1])
+            if response is None:  # what viser hands on to the websocket handshake
+                reason, detail = self._check_upgrade(request, port)
+            else:
+                reason, detail = self._check_page(request, port)
+            if reason is not None:
+                self._refuse(reason, detail)
+                return connection.respond(http.HTTPStatus.FORBIDDEN, f"refused: {reason}\n")
+            if response is not None and self.token is not None and self._has_token(_query_tokens(request)):
+                response.headers["Set-Cookie"] = (
+                    f"{COOKIE_PREFIX}{port}={self.token}; Path=/; HttpOnly; SameSite=Strict"
+                )
+            return response
+
+        return process_request
+
+    def _check_upgrade(self, request: Any, port: int) -> tuple[str | None, str]:
+        hosts = request.headers.get_all("Host")
+        origins = request.headers.get_all("Origin")
+        if len(hosts) != 1:
+            return "not exactly one Host header", ""
+        if len(origins) > 1:
+            return "more than one Origin header", ""
+        if origins and not _same_origin(origins[0], hosts[0]):
+            return "Origin is not the dashboard's own origin", f"Origin {brief(origins[0])}"
+        if self.token is not None:
+            if not self._has_token([*_query_tokens(request), *_cookie_tokens(request, port)]):
+                return "missing or wrong token", ""
+        elif not _is_loopback_name(_hostname(hosts[0])):
+            return "Host is not a loopback name (DNS rebinding?)", f"Host {brief(hosts[0])}"
+        return None, ""
+
+    def _check_page(self, request: Any, port: int) -> tuple[str | None, str]:
+        if self.token is None:
+            return None, ""
+        if self._has_token([*_query_tokens(request), *_cookie_tokens(request, port)]):
+            return None, ""
+        return "page request without the token (open the URL the dashboard printed)", ""
+
+    def _has_token(self, presented: list[str]) -> bool:
+        assert self.token is not None
+        want = self.token.encode()
+        return any(hmac.compare_digest(t.encode("utf-8", "backslashreplace"), want) for t in presented[:8])
+
+    def _refuse(self, reason: str, detail: str) -> None:
+        with self.lock:
+            self.refused += 1
+            first = reason not in self.by_reason
+            self.by_reason[reason] = self.by_reason.get(reason, 0) + 1
+        if first:
+            log.warning(
+                "dashboard refused a connection: %s%s; further refusals for this reason are only "
+                "counted (Dashboard.refused_connections)",
+                reason,
+                f" ({detail})" if detail else "",
+            )
+
+
+def _hostname(host: str) -> str | None:
+    try:
+        return urlsplit("//" + host).hostname
+    except ValueError:
+        return None
+
+
+def _query_tokens(request: Any) -> list[str]:
+    try:
+        return parse_qs(urlsplit(request.path).query, max_num_fields=16).get("token", [])
+    except ValueError:  # too many fields
+        return []
+
+
+def _cookie_tokens(request: Any, port: int) -> list[str]:
+    name = f"{COOKIE_PREFIX}{port}"
+    out = []
+    for header in request.headers.get_all("Cookie"):
+        for part in header.split(";"):
+            key, sep, value = part.strip().partition("=")
+            if sep and key == name:
+                out.append(value)
+    return out
+
+
+_START_LOCK = threading.Lock()
+
+
+def _start_viser(viser: Any, host: str, port: int, gate: _Gate) -> Any:
+    """A started ``viser.ViserServer`` whose requests all pass through ``gate`` first.
+
+    viser (1.1) builds its server in its own thread with ``websockets.asyncio.server.serve(
+    handler, host, port, process_request=<its file server>, ...)`` and takes no hook for it. So
+    while this server starts, ``websockets.asyncio.server.serve`` is replaced by a function that
+    passes ``process_request=gate.wrap(<viser's>)`` on when the call comes from viser's
+    ``_infra`` module for this ``host``, and hands every other call on untouched; it is put back
+    before this returns. Dashboards start one at a time (a lock). If the call never came
+    (``gate.hooked`` unset) an upgrade moved it, and this raises rather than serve unchecked.
+
+    viser's constructor waits for its server thread without a timeout, which never comes back
+    when that thread dies before listening; so it is built on a helper thread, and this raises
+    :class:`DashboardStartError` once viser's server thread has ended or after
+    ``START_TIMEOUT_S``.
+    """
+    import websockets.asyncio.server as ws_server
+    from viser.infra import _infra
+
+    where = f"viser {getattr(viser, '__version__', '?')}, websockets {_websockets_version()}"
+    real_serve = getattr(ws_server, "serve", None)
+    seen_by_viser = getattr(getattr(getattr(_infra, "websockets", None), "asyncio", None), "server", None)
+    if real_serve is None or seen_by_viser is not ws_server:
+        raise DashboardStartError(
+            f"the dashboard cannot put its connection checks in front of viser's server ({where}): "
+            "viser no longer reaches websockets.asyncio.server.serve"
+        )
+    server_thread: list[threading.Thread] = []
+
+    def serve(handler: Any, *args: Any, **kwargs: Any) -> Any:
+        ours = getattr(handler, "__module__", None) == _infra.__name__ and (args[:1] or [None])[0] == host
+        if ours and "process_request" in kwargs:
+            kwargs["process_request"] = gate.wrap(kwargs["process_request"])
+            gate.hooked = True
+            server_thread.append(threading.current_thread())
+        return real_serve(handler, *args, **kwargs)
+
+    box: dict[str, Any] = {}
+    box_lock = threading.Lock()
+
+    def build() -> None:
+        try:
+            server = viser.ViserServer(host=host, port=port, verbose=False)
+        except BaseException as e:  # handed to the constructing thread
+            with box_lock:
+                box["error"] = e
+            return
+        with box_lock:
+            if box.get("abandoned"):
+                server.stop()
+                return
+            box["server"] = server
+
+    with _START_LOCK:
+        ws_server.serve = serve
+        try:
+            builder = threading.Thread(target=build, name="dashboard-start", daemon=True)
+            builder.start()
+            deadline = time.monotonic() + START_TIMEOUT_S
+            failure = None
+            while builder.is_alive() and failure is None:
+                builder.join(0.05)
+                if builder.is_alive() and server_thread and not server_thread[-1].is_alive():
+                    failure = f"viser's server thread ended before it was listening on {host}:{port}"
+                elif time.monotonic() > deadline:
+                    failure = f"viser's server did not start within {START_TIMEOUT_S:.0f} s on {host}:{port}"
+            with box_lock:  # before ``serve`` is put back: a server that still comes up is stopped
+                abandoned = box["abandoned"] = "server" not in box and "error" not in box
+        finally:
+            ws_server.serve = real_serve
+    if abandoned:
+        raise DashboardStartError(f"{failure} (see the error printed above, if any)")
+    if "error" in box:
+        raise box["error"]
+    server = box["server"]
+    if not gate.hooked:
+        server.stop()
+        raise DashboardStartError(
+            f"the dashboard cannot put its connection checks in front of viser's server ({where}): "
+            "viser no longer passes its request handler to websockets.asyncio.server.serve"
+        )
+    return server
+
+
+def _websockets_version() -> str:
+    try:
+        import websockets
+
+        return str(websockets.__version__)
+    except Exception:
+        return "?"

@@ -11,6 +11,7 @@ __all__ = [
     "TwinError",
     "UnknownBackendError",
     "brief",
+    "one_line",
 ]
 
 
@@ -40,3 +41,9 @@ class BackendStateError(TwinError, RuntimeError):
 
 class SensorTimeoutError(TwinError, TimeoutError):
     """No fresh tactile frame arrived within the watchdog period."""
+
+
+def one_line(e: BaseException) -> str:
+    """An exception as one bounded line: its type and message, white space folded."""
+    text = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+    return brief(" ".join(text.split()), limit=200, quote=False)

@@ -9,7 +9,7 @@ from typing import Any
 
 from twin.errors import TwinConfigError, brief
 
-__all__ = ["MAX_SEED", "check_keys", "integer", "key_names", "mapping", "number", "seed"]
+__all__ = ["MAX_SEED", "check_keys", "integer", "key_names", "mapping", "network_port", "number", "seed"]
 
 
 #: the largest seed the CLI and the config files accept (numpy and PyBullet both take 32 bits)
@@ -84,3 +84,14 @@ def check_keys(raw: Mapping[str, Any], key: str, allowed: set[str] | tuple[str, 
         raise TwinConfigError(
             f"{where}unknown key(s) {key_names(unknown)}; allowed: {', '.join(sorted(allowed))}"
         )
+
+
+def network_port(v: Any, what: str, *, listen: bool) -> int:
+    """``v`` as a port number: 1..65535, or 0 (any free port) when ``listen``; else a one-line
+    TwinConfigError naming ``what``."""
+    lo = 0 if listen else 1
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= 65535:
+        free = " (0: any free port)" if listen else ""
+        raise TwinConfigError(f"{what} must be an integer in {lo}..65535{free}, got {brief(v)}")
+    return int(v)
+

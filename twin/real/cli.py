@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from twin.cliargs import duration_s, output_file, port, seed
 from twin.errors import TwinError
 
 __all__ = ["register_cli", "run_closed_loop"]
@@ -27,29 +28,36 @@ def _add_loop_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="cup_watering", help="a packaged scenario name or a YAML path")
     p.add_argument("--estimator", default="paper", help="observation model name; default paper")
     p.add_argument("--controller", default="paper", help="controller name; default paper")
-    p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    p.add_argument("--summary", metavar="PATH", help="write the summary JSON (with the rig's health) here")
-    p.add_argument("--trace", metavar="CSV", help="write every tick here")
+    p.add_argument("--seed", type=seed, default=None, help="random seed (default: the scenario's)")
+    p.add_argument("--duration", type=duration_s, default=None, help="stop after this many seconds")
+    p.add_argument(
+        "--summary",
+        metavar="PATH",
+        type=output_file,
+        help="write the summary JSON (with the rig's health) here",
+    )
+    p.add_argument("--trace", metavar="CSV", type=output_file, help="write every tick here")
     p.add_argument("--dashboard", action="store_true", help="serve the live dashboard (viser)")
     p.add_argument("--host", default="127.0.0.1", help="dashboard bind address; default 127.0.0.1")
-    p.add_argument("--port", type=int, default=8080, help="dashboard port; default 8080")
+    p.add_argument("--port", type=port, default=8080, help="dashboard port; default 8080")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
 
 
 def register_cli(sub: Any) -> None:
     em = sub.add_parser("emulators", help="serve the twin as Tac3D UDP sensors and a Robotiq socket server")
     em.add_argument("--scenario", default="cup_watering", help="the scenario whose object the twin holds")
-    em.add_argument("--seed", type=int, default=None)
+    em.add_argument("--seed", type=seed, default=None, help="random seed (default: the scenario's)")
     em.add_argument(
         "--tac3d-ports",
         type=int,
         nargs=2,
         default=[9988, 9989],
         metavar=("LEFT", "RIGHT"),
-        help="the receivers' UDP ports (where the frames go); default 9988 9989",
+        help="the receivers' UDP ports (where the frames go), 1-65535; default 9988 9989",
     )
-    em.add_argument("--robotiq-port", type=int, default=63352, help="Robotiq server TCP port; default 63352")
+    em.add_argument(
+        "--robotiq-port", type=int, default=63352, help="Robotiq server TCP port (0: any free); default 63352"
+    )
     em.add_argument("--bind", default="127.0.0.1", help="address to serve and send on; default 127.0.0.1")
     em.set_defaults(func=cmd_emulators)
 
@@ -86,8 +94,11 @@ def _scenario(args: argparse.Namespace) -> tuple[Any, int]:
 
 
 def cmd_emulators(args: argparse.Namespace) -> int:
-    from twin.real.hil import start_emulators
+    """Serve the emulators until Ctrl-C (0); a bad port, a bind failure or a server thread that stops on its
+    own ends the command with a one-line error (TwinError, exit 2)."""
+    from twin.real.hil import check_emulator_ports, start_emulators
 
+    check_emulator_ports(args.tac3d_ports, args.robotiq_port)  # before the scenario and the twin load
     sc, seed = _scenario(args)
     ems = start_emulators(
         sc, seed=seed, tac3d_ports=args.tac3d_ports, robotiq_port=args.robotiq_port, host=args.bind
@@ -99,8 +110,9 @@ def cmd_emulators(args: argparse.Namespace) -> int:
             "the arm is not served (RTDE is not emulated). Ctrl-C quits.",
             flush=True,
         )
-        while True:
+        while (failure := ems.failure) is None:
             time.sleep(0.5)
+        raise TwinError(f"emulators stopped: {failure}")
     except KeyboardInterrupt:
         return 0
     finally:
@@ -186,6 +198,9 @@ def cmd_hil(args: argparse.Namespace) -> int:
                 "calibrations": {sn: tac3d.calibrations(sn) for sn in ems.sensors},
                 "robotiq_requests": robotiq.requests,
                 "robotiq_bad_requests": robotiq.bad_requests,
+                "robotiq_idle_closed": robotiq.idle_closed,
+                "robotiq_evicted": robotiq.evicted,
+                "robotiq_refused_connections": robotiq.refused_connections,
             }
 
         summary = run_closed_loop(backend, sc, args, seed)

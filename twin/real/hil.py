@@ -24,11 +24,12 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from twin.backend import Observation, make_backend
-from twin.real.robotiq_server import RobotiqSocketServer
-from twin.real.tac3d_emulator import Tac3DEmulator
+from twin.errors import TwinError, brief
+from twin.real.robotiq_server import RobotiqSocketServer, check_listen_port
+from twin.real.tac3d_emulator import Tac3DEmulator, check_target_port
 from twin.real.twin_adapters import TwinArmControl, TwinArmReceive, twin_arm_factory
 
-__all__ = ["Emulators", "TwinGripperModel", "free_ports", "start_emulators"]
+__all__ = ["Emulators", "TwinGripperModel", "check_emulator_ports", "free_ports", "start_emulators"]
 
 logger = logging.getLogger(__name__)
 
@@ -45,6 +46,23 @@ def free_ports(n: int, *, kind: int = socket.SOCK_DGRAM, host: str = "127.0.0.1"
     finally:
         for s in socks:
             s.close()
+
+
+def check_emulator_ports(tac3d_ports: Sequence[object] | None, robotiq_port: object) -> list[int] | None:
+    """The Tac3D receiver ports (each 1..65535; None stays None: pick free ones) after checking them and
+    the Robotiq server port (0..65535, 0 any free one), so a bad port fails before anything starts;
+    :class:`~twin.errors.TwinError` with one line otherwise."""
+    check_listen_port(robotiq_port)
+    if tac3d_ports is None:
+        return None
+    try:
+        ports = list(tac3d_ports) if not isinstance(tac3d_ports, (str, bytes)) else None
+    except TypeError:
+        ports = None
+    if ports is None:
+        raise TwinError(f"Tac3D receiver ports must be a list of ports, got {brief(tac3d_ports)}")
+    names = ("left", "right") if len(ports) == 2 else [f"#{i + 1}" for i in range(len(ports))]
+    return [check_target_port(p, f"Tac3D receiver port ({n})") for n, p in zip(names, ports, strict=True)]
 
 
 class TwinGripperModel:
@@ -72,6 +90,9 @@ class Emulators:
     the receivers' UDP ports (left, right) on ``host``; ``robotiq_port`` 0 = ephemeral (see
     :attr:`robotiq_port`). ``zero_on_calibrate``: whether ``$C`` re-zeroes the stream (the twin's pads have
     no drift to remove, so by default ``$C`` is counted and answered but bakes no frame's noise in).
+    ``robotiq_options``: more keyword arguments of the Robotiq server (``max_connections``,
+    ``idle_timeout_s``, ``evict_idle_s``). Ports are checked before the twin is built; a bad port or a
+    bind failure raises :class:`~twin.errors.TwinError`. :attr:`failure` says if a server thread stopped.
     """
 
     def __init__(
@@ -85,7 +106,9 @@ class Emulators:
         zero_on_calibrate: bool = False,
         activation_time_s: float = 0.1,
         serve_tactile: bool = True,
+        robotiq_options: Mapping[str, Any] | None = None,
     ) -> None:
+        tac3d_ports = check_emulator_ports(tac3d_ports, robotiq_port) or []
         self.lock = threading.RLock()
         cfg = dict(sim_config)
         cfg["read_advances"] = "none"
@@ -98,7 +121,7 @@ class Emulators:
         self.sensors: tuple[str, ...] = tuple(str(f["SN"]) for f in self._obs.tactile)
         if len(tac3d_ports) != len(self.sensors):
             raise ValueError(
-                f"tac3d_ports needs {len(self.sensors)} ports (left, right), got {tac3d_ports!r}"
+                f"tac3d_ports needs {len(self.sensors)} ports (left, right), got {brief(tac3d_ports)}"
             )
         self.host = host
         self.tac3d_ports = tuple(int(p) for p in tac3d_ports)
@@ -112,6 +135,7 @@ class Emulators:
                 host=host,
                 port=robotiq_port,
                 activation_time_s=activation_time_s,
+                **dict(robotiq_options or {}),
             )
             self._tac3d_options: dict[str, Any] = {
                 "init_frames": init_frames,
@@ -164,6 +188,24 @@ class Emulators:
     def ground_truth(self) -> Any:
         with self.lock:
             return self.sim.ground_truth()
+
+    @property
+    def failure(self) -> str | None:
+        """One line if a background thread (the Tac3D sender, the Robotiq accept loop) stopped on its own,
+        else None: whoever serves the emulators polls it so a dead stream does not go unnoticed."""
+        for part in (self.tac3d, self.robotiq):
+            if part is not None and part.failure is not None:
+                return part.failure
+        return None
+
+    def health(self) -> dict[str, Any]:
+        """The frames served and the Tac3D sender's and the Robotiq server's health."""
+        return {
+            "frames_served": self.frames_served,
+            "failure": self.failure,
+            "tac3d": self.tac3d.health() if self.tac3d is not None else None,
+            "robotiq": self.robotiq.health() if self.robotiq is not None else None,
+        }
 
     @property
     def robotiq_port(self) -> int:
@@ -225,7 +267,9 @@ def start_emulators(
     **options: Any,
 ) -> Emulators:
     """The emulators for a scenario (name, YAML path or :class:`~twin.scenario.Scenario`) or, with
-    ``sim_config``, for that twin config. ``tac3d_ports`` None picks two free UDP ports."""
+    ``sim_config``, for that twin config. ``tac3d_ports`` None picks two free UDP ports. The ports are
+    checked before the scenario is loaded."""
+    tac3d_ports = check_emulator_ports(tac3d_ports, robotiq_port)
     if sim_config is None:
         from twin.cli import backend_config
         from twin.scenario import Scenario, load_scenario

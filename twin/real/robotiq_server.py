@@ -19,17 +19,28 @@ Register semantics:
 The model is any object with ``command(pos: int, speed: int, force: int)`` and ``state() -> (POS: int,
 OBJ: int, moving: bool)``; :class:`KinematicGripperModel` is a simple built-in one, the PyBullet twin's
 gripper can stand in its place.
+
+Connections are bounded, as on the real server (a URCap serves a handful of clients): one thread per
+connection, at most ``max_connections`` of them; a connection that sends no complete request line for
+``idle_timeout_s`` is closed; a request line longer than 1024 bytes is answered ``err\\n`` and dropped. A
+connection over the cap takes the slot of the connection idle longest if that one has been idle for
+``evict_idle_s`` (a client polling the gripper never is), else it is closed at once without a thread. So
+idle or hostile clients cannot exhaust the server, and a client that reconnects (its old connection stale,
+e.g. after a timeout on its side) is served again within ``evict_idle_s`` rather than ``idle_timeout_s``.
+:meth:`RobotiqSocketServer.health` counts all of it.
 """
 
 from __future__ import annotations
 
+import errno
 import logging
 import socket
 import threading
 import time
 from collections.abc import Callable
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
+from twin.errors import TwinError, brief, one_line
 from twin.real.robotiq_client import (
     MM_PER_COUNT,
     POS_CLOSED_COUNTS,
@@ -38,12 +49,24 @@ from twin.real.robotiq_client import (
     ROBOTIQ_WRITE_VARIABLES,
     speed_mm_s_from_counts,
 )
+from twin.validate import network_port
 
-__all__ = ["GripperModel", "KinematicGripperModel", "RobotiqSocketServer"]
+__all__ = ["GripperModel", "KinematicGripperModel", "RobotiqSocketServer", "check_listen_port"]
 
 logger = logging.getLogger(__name__)
 
+
+def check_listen_port(port: object, what: str = "Robotiq server port") -> int:
+    """``port`` as an int if it is one a TCP server can listen on (0: any free one), else a one-line
+    :class:`~twin.errors.TwinConfigError` naming ``what`` and the value."""
+    return network_port(port, what, listen=True)
+
 _MAX_LINE_BYTES = 1024
+_POLL_S = 0.05  # how often the threads look at the stop flag and the idle clocks
+#: accept() failures that pass (out of descriptors or buffers, a client gone before it was accepted)
+_TRANSIENT_ACCEPT_ERRNOS = frozenset(
+    {errno.EMFILE, errno.ENFILE, errno.ENOBUFS, errno.ENOMEM, errno.ECONNABORTED, errno.EPROTO, errno.EPERM}
+)
 
 
 @runtime_checkable
@@ -127,7 +150,14 @@ class KinematicGripperModel:
 
 class RobotiqSocketServer:
     """Threaded TCP server on ``host:port`` (port 0 = ephemeral, see :attr:`port`) speaking the URCap
-    protocol in front of ``model`` (a :class:`KinematicGripperModel` if None). Starts at construction."""
+    protocol in front of ``model`` (a :class:`KinematicGripperModel` if None). Starts at construction.
+
+    ``max_connections``: connections served at once; ``idle_timeout_s``: how long a connection may go without
+    a complete request line (None: forever); ``evict_idle_s``: how long the longest-idle connection must have
+    been idle to give its slot to a new one when the server is full (None: a new one is always turned away).
+    A port out of range, or one that cannot be bound (in use, no permission), raises
+    :class:`~twin.errors.TwinError` naming the address and the OS's reason.
+    """
 
     def __init__(
         self,
@@ -136,9 +166,21 @@ class RobotiqSocketServer:
         host: str = "127.0.0.1",
         port: int = ROBOTIQ_PORT,
         activation_time_s: float = 0.3,
+        max_connections: int = 8,
+        idle_timeout_s: float | None = 30.0,
+        evict_idle_s: float | None = 1.0,
     ) -> None:
+        port = check_listen_port(port)
+        if isinstance(max_connections, bool) or not isinstance(max_connections, int) or max_connections < 1:
+            raise ValueError(f"max_connections must be an int >= 1, got {brief(max_connections)}")
+        for name, value in (("idle_timeout_s", idle_timeout_s), ("evict_idle_s", evict_idle_s)):
+            if value is not None and not value > 0:
+                raise ValueError(f"{name} must be > 0 or None, got {brief(value)}")
         self.model: GripperModel = model if model is not None else KinematicGripperModel()
         self.activation_time_s = float(activation_time_s)
+        self.max_connections = max_connections
+        self.idle_timeout_s = None if idle_timeout_s is None else float(idle_timeout_s)
+        self.evict_idle_s = None if evict_idle_s is None else float(evict_idle_s)
         self._lock = threading.RLock()
         self._regs = {"ACT": 0, "GTO": 0, "ATR": 0, "ARD": 0, "POS": 0, "SPE": 255, "FOR": 150, "FLT": 0}
         self._activation_started: float | None = None
@@ -146,29 +188,40 @@ class RobotiqSocketServer:
         self._stalled = threading.Event()
         self.requests = 0  #: request lines handled
         self.bad_requests = 0  #: request lines answered with err
+        self.accepted = 0  #: connections served (given a thread)
+        self.idle_closed = 0  #: connections closed after idle_timeout_s without a request line
+        self.evicted = 0  #: idle connections closed to give their slot to a new one
+        self.refused_connections = 0  #: connections closed at once because the server was full
+        self.accept_errors = 0  #: transient accept() failures (e.g. out of file descriptors)
+        self._failure: str | None = None
         self._stop = threading.Event()
-        self._conns: set[socket.socket] = set()
+        self._conns: dict[socket.socket, float] = {}  # connection -> monotonic time of its last request line
         self._threads: list[threading.Thread] = []
-        self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        except OSError as e:
+            raise TwinError(f"Robotiq server: cannot open a TCP socket: {e.strerror or e}") from None
         self._listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             self._listener.bind((host, port))
-        except OSError:
+            self._listener.listen(8)
+        except (OSError, OverflowError, TypeError) as e:
             self._listener.close()
-            raise
-        self._listener.listen(8)
-        self._listener.settimeout(0.05)
+            reason = e.strerror if isinstance(e, OSError) and e.strerror else one_line(e)
+            raise TwinError(f"Robotiq server: cannot listen on {host}:{port}: {reason}") from None
+        self._listener.settimeout(_POLL_S)
+        self._address: tuple[str, int] = self._listener.getsockname()[:2]
         self._accept_thread = threading.Thread(target=self._accept_loop, name=f"robotiq-srv-{self.port}",
                                                daemon=True)
         self._accept_thread.start()
 
     @property
     def port(self) -> int:
-        return int(self._listener.getsockname()[1])
+        return int(self._address[1])
 
     @property
     def address(self) -> tuple[str, int]:
-        return self._listener.getsockname()[:2]
+        return self._address
 
     # ---------------------------------------------------------------------------------------- test hooks
 
@@ -190,17 +243,52 @@ class RobotiqSocketServer:
             conns = list(self._conns)
             self._conns.clear()
         for c in conns:
-            try:
-                c.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
-            c.close()
+            self._hang_up(c)
         return len(conns)
+
+    @staticmethod
+    def _hang_up(conn: socket.socket) -> None:
+        """End a served connection on the wire; its thread sees it at once and closes the socket."""
+        try:
+            conn.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
 
     @property
     def connections(self) -> int:
         with self._lock:
             return len(self._conns)
+
+    @property
+    def running(self) -> bool:
+        """True while the server accepts connections (False after :meth:`close` or if accepting failed)."""
+        return self._accept_thread.is_alive() and not self._stop.is_set() and self._failure is None
+
+    @property
+    def failure(self) -> str | None:
+        """One line saying why the server stopped accepting on its own (kept after :meth:`close`); None while
+        it runs or after a clean close."""
+        if self._failure is None and not self._stop.is_set() and not self._accept_thread.is_alive():
+            return f"Robotiq server on port {self.port}: the accept thread stopped"
+        return self._failure
+
+    def health(self) -> dict[str, Any]:
+        """The server's counters and limits, for summaries."""
+        with self._lock:
+            return {
+                "running": self.running,
+                "failure": self.failure,
+                "requests": self.requests,
+                "bad_requests": self.bad_requests,
+                "connections": len(self._conns),
+                "accepted": self.accepted,
+                "idle_closed": self.idle_closed,
+                "evicted": self.evicted,
+                "refused_connections": self.refused_connections,
+                "accept_errors": self.accept_errors,
+                "max_connections": self.max_connections,
+                "idle_timeout_s": self.idle_timeout_s,
+            }
 
     # ------------------------------------------------------------------------------------------ registers
 
@@ -304,28 +392,83 @@ class RobotiqSocketServer:
     # ------------------------------------------------------------------------------------------ threads
 
     def _accept_loop(self) -> None:
-        while not self._stop.is_set():
-            try:
-                conn, addr = self._listener.accept()
-            except TimeoutError:
-                continue
-            except OSError:
-                return
+        try:
+            while not self._stop.is_set():
+                try:
+                    conn, addr = self._listener.accept()
+                except TimeoutError:
+                    continue
+                except OSError as e:
+                    if self._stop.is_set():
+                        return
+                    if e.errno not in _TRANSIENT_ACCEPT_ERRNOS:
+                        raise
+                    with self._lock:
+                        self.accept_errors += 1
+                    logger.warning("Robotiq emulator: accept failed (%s); retrying", e)
+                    time.sleep(_POLL_S)
+                    continue
+                self._admit(conn, addr)
+        except Exception as e:
+            self._failure = f"Robotiq server on port {self.port} stopped accepting: {one_line(e)}"
+            # one line; the traceback too when verbose
+            logger.error("%s", self._failure, exc_info=logger.isEnabledFor(logging.INFO))
+
+    def _admit(self, conn: socket.socket, addr: tuple[str, int]) -> None:
+        """Serve ``conn`` in a thread of its own if there is a slot (or an idle one to take), else close it
+        at once."""
+        victim: socket.socket | None = None
+        now = time.monotonic()
+        with self._lock:
+            if len(self._conns) >= self.max_connections:
+                oldest = min(self._conns, key=self._conns.__getitem__, default=None)
+                if (oldest is not None and self.evict_idle_s is not None
+                        and now - self._conns[oldest] >= self.evict_idle_s):
+                    victim = oldest
+                    del self._conns[victim]
+                    self.evicted += 1
+                else:
+                    self.refused_connections += 1
+                    conn.close()
+                    logger.debug("Robotiq emulator: %s refused: %d connections", addr, len(self._conns))
+                    return
+            self._conns[conn] = now
+            self.accepted += 1
+        if victim is not None:
+            logger.info("Robotiq emulator: idle connection closed to serve %s (%d connections)", addr,
+                        self.max_connections)
+            self._hang_up(victim)
+        try:
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            conn.settimeout(0.05)
+            conn.settimeout(_POLL_S)
+        except OSError:  # the client is already gone
             with self._lock:
-                self._conns.add(conn)
-            t = threading.Thread(target=self._serve, args=(conn, addr), name=f"robotiq-conn-{addr[1]}",
-                                 daemon=True)
-            self._threads = [th for th in self._threads if th.is_alive()]
-            self._threads.append(t)
-            t.start()
+                self._conns.pop(conn, None)
+            conn.close()
+            return
+        t = threading.Thread(target=self._serve, args=(conn, addr), name=f"robotiq-conn-{addr[1]}",
+                             daemon=True)
+        self._threads = [th for th in self._threads if th.is_alive()]
+        self._threads.append(t)
+        t.start()
+
+    def _idle_expired(self, conn: socket.socket, last_line_s: float) -> bool:
+        if self.idle_timeout_s is None or time.monotonic() - last_line_s < self.idle_timeout_s:
+            return False
+        with self._lock:
+            reaped = self._conns.pop(conn, None) is not None
+            if reaped:
+                self.idle_closed += 1
+        if reaped:
+            logger.info("Robotiq emulator: connection idle for %.1f s closed", self.idle_timeout_s)
+        return True
 
     def _serve(self, conn: socket.socket, addr: tuple[str, int]) -> None:
         logger.debug("Robotiq emulator: client %s connected", addr)
         buf = bytearray()
+        last_line_s = time.monotonic()
         try:
-            while not self._stop.is_set():
+            while not self._stop.is_set() and not self._idle_expired(conn, last_line_s):
                 try:
                     data = conn.recv(4096)
                 except TimeoutError:
@@ -335,21 +478,31 @@ class RobotiqSocketServer:
                 if not data:
                     break
                 buf += data
+                lines = 0
                 while (nl := buf.find(b"\n")) >= 0:
                     line = bytes(buf[:nl])
                     del buf[:nl + 1]
+                    lines += 1
                     reply = self.handle_request(line)
                     if reply is not None and not self._stalled.is_set():
                         conn.sendall(reply)  # one write per reply
+                if lines:
+                    last_line_s = time.monotonic()
+                    with self._lock:
+                        if conn in self._conns:
+                            self._conns[conn] = last_line_s
                 if len(buf) > _MAX_LINE_BYTES:
                     buf.clear()
-                    self.bad_requests += 1
+                    with self._lock:
+                        self.bad_requests += 1
                     conn.sendall(b"err\n")
         except OSError:
             pass
+        except Exception:
+            logger.exception("Robotiq emulator: serving %s failed; connection closed", addr)
         finally:
             with self._lock:
-                self._conns.discard(conn)
+                self._conns.pop(conn, None)
             conn.close()
             logger.debug("Robotiq emulator: client %s gone", addr)
 

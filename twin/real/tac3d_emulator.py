@@ -10,6 +10,11 @@ emulator subtract the displacement / force / resultant fields of the last frame 
 frame, like a core re-zeroing its reference. ``$Q`` is counted only.
 
 :func:`synthetic_tac3d_frame` builds a plausible 20x20 domed-pad frame for tests and demos.
+
+Target ports are checked and the sockets bound at construction (:class:`~twin.errors.TwinError`, one line,
+on failure). A failed send (a full buffer, an ICMP error reported back) loses that datagram, as on a real
+link, and is counted; if the sender thread stops for any other reason, :attr:`Tac3DEmulator.failure` says
+why, so whoever runs the emulator can notice instead of serving nothing.
 """
 
 from __future__ import annotations
@@ -28,16 +33,24 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from twin.errors import TwinError, brief, one_line
 from twin.real.tac3d_protocol import (
     INITIALIZE_PROGRESS,
     TAC3D_CALIBRATE_COMMAND,
     TAC3D_QUIT_COMMAND,
     encode_tac3d_frame,
 )
+from twin.validate import network_port
 
-__all__ = ["ZEROED_FIELDS", "LinkImpairment", "Tac3DEmulator", "synthetic_tac3d_frame"]
+__all__ = ["ZEROED_FIELDS", "LinkImpairment", "Tac3DEmulator", "check_target_port", "synthetic_tac3d_frame"]
 
 logger = logging.getLogger(__name__)
+
+
+def check_target_port(port: object, what: str = "Tac3D receiver port") -> int:
+    """``port`` as an int if it is one datagrams can be sent to, else a one-line
+    :class:`~twin.errors.TwinConfigError` naming ``what`` and the value."""
+    return network_port(port, what, listen=False)
 
 FrameSource = Callable[[str], Mapping[str, Any]]
 #: The fields a ``$C`` re-zeroes (positions and normals stay as they are).
@@ -59,7 +72,7 @@ class LinkImpairment:
         for name in ("drop_probability", "duplicate_probability"):
             p = getattr(self, name)
             if not 0.0 <= p <= 1.0:
-                raise ValueError(f"LinkImpairment.{name} must be in [0, 1], got {p!r}")
+                raise ValueError(f"LinkImpairment.{name} must be in [0, 1], got {brief(p)}")
 
 
 def synthetic_tac3d_frame(
@@ -118,6 +131,8 @@ class _Sensor:
         self.sock = sock
         self.target = target
         self.sent = 0  # frames sent (including initializing ones)
+        self.send_errors = 0  # datagrams whose sendto failed (lost)
+        self.source_errors = 0  # frames skipped because the frame source raised
         self.calibrations = 0
         self.quits = 0
         self.unknown_commands = 0
@@ -133,6 +148,9 @@ class Tac3DEmulator:
     seconds since it started. Frames go out at ``rate_hz`` from a background thread started at
     construction. Serials count up (wrapping at 2**32) from ``serial_start`` (random if None), shared by all
     sensors. ``impairment`` makes the link lossy (see :class:`LinkImpairment`).
+
+    A target port outside 1..65535 or a socket that cannot be bound on ``bind_ip`` raises
+    :class:`~twin.errors.TwinError`. :attr:`running`, :attr:`failure` and :meth:`health` report the sender.
     """
 
     def __init__(
@@ -152,9 +170,11 @@ class Tac3DEmulator:
         if not targets:
             raise ValueError("targets must map at least one SN to a receiver (ip, port)")
         if not (rate_hz > 0 and math.isfinite(rate_hz)):
-            raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
+            raise ValueError(f"rate_hz must be a positive number, got {brief(rate_hz)}")
         if init_frames < 0:
-            raise ValueError(f"init_frames must be >= 0, got {init_frames!r}")
+            raise ValueError(f"init_frames must be >= 0, got {brief(init_frames)}")
+        checked = {sn: (ip, check_target_port(port, f"Tac3D receiver port of {sn}"))
+                   for sn, (ip, port) in targets.items()}
         self._source = frame_source
         self.rate_hz = float(rate_hz)
         self.init_frames = int(init_frames)
@@ -169,16 +189,19 @@ class Tac3DEmulator:
         self._rng = np.random.default_rng(impairment.seed if impairment is not None else 0)
         self._lock = threading.Lock()
         self._sensors: dict[str, _Sensor] = {}
+        self._failure: str | None = None
+        sn = ""
         try:
-            for sn, (ip, port) in targets.items():
+            for sn, target in checked.items():
                 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                self._sensors[sn] = _Sensor(sn, sock, (ip, int(port)))
+                self._sensors[sn] = _Sensor(sn, sock, target)
                 sock.bind((bind_ip, 0))
                 sock.setblocking(False)
-        except OSError:
+        except (OSError, OverflowError, TypeError) as e:
             for s in self._sensors.values():
                 s.sock.close()
-            raise
+            reason = e.strerror if isinstance(e, OSError) and e.strerror else one_line(e)
+            raise TwinError(f"Tac3D emulator {sn}: cannot open a UDP socket on {bind_ip}: {reason}") from None
         self._t0 = time.monotonic()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="tac3d-emulator", daemon=True)
@@ -198,7 +221,8 @@ class Tac3DEmulator:
         try:
             return self._sensors[sn]
         except KeyError:
-            raise KeyError(f"unknown emulated sensor {sn!r}; known: {', '.join(self._sensors)}") from None
+            known = ", ".join(self._sensors)
+            raise KeyError(f"unknown emulated sensor {brief(sn)}; known: {known}") from None
 
     def calibrations(self, sn: str) -> int:
         """``$C`` commands received for ``sn``."""
@@ -217,6 +241,34 @@ class Tac3DEmulator:
         with self._lock:
             return self._sensor(sn).sent
 
+    def send_errors(self, sn: str) -> int:
+        """Datagrams of ``sn`` whose send failed (each one lost, the stream goes on)."""
+        with self._lock:
+            return self._sensor(sn).send_errors
+
+    @property
+    def running(self) -> bool:
+        """True while the sender thread runs (False after :meth:`close` or if it failed)."""
+        return self._thread.is_alive() and not self._stop.is_set() and self._failure is None
+
+    @property
+    def failure(self) -> str | None:
+        """One line saying why the sender thread stopped on its own (kept after :meth:`close`); None while it
+        runs or after a clean close."""
+        if self._failure is None and not self._stop.is_set() and not self._thread.is_alive():
+            return "Tac3D emulator: the sender thread stopped"
+        return self._failure
+
+    def health(self) -> dict[str, Any]:
+        """The sender's state and per-sensor counters, for summaries."""
+        with self._lock:
+            per = {
+                key: {sn: getattr(s, attr) for sn, s in self._sensors.items()}
+                for key, attr in (("frames_sent", "sent"), ("send_errors", "send_errors"),
+                                  ("source_errors", "source_errors"), ("calibrations", "calibrations"))
+            }
+        return {"running": self.running, "failure": self.failure, **per}
+
     def wait_for_calibrations(self, sn: str, count: int = 1, *, timeout_s: float = 2.0) -> bool:
         """True once ``sn`` has received ``count`` ``$C`` commands, False after ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
@@ -229,6 +281,14 @@ class Tac3DEmulator:
     # -------------------------------------------------------------------------------------------- loop
 
     def _run(self) -> None:
+        try:
+            self._loop()
+        except Exception as e:
+            self._failure = f"Tac3D emulator: the sender thread stopped: {one_line(e)}"
+            # one line; the traceback too when verbose
+            logger.error("%s", self._failure, exc_info=logger.isEnabledFor(logging.INFO))
+
+    def _loop(self) -> None:
         period = 1.0 / self.rate_hz
         next_t = time.monotonic()
         socks = {s.sock: s for s in self._sensors.values()}
@@ -237,7 +297,9 @@ class Tac3DEmulator:
             try:
                 readable, _, _ = select.select(list(socks), [], [], timeout)
             except (OSError, ValueError):  # sockets closed under us
-                return
+                if self._stop.is_set():
+                    return
+                raise
             for sock in readable:
                 self._read_commands(socks[sock])
             now = time.monotonic()
@@ -277,7 +339,13 @@ class Tac3DEmulator:
         try:
             raw = dict(self._source(sensor.sn))
         except Exception:
-            logger.exception("Tac3D emulator %s: frame source raised; frame skipped", sensor.sn)
+            with self._lock:
+                sensor.source_errors += 1
+                first = sensor.source_errors == 1
+            if first:
+                logger.exception("Tac3D emulator %s: frame source raised; frame skipped", sensor.sn)
+            else:
+                logger.debug("Tac3D emulator %s: frame source raised again", sensor.sn, exc_info=True)
             return
         with self._lock:
             k = sensor.sent
@@ -304,10 +372,12 @@ class Tac3DEmulator:
         for d in datagrams:
             try:
                 sensor.sock.sendto(d, sensor.target)
-            except BlockingIOError:  # local send buffer full: the datagram is lost, as on a busy link
-                logger.debug("Tac3D emulator %s: send buffer full", sensor.sn)
-            except OSError as e:  # e.g. ECONNREFUSED from an earlier ICMP port unreachable
-                logger.debug("Tac3D emulator %s: sendto %s failed: %s", sensor.sn, sensor.target, e)
+            except OSError as e:  # a full send buffer, an ICMP error reported back: lost, as on a busy link
+                with self._lock:
+                    sensor.send_errors += 1
+                    first = sensor.send_errors == 1
+                log = logger.warning if first else logger.debug
+                log("Tac3D emulator %s: sendto %s failed (datagram lost): %s", sensor.sn, sensor.target, e)
 
     def _impair(self, datagrams: list[bytes], imp: LinkImpairment) -> list[bytes]:
         out: list[bytes] = []

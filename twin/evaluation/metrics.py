@@ -2,13 +2,31 @@
 
 Per trial, beside the runner's summary:
 
-* ``load_step_response_s``: from the onset of the mass step (known from the trial) to the first
-  tick whose measured grip force ``fn_n`` reaches the level the new load needs (the ground-truth
-  least holding force ``gt_min_normal_force_n`` at the first tick after the step's ramp has
-  ended, times ``level``, default 1.0): the first tick at or after the onset that satisfies it,
-  so a grip that already sufficed answers within a tick. ``None`` with no load step, or when
-  the level is never reached before unload while the object is carried (it fell, or it was
-  not carried at the step): a failure.
+* Reaction to each event of the trial (the load step, kind ``load_step``, and the wetting,
+  kind ``wet``; at most one of each), columns prefixed by the kind (see :func:`event_reaction`):
+
+  - ``<kind>_carried``: the object was carried (a lift/hold/replace tick with ``gt_held``, not
+    dropped) in the event's window, from its onset to the end of its ramp plus ``SETTLE_S``;
+    False leaves the other columns None (the event acted on no grasp).
+  - ``<kind>_needed``: the grip became insufficient in that window: a carried tick with
+    ``fn_n < gt_min_normal_force_n`` (or the object was dropped in it). An event that needed no
+    response enters no response figure; it is counted apart.
+  - ``<kind>_catch_s``: from the first insufficient tick to the catch, the first later tick from
+    which the grip suffices (``fn_n >= gt_min_normal_force_n``) on ``CATCH_TICKS`` carried ticks
+    in a row, so a one-tick flicker is no catch. None when the event needed no response or failed.
+  - ``<kind>_catch_slip_mm``: the slip over that interval: the increase of the larger pad slip
+    (``gt_slip_mm_*``) from the tick before the grip became insufficient to the catch tick.
+  - ``<kind>_failed``: the event needed a response and the object was dropped before the catch
+    or within the window, or the grip was not caught before the grasp left lift/hold/replace.
+
+  These are the headline reaction figures because they can fail: a controller whose grip
+  already sufficed needed no response, one that let the grip fall short is timed until it
+  recovers, and one that never recovers fails.
+* ``load_step_response_s`` / ``load_step_in_hold``: from the onset of the mass step to the first
+  tick whose ``fn_n`` reaches the least holding force after the step's ramp (see
+  :func:`load_step_response_s`), and whether the step fell in the hold. A grip that already
+  sufficed answers within a tick and an insufficient one usually lets the object fall, so this
+  figure hardly separates controllers; it is kept for the tables that read it.
 * ``grip_ratio_median`` / ``grip_ratio_iqr``: fn_n / gt_min_normal_force_n over the hold ticks
   (as the runner's summary forms it).
 * ``resolution_limited_fraction``: the fraction of hold ticks on which no gentler position of
@@ -39,13 +57,31 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "CATCH_TICKS",
+    "EVENT_KINDS",
+    "SETTLE_S",
     "SUMMARY_FIELDS",
+    "event_columns",
+    "event_reaction",
     "load_step_response_s",
     "summarise_method",
+    "trial_events",
     "trial_metrics",
+    "wilson_interval",
 ]
 
 _HOLDING = ("lift", "hold", "replace")
+#: phases in which the grasp is ending: the search for a catch stops at the first of them
+_ENDING = ("unload", "release")
+#: the event kinds of a trial, in column and summary order
+EVENT_KINDS = ("load_step", "wet")
+#: an event's window reaches this far past the end of its ramp (the load settles on the pads)
+SETTLE_S = 0.2
+#: a catch is a run of this many carried ticks in a row on which the grip suffices
+CATCH_TICKS = 3
+#: the per-event columns of a trial's row, each prefixed with ``<kind>_``
+_EVENT_COLUMNS = ("carried", "needed", "catch_s", "catch_slip_mm", "failed")
+_EPS = 1e-9
 #: a trial whose hold was resolution-limited on more than this fraction of ticks is "limited"
 RESOLUTION_LIMITED = 0.5
 #: a slip ring whose points carry more than this share of a pad's F_n is "loaded"
@@ -89,6 +125,160 @@ def _iqr(xs: Iterable[Any]) -> float | None:
     return float(q3 - q1)
 
 
+def _carried(r: dict[str, Any]) -> bool:
+    """The object is carried on this tick: a holding phase, in both pads, not dropped."""
+    return r.get("phase") in _HOLDING and bool(r.get("gt_held", True)) and not r.get("gt_dropped")
+
+
+def _suffices(r: dict[str, Any]) -> bool | None:
+    """Whether the grip reaches the least holding force (None when either is unknown). The grip is
+    the true normal force of the weaker pad where the row has it (``gt_normal_force_n_*``): the
+    measured one counts only the points above the sensor's noise mask, which on a soft, widely
+    spread contact (a sponge) is well below the force that holds; else the measured ``fn_n``."""
+    pads = _finite(_per_pad(r, "normal_force_n"))
+    fn = min(pads) if pads else r.get("fn_n")
+    need = r.get("gt_min_normal_force_n")
+    if fn is None or need is None or not math.isfinite(fn) or not math.isfinite(need):
+        return None
+    return float(fn) >= float(need)
+
+
+def _falls_short(r: dict[str, Any]) -> bool:
+    """The grip does not hold on this tick: the object was dropped, or it is carried on too little."""
+    return bool(r.get("gt_dropped")) or (_carried(r) and _suffices(r) is False)
+
+
+def _clock(r: dict[str, Any]) -> float:
+    """A tick's time on the scenario's clock, the one a trial's events are scheduled on: the twin's
+    own time (``gt_time_s``) where the row has it. The run's ``t_s`` starts later, after the
+    tactile calibration frames, so an event's onset in ``t_s`` would be off by them."""
+    v = r.get("gt_time_s")
+    return float(v) if isinstance(v, int | float) and math.isfinite(v) else float(r["t_s"])
+
+
+def _slip(r: dict[str, Any]) -> float | None:
+    """The larger pad slip of a tick (mm), None without slip truth."""
+    v = _finite(_per_pad(r, "slip_mm"))
+    return max(abs(x) for x in v) if v else None
+
+
+def event_reaction(
+    rows: Sequence[dict[str, Any]],
+    onset_s: float,
+    end_s: float,
+    *,
+    settle_s: float = SETTLE_S,
+    catch_ticks: int = CATCH_TICKS,
+) -> dict[str, Any]:
+    """How the grip met one event (a load step or a wetting) that begins at ``onset_s`` and whose
+    ramp ends at ``end_s``; the keys are the per-event columns of the module docstring.
+
+    The window runs from the onset to ``end_s + settle_s``. ``carried`` is False when no tick in
+    it carries the object and none drops it (the object was already down, or not yet lifted):
+    the other keys are then None. ``needed`` is True when a carried tick in the window has
+    ``fn_n < gt_min_normal_force_n`` or the object is dropped in it. For an event that needed a
+    response the catch is searched for from the first such tick on, until the grasp leaves
+    lift/hold/replace: the first tick of a run of ``catch_ticks`` carried, sufficient ticks (a
+    tick whose force or need is unknown neither extends nor breaks a run). ``catch_s`` is the
+    time from the first insufficient tick to that tick; ``catch_slip_mm`` the increase of the
+    larger pad slip from the tick before the first insufficient one to the catch tick (0 for a
+    net decrease). ``failed`` is True when the object was dropped before the catch or within the
+    window, or no catch came: ``catch_s`` and ``catch_slip_mm`` are None then.
+    """
+    if catch_ticks < 1:
+        raise ValueError(f"catch_ticks must be >= 1, got {catch_ticks}")
+    out: dict[str, Any] = dict.fromkeys(_EVENT_COLUMNS)
+    t_end = max(end_s, onset_s) + settle_s
+    start = next((i for i, r in enumerate(rows) if _clock(r) >= onset_s - _EPS), len(rows))
+    if start > 0 and rows[start - 1].get("gt_dropped"):
+        out["carried"] = False  # dropped before the event: it acted on no grasp
+        return out
+    stop = next((i for i in range(start, len(rows)) if rows[i].get("phase") in _ENDING), len(rows))
+    window = [i for i in range(start, stop) if _clock(rows[i]) <= t_end + _EPS]
+    first = next((i for i in window if _falls_short(rows[i])), None)
+    out["carried"] = first is not None or any(_carried(rows[i]) for i in window)
+    if not out["carried"]:
+        return out
+    out["needed"] = first is not None
+    out["failed"] = False
+    if first is None:
+        return out
+    out["failed"] = True
+    if rows[first].get("gt_dropped"):
+        return out
+    caught = None
+    run: list[int] = []
+    for i in range(first + 1, stop):
+        r = rows[i]
+        if r.get("gt_dropped"):
+            return out
+        ok = _suffices(r) if _carried(r) else False
+        if ok is None:
+            continue
+        if not ok:
+            run = []
+            continue
+        run.append(i)
+        if len(run) >= catch_ticks:
+            caught = run[0]
+            break
+    if caught is None:
+        return out
+    if any(rows[i].get("gt_dropped") for i in window if i > caught):
+        return out  # caught, then lost within the event's window
+    out["failed"] = False
+    out["catch_s"] = max(0.0, float(_clock(rows[caught]) - _clock(rows[first])))
+    s0 = _slip(rows[first - 1] if first > 0 else rows[first])
+    s1 = _slip(rows[caught])
+    out["catch_slip_mm"] = max(0.0, s1 - s0) if s0 is not None and s1 is not None else None
+    return out
+
+
+def trial_events(trial: Any) -> list[tuple[str, float, float]]:
+    """A trial's events as ``(kind, onset_s, end_s)``: its load step and its wetting, if drawn."""
+    events = []
+    if getattr(trial, "mass_step", False) and getattr(trial, "mass_step_onset_s", None) is not None:
+        on = float(trial.mass_step_onset_s)
+        events.append(("load_step", on, on + float(trial.mass_step_ramp_s or 0.0)))
+    if getattr(trial, "wet", False) and getattr(trial, "wet_onset_s", None) is not None:
+        on = float(trial.wet_onset_s)
+        events.append(("wet", on, on + float(trial.wet_ramp_s or 0.0)))
+    return events
+
+
+def event_columns(
+    rows: Sequence[dict[str, Any]], events: Iterable[tuple[str, float, float]]
+) -> dict[str, Any]:
+    """The flat per-event columns ``<kind>_<column>`` for ``events`` (``(kind, onset_s, end_s)``,
+    at most one per kind); every kind of :data:`EVENT_KINDS` without an event gets Nones."""
+    out: dict[str, Any] = {f"{k}_{c}": None for k in EVENT_KINDS for c in _EVENT_COLUMNS}
+    seen: set[str] = set()
+    for kind, onset, end in events:
+        if kind in seen:
+            raise ValueError(f"more than one {kind!r} event: a trial's row holds one per kind")
+        seen.add(kind)
+        for c, v in event_reaction(rows, float(onset), float(end)).items():
+            out[f"{kind}_{c}"] = v
+    return out
+
+
+def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a rate of ``k`` in ``n`` (95 % for the default z).
+
+    Unlike the normal approximation it stays inside [0, 1] and is not empty at k = 0 or k = n,
+    which matters for drop rates of a few in tens of trials.
+    """
+    if n <= 0 or not 0 <= k <= n:
+        raise ValueError(f"need 0 <= k <= n and n >= 1, got k={k}, n={n}")
+    p = k / n
+    z2 = z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z / (1 + z2 / n) * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    lo = 0.0 if k == 0 else max(0.0, centre - half)
+    hi = 1.0 if k == n else min(1.0, centre + half)
+    return (lo, hi)
+
+
 def load_step_response_s(
     rows: Sequence[dict[str, Any]],
     onset_s: float,
@@ -105,7 +295,7 @@ def load_step_response_s(
     """
     need = None
     for r in rows:
-        if r["t_s"] >= onset_s + ramp_s - 1e-9:
+        if _clock(r) >= onset_s + ramp_s - 1e-9:
             v = r.get("gt_min_normal_force_n")
             if v is not None and math.isfinite(v) and v > 0:
                 need = level * float(v)
@@ -113,7 +303,7 @@ def load_step_response_s(
     if need is None:
         return None
     for r in rows:
-        t = r["t_s"]
+        t = _clock(r)
         if t < onset_s - 1e-9:
             continue
         if r.get("gt_dropped") or not r.get("gt_held", True) or r.get("phase") in ("unload", "release"):
@@ -155,9 +345,17 @@ def _slip_ring(r: dict[str, Any]) -> bool | None:
 
 
 def trial_metrics(
-    rows: Sequence[dict[str, Any]], summary: dict[str, Any], trial: Any | None = None
+    rows: Sequence[dict[str, Any]],
+    summary: dict[str, Any],
+    trial: Any | None = None,
+    *,
+    events: Iterable[tuple[str, float, float]] | None = None,
 ) -> dict[str, Any]:
-    """One trial's metrics (a flat dict of scalars) from its rows, summary and trial definition."""
+    """One trial's metrics (a flat dict of scalars) from its rows, summary and trial definition.
+
+    The reaction columns are for ``events`` (``(kind, onset_s, end_s)``) when given, else for the
+    trial's own (:func:`trial_events`).
+    """
     out: dict[str, Any] = {k: summary.get(k) for k in _RUN_KEYS}
     hold = [r for r in rows if r["phase"] == "hold"]
     holding = [r for r in rows if r["phase"] in _HOLDING]
@@ -205,21 +403,42 @@ def trial_metrics(
     out["slip_ring_fraction"] = ring_ticks / contact_ticks if contact_ticks else None
     out["mu_rel_err_slip_ring_median"] = _median(rel_ring)
     out["mu_rel_err_loaded_ring_median"] = _median(rel_loaded_ring)
+    if events is None:
+        events = trial_events(trial) if trial is not None else []
+    out.update(event_columns(rows, events))
     t_hold = next((r["t_s"] for r in rows if r["phase"] == "hold"), None)
     out["hold_start_s"] = t_hold
     out["load_step_response_s"] = None
     out["load_step_in_hold"] = None
     if trial is not None and getattr(trial, "mass_step", False) and trial.mass_step_onset_s is not None:
         onset = float(trial.mass_step_onset_s)
-        phase_at = next((r["phase"] for r in rows if r["t_s"] >= onset - 1e-9), None)
+        phase_at = next((r["phase"] for r in rows if _clock(r) >= onset - 1e-9), None)
         out["load_step_in_hold"] = phase_at == "hold"
         out["load_step_response_s"] = load_step_response_s(rows, onset, float(trial.mass_step_ramp_s or 0.0))
     return out
 
 
+#: the summary's reaction fields per pool: (count prefix, figure prefix, kinds pooled)
+_REACTION_POOLS = (
+    ("events", "events_", EVENT_KINDS),
+    ("load_step_events", "load_step_", ("load_step",)),
+    ("wet_events", "wet_", ("wet",)),
+)
+
+
+def _reaction_field_names(counts: str, figures: str) -> tuple[str, ...]:
+    return (
+        f"{counts}_needed", f"{counts}_not_needed", f"{counts}_not_carried", f"{counts}_failed",
+        f"{figures}catch_median_s", f"{figures}catch_p90_s", f"{figures}catch_slip_median_mm",
+    )  # fmt: skip
+
+
 #: the per-method summary's fields, in table order
 SUMMARY_FIELDS = (
-    "method", "trials", "errors", "drop_rate", "held_rate", "max_slip_mm_median", "max_slip_mm_max",
+    "method", "trials", "errors", "drop_rate", "drop_rate_ci_low", "drop_rate_ci_high",
+    "drops_beyond_oracle", "grip_ratio_vs_oracle_median",
+    *(f for counts, figures, _ in _REACTION_POOLS for f in _reaction_field_names(counts, figures)),
+    "held_rate", "max_slip_mm_median", "max_slip_mm_max",
     "grip_ratio_median", "grip_ratio_iqr", "grip_ratio_p90",
     "grip_ratio_median_held", "resolution_limited_trials", "grip_ratio_median_held_unlimited",
     "grip_ratio_floor_median",
@@ -231,6 +450,31 @@ SUMMARY_FIELDS = (
 )  # fmt: skip
 
 
+def _p90(xs: Iterable[Any]) -> float | None:
+    v = _finite(xs)
+    return float(np.percentile(v, 90)) if v else None
+
+
+def _reaction_summary(
+    ok: Sequence[dict[str, Any]], counts: str, figures: str, kinds: Sequence[str]
+) -> dict[str, Any]:
+    """Counts and catch figures over the events of ``kinds`` in the trial rows ``ok``."""
+    ev = [{c: r.get(f"{k}_{c}") for c in _EVENT_COLUMNS} for r in ok for k in kinds]
+    needed = [e for e in ev if e["needed"] is True]
+    caught = [e for e in needed if not e["failed"]]
+    names = _reaction_field_names(counts, figures)
+    values = (
+        len(needed),
+        sum(1 for e in ev if e["needed"] is False),
+        sum(1 for e in ev if e["carried"] is False),
+        sum(1 for e in needed if e["failed"]),
+        _median(e["catch_s"] for e in caught),
+        _p90(e["catch_s"] for e in caught),
+        _median(e["catch_slip_mm"] for e in caught),
+    )
+    return dict(zip(names, values, strict=True))
+
+
 def _limited(r: dict[str, Any]) -> bool:
     f = r.get("resolution_limited_fraction")
     return f is not None and math.isfinite(f) and f > RESOLUTION_LIMITED
@@ -239,14 +483,26 @@ def _limited(r: dict[str, Any]) -> bool:
 def summarise_method(method: str, results: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Aggregate one method's trial rows (as :func:`trial_metrics` made them, plus ``error``).
 
+    Drops: ``drop_rate`` with its Wilson 95 % interval (``drop_rate_ci_low`` / ``_high``, see
+    :func:`wilson_interval`); ``drops_beyond_oracle``: trials this method dropped that the oracle
+    did not (the rows' ``oracle_dropped``), None when no row says what the oracle did;
+    ``grip_ratio_vs_oracle_median``: the median over held trials of the rows'
+    ``grip_ratio_vs_oracle`` (the trial's grip ratio over the oracle's on the same trial).
+
+    Reaction, for all events (``events_*``) and per kind (``load_step_*``, ``wet_*``): how many
+    needed a response (``..._events_needed``), needed none (``..._not_needed``), met no carried
+    object (``..._not_carried``), and failed among those that needed one (``..._failed``); the
+    median and p90 catch time and the median catch slip over the events that needed a response
+    and were caught (a failure has no catch time, and an event that needed none no catch).
+
     grip_ratio_* are over the trials' medians (``grip_ratio_median_held``: held trials only, the
     figure the gentleness target is about; ``..._held_unlimited``: held trials whose hold was not
     resolution-limited, see :func:`trial_metrics`; ``grip_ratio_floor_median``: the median no
     controller on this gripper could have gone below on these trials, a held limited trial
-    counting with its own ratio and any other with 1.0); the load-step figures are over the trials whose
-    step fell in the hold, and one whose response is None counts as a load-step failure; the band
-    fractions are means over the trials (so that a trial counts by its share of ticks); a trial
-    that raised counts only in ``errors``.
+    counting with its own ratio and any other with 1.0); the ``load_step_response_*`` figures
+    are over the trials whose step fell in the hold, and one whose response is None counts in
+    ``load_step_failures``; the band fractions are means over the trials (so that a trial counts
+    by its share of ticks); a trial that raised counts only in ``errors``.
     """
     ok = [r for r in results if not r.get("error")]
     n = len(ok)
@@ -268,11 +524,19 @@ def summarise_method(method: str, results: Sequence[dict[str, Any]]) -> dict[str
     steps = [r for r in all_steps if r.get("load_step_in_hold")]
     resp = [r.get("load_step_response_s") for r in steps]
     slips = _finite(r.get("max_slip_mm") for r in ok)
-    return {
+    ci: tuple[float | None, float | None] = wilson_interval(sum(dropped), n) if n else (None, None)
+    vs_oracle = [r for r in ok if r.get("oracle_dropped") is not None]
+    out = {
         "method": method,
         "trials": n,
         "errors": len(results) - n,
         "drop_rate": (sum(dropped) / n) if n else None,
+        "drop_rate_ci_low": ci[0],
+        "drop_rate_ci_high": ci[1],
+        "drops_beyond_oracle": (
+            sum(1 for r in vs_oracle if r.get("dropped") and not r["oracle_dropped"]) if vs_oracle else None
+        ),
+        "grip_ratio_vs_oracle_median": _median(r.get("grip_ratio_vs_oracle") for r in ok if r.get("held")),
         "held_rate": (sum(held) / n) if n else None,
         "max_slip_mm_median": _median(slips),
         "max_slip_mm_max": max(slips) if slips else None,
@@ -294,5 +558,8 @@ def summarise_method(method: str, results: Sequence[dict[str, Any]]) -> dict[str
         "load_steps_outside_hold": len(all_steps) - len(steps),
         "load_step_failures": sum(1 for x in resp if x is None),
         "load_step_response_median_s": _median(resp),
-        "load_step_response_p90_s": float(np.percentile(_finite(resp), 90)) if _finite(resp) else None,
+        "load_step_response_p90_s": _p90(resp),
     }
+    for counts, figures, kinds in _REACTION_POOLS:
+        out.update(_reaction_summary(ok, counts, figures, kinds))
+    return {k: out[k] for k in SUMMARY_FIELDS}

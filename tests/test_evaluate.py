@@ -93,7 +93,7 @@ def test_trials_are_deterministic_and_paired() -> None:
     by_method: dict[str, list] = {}
     for t in tasks:
         by_method.setdefault(f"{t['method']['estimator']}/{t['method']['controller']}", []).append(t["trial"])
-    assert len(by_method) == 4
+    assert len(by_method) == len(s.methods)
     first = next(iter(by_method.values()))
     assert all(v == first for v in by_method.values())
 

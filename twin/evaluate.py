@@ -4,21 +4,27 @@
     python -m twin evaluate --suite standard --workers 2 --out out/eval/standard
     python -m twin evaluate --suite smoke --ray local        # a local Ray instance (pip install '.[ray]')
     python -m twin evaluate --suite smoke --ray ray://head:10001
+    python -m twin evaluate --suite standard --seeds 11 12 13   # held out: one run per master seed
 
 Writes to --out (default out/eval/<suite>): trials.csv (one row per trial x method),
 summary.json (per method, plus the run's metadata), summary.md (the table), fig_<scenario>.png
 (the paper's figure per method for each of the suite's ``figures``), outcome_vs_mu.png and
-outcome_vs_load.png. The suite schema is in :mod:`twin.evaluation.suite`; the metrics in
+outcome_vs_load.png. With ``--seeds`` each master seed's run writes those to ``<out>/seed<k>/``
+and ``<out>/`` gets the pooled trials.csv, summary.json, summary.md and outcome plots over every
+seed's trials. The suite's own seed is its tuning seed; the tables say whether the seeds they
+cover are held out from it. The suite schema is in :mod:`twin.evaluation.suite`; the metrics in
 :mod:`twin.evaluation.metrics`; docs/evaluation.md explains both.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
-from dataclasses import asdict
+from collections.abc import Sequence
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,10 +32,17 @@ from twin.cliargs import int_in, output_dir, seed
 from twin.errors import TwinError
 from twin.evaluation.execute import Progress, run_local, run_ray
 from twin.evaluation.metrics import summarise_method
-from twin.evaluation.report import markdown_table, plot_outcomes, plot_paper_figure, write_csv, write_json
-from twin.evaluation.suite import MAX_TRIALS, Suite, generate_trials, load_suite
+from twin.evaluation.report import (
+    markdown_table,
+    plot_outcomes,
+    plot_paper_figure,
+    seeds_caption,
+    write_csv,
+    write_json,
+)
+from twin.evaluation.suite import MAX_TRIALS, ORACLE_CONTROLLER, Suite, generate_trials, load_suite
 
-__all__ = ["EvaluationResult", "make_tasks", "register_cli", "run_suite"]
+__all__ = ["EvaluationResult", "make_tasks", "pair_with_oracle", "register_cli", "run_seeds", "run_suite"]
 
 
 class EvaluationResult:
@@ -59,6 +72,59 @@ def make_tasks(suite: Suite, *, figures: bool = True) -> list[dict[str, Any]]:
     return sorted(tasks, key=lambda t: t["kind"] != "figure")
 
 
+def _ratio(a: Any, b: Any) -> float | None:
+    if a is None or b is None:
+        return None
+    a, b = float(a), float(b)
+    if not (math.isfinite(a) and math.isfinite(b)) or b <= 0:
+        return None
+    return a / b
+
+
+def pair_with_oracle(rows: Sequence[dict[str, Any]], oracle: str | None) -> list[dict[str, Any]]:
+    """The rows of one suite run, each with the oracle's result on the same trial beside it.
+
+    ``grip_ratio_vs_oracle`` is the row's ``grip_ratio_median`` over the oracle row's on the same
+    ``trial_index`` (1.0 on the oracle's own rows): how much harder than the ground-truth
+    reference a method gripped. ``oracle_dropped`` is whether the oracle dropped that trial (then
+    no controller at 30 Hz on this gripper could have saved it). Both are None when ``oracle``
+    (the oracle method's label) is None or not among the rows, or when the oracle's run on that
+    trial raised; the ratio also when either grip ratio is missing.
+    """
+    ref: dict[Any, dict[str, Any]] = {}
+    if oracle is not None:
+        ref = {r["trial_index"]: r for r in rows if r["method"] == oracle and not r.get("error")}
+    out = []
+    for r in rows:
+        o = ref.get(r["trial_index"], {})
+        ratio = _ratio(r.get("grip_ratio_median"), o.get("grip_ratio_median"))
+        out.append({**r, "grip_ratio_vs_oracle": ratio, "oracle_dropped": o.get("dropped")})
+    return out
+
+
+def oracle_label(suite: Suite) -> str | None:
+    """The label of the suite's first method with the oracle controller (None without one)."""
+    return next((m.label for m in suite.methods if m.controller == ORACLE_CONTROLLER), None)
+
+
+def _heading(suite: Suite, n_methods: int, tuning_seed: int | None) -> str:
+    return (
+        f"# Suite {suite.name}: {suite.trials} trials x {n_methods} methods "
+        f"({seeds_caption([suite.seed], tuning_seed, held_out_suite=suite.held_out)})\n\n"
+    )
+
+
+def _write_outcome_plots(rows: Sequence[dict[str, Any]], labels: Sequence[str], out: Path) -> list[Path]:
+    ok = [r for r in rows if not r["error"]]
+    if not ok:
+        return []
+    return [
+        plot_outcomes(ok, labels, "trial_mu", "initial friction coefficient mu", out / "outcome_vs_mu.png"),
+        plot_outcomes(ok, labels, "trial_mass_final_kg", "object mass after any load step [kg]",
+                      out / "outcome_vs_load.png"),
+    ]  # fmt: skip
+
+
 def run_suite(
     suite: Suite,
     *,
@@ -67,13 +133,20 @@ def run_suite(
     ray_address: str | None = None,
     figures: bool = True,
     progress: bool = True,
+    tuning_seed: int | None = None,
+    label: str | None = None,
 ) -> EvaluationResult:
-    """Run the suite; write its outputs to ``out`` (nothing is written when out is None)."""
+    """Run the suite; write its outputs to ``out`` (nothing is written when out is None).
+
+    ``tuning_seed`` (the suite's own seed from its file, when ``suite.seed`` may have been
+    overridden) lets the table say whether this run's seed is held out (a suite marked
+    ``held_out`` is, at any seed); ``label`` names the run on the progress line.
+    """
     from twin.evaluation.suite import Trial
 
     workers = workers or os.cpu_count() or 1
     tasks = make_tasks(suite, figures=figures)
-    bar = Progress(suite.name, len(tasks), enabled=progress)
+    bar = Progress(label or suite.name, len(tasks), enabled=progress)
     t0 = time.perf_counter()
     try:
         if ray_address:
@@ -88,19 +161,22 @@ def run_suite(
     rows: list[dict[str, Any]] = []
     for t in generate_trials(suite):
         trow = Trial.as_row(t)
-        for j, label in enumerate(labels):
+        for j, lab in enumerate(labels):
             r = by_key[("trial", (t.index, j))]
             m = suite.methods[j]
-            row = {"suite": suite.name, "method": label, "estimator": m.estimator, "controller": m.controller,
-                   **trow, **r.get("metrics", {}), "error": r["error"],
+            row = {"suite": suite.name, "suite_seed": suite.seed, "method": lab, "estimator": m.estimator,
+                   "controller": m.controller, **trow, **r.get("metrics", {}), "error": r["error"],
                    "task_wall_s": r["task_wall_s"]}  # fmt: skip
             rows.append(row)
+    rows = pair_with_oracle(rows, oracle_label(suite))
     summaries = [summarise_method(lab, [r for r in rows if r["method"] == lab]) for lab in labels]
     busy = sum(r["task_wall_s"] for r in results)
     meta = {
         "suite": suite.name,
         "source": suite.source,
         "seed": suite.seed,
+        "tuning_seed": tuning_seed,
+        "held_out": True if suite.held_out else (None if tuning_seed is None else suite.seed != tuning_seed),
         "trials": suite.trials,
         "methods": labels,
         "runs": len(tasks),
@@ -119,7 +195,7 @@ def run_suite(
         write_csv(rows, out / "trials.csv")
         write_json({"meta": meta, "methods": summaries}, out / "summary.json")
         md = (
-            f"# Suite {suite.name}: {suite.trials} trials x {len(labels)} methods (seed {suite.seed})\n\n"
+            _heading(suite, len(labels), tuning_seed)
             + markdown_table(summaries)
             + f"\n{len(tasks)} runs in {wall:.0f} s wall ({meta['executor']}, {workers} workers).\n"
         )
@@ -128,32 +204,112 @@ def run_suite(
         if figures:
             for f in suite.figures:
                 traces = []
-                for j, label in enumerate(labels):
+                for j, lab in enumerate(labels):
                     r = by_key[("figure", (f, j))]
                     if not r["error"]:
-                        traces.append((label, r["trace"]))
+                        traces.append((lab, r["trace"]))
                 if traces:
                     files.append(plot_paper_figure(f, traces, out / f"fig_{f}.png"))
-        ok = [r for r in rows if not r["error"]]
-        if ok:
-            files.append(
-                plot_outcomes(
-                    ok, labels, "trial_mu", "initial friction coefficient mu", out / "outcome_vs_mu.png"
-                )
-            )
-            files.append(
-                plot_outcomes(ok, labels, "trial_mass_final_kg", "object mass after any load step [kg]",
-                              out / "outcome_vs_load.png")
-            )  # fmt: skip
+        files += _write_outcome_plots(rows, labels, out)
+    return EvaluationResult(rows, summaries, meta, files)
+
+
+def _check_seeds(seeds: Sequence[int]) -> None:
+    if not seeds:
+        raise TwinError("--seeds: give at least one seed")
+    if len(set(seeds)) != len(seeds):
+        raise TwinError(f"--seeds: each seed once, got {' '.join(str(k) for k in seeds)}")
+
+
+def run_seeds(
+    suite: Suite,
+    seeds: Sequence[int],
+    *,
+    out: Path | None,
+    workers: int | None = None,
+    ray_address: str | None = None,
+    figures: bool = True,
+    progress: bool = True,
+) -> EvaluationResult:
+    """Run the suite once per master seed and pool the trials of all of them.
+
+    ``suite.seed`` is the tuning seed (the one parameters may be tuned on; a suite marked
+    ``held_out`` has none); the seeds run are held out unless it is among them, and the pooled
+    table says which. Each seed's run writes its outputs to ``out/seed<k>/``; ``out`` gets the
+    pooled trials.csv, summary.json and summary.md (and, with ``figures``, the pooled outcome
+    plots). The trials of different seeds differ, so the oracle pairing is done within each
+    seed's run, before pooling.
+    """
+    _check_seeds(seeds)
+    tuning = suite.tuning_seed
+    labels = [m.label for m in suite.methods]
+    runs: list[tuple[int, EvaluationResult]] = []
+    t0 = time.perf_counter()
+    for k in seeds:
+        res = run_suite(
+            replace(suite, seed=k),
+            out=None if out is None else out / f"seed{k}",
+            workers=workers,
+            ray_address=ray_address,
+            figures=figures,
+            progress=progress,
+            tuning_seed=tuning,
+            label=f"{suite.name} seed {k}",
+        )
+        runs.append((k, res))
+    wall = time.perf_counter() - t0
+    rows = [r for _k, res in runs for r in res.rows]
+    summaries = [summarise_method(lab, [r for r in rows if r["method"] == lab]) for lab in labels]
+    first = runs[0][1].meta
+    meta = {
+        "suite": suite.name,
+        "source": suite.source,
+        "seeds": list(seeds),
+        "tuning_seed": tuning,
+        "held_out": tuning not in seeds,  # always so for a held-out suite (tuning None)
+        "trials_per_seed": suite.trials,
+        "trials": suite.trials * len(seeds),
+        "methods": labels,
+        "runs": sum(res.meta["runs"] for _k, res in runs),
+        "executor": first["executor"],
+        "workers": first["workers"],
+        "wall_time_s": wall,
+        "task_time_s": sum(res.meta["task_time_s"] for _k, res in runs),
+        "per_seed": [
+            {"seed": k, "out": f"seed{k}", "wall_time_s": res.meta["wall_time_s"],
+             "errors": len(res.meta["errors"])}
+            for k, res in runs
+        ],
+        "errors": [{**e, "seed": k} for k, res in runs for e in res.meta["errors"]][:20],
+    }  # fmt: skip
+    files: list[Path] = []
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        write_csv(rows, out / "trials.csv")
+        write_json({"meta": meta, "methods": summaries}, out / "summary.json")
+        md = (
+            f"# Suite {suite.name}: {len(seeds)} x {suite.trials} trials x {len(labels)} methods, pooled\n\n"
+            f"{meta['trials']} trials per method over "
+            f"{seeds_caption(list(seeds), tuning, held_out_suite=suite.held_out)}.\n\n"
+            + markdown_table(summaries)
+            + f"\nPer seed: {', '.join(f'seed{k}/' for k in seeds)}. {meta['runs']} runs in "
+            f"{wall:.0f} s wall ({meta['executor']}, {meta['workers']} workers).\n"
+        )
+        (out / "summary.md").write_text(md)
+        files += [out / "trials.csv", out / "summary.json", out / "summary.md"]
+        if figures:
+            files += _write_outcome_plots(rows, labels, out)
+        files += [p for _k, res in runs for p in res.files]
     return EvaluationResult(rows, summaries, meta, files)
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from dataclasses import replace
-
     suite = load_suite(args.suite)
+    tuning = suite.tuning_seed
     if args.trials is not None:
         suite = replace(suite, trials=args.trials)
+    if args.seeds is not None:
+        _check_seeds(args.seeds)
     if args.seed is not None:
         suite = replace(suite, seed=args.seed)
     if args.out:
@@ -163,14 +319,14 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             out = output_dir(str(Path("out") / "eval" / suite.name))
         except argparse.ArgumentTypeError as e:
             raise TwinError(f"the default output folder: {e}; pass --out") from None
-    res = run_suite(
-        suite,
-        out=out,
-        workers=args.workers,
-        ray_address=args.ray,
-        figures=not args.no_figures,
-        progress=not args.quiet,
-    )
+    common: dict[str, Any] = {
+        "out": out, "workers": args.workers, "ray_address": args.ray, "figures": not args.no_figures,
+        "progress": not args.quiet,
+    }  # fmt: skip
+    if args.seeds:
+        res = run_seeds(suite, args.seeds, **common)
+    else:
+        res = run_suite(suite, tuning_seed=tuning, **common)
     if not args.quiet:
         print((out / "summary.md").read_text(), end="")
         for p in res.files:
@@ -200,7 +356,13 @@ def register_cli(subparsers: Any) -> None:
     e.add_argument(
         "--trials", type=int_in(1, MAX_TRIALS), default=None, help="override the suite's trial count"
     )
-    e.add_argument("--seed", type=seed, default=None, help="override the suite's master seed")
+    seeds = e.add_mutually_exclusive_group()
+    seeds.add_argument("--seed", type=seed, default=None, help="override the suite's master seed")
+    seeds.add_argument(
+        "--seeds", type=seed, nargs="+", metavar="SEED", default=None,
+        help="run the suite once per master seed (outputs in <out>/seed<k>/) and pool them in <out>/; "
+        "the suite's own seed is the tuning seed, the others are held out",
+    )  # fmt: skip
     e.add_argument("--no-figures", action="store_true", help="skip the paper-figure runs and plots")
     e.add_argument("--strict", action="store_true", help="exit 1 if any run raised")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress line, no table")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -13,9 +13,12 @@ import numpy as np
 from twin.tabular import jsonable, write_csv
 
 __all__ = [
+    "MD_COLUMN_TITLES",
+    "drop_interval",
     "markdown_table",
     "plot_outcomes",
     "plot_paper_figure",
+    "seeds_caption",
     "write_csv",
     "write_json",
 ]
@@ -37,57 +40,113 @@ def _fmt(v: Any, kind: str = "") -> str:
     return str(v)
 
 
-_MD_COLUMNS = (
-    ("method", "method", ""),
-    ("trials", "trials", ""),
-    ("held", "held_rate", "pct"),
-    ("drop rate", "drop_rate", "pct"),
-    ("max slip median / max [mm]", None, "slip"),
-    ("grip ratio median (IQR)", None, "grip"),
-    ("grip ratio median, held", "grip_ratio_median_held", ""),
-    ("grip ratio median, held, not resolution-limited (limited trials)", None, "free"),
-    ("mu abs err median", "mu_abs_err_median", ""),
-    ("mu rel err median", "mu_rel_err_median", "pct"),
-    ("mu in 90 % band (below it)", None, "band"),
-    ("slip-ring ticks", "slip_ring_fraction_median", "pct"),
-    ("mu rel err, slip ring", "mu_rel_err_slip_ring_median", "pct"),
-    ("load steps (failed)", None, "steps"),
-    ("load-step response median / p90 [ms]", None, "resp"),
-)
+#: z of a two-sided 95 % interval
+_Z95 = 1.959963984540054
+
+
+def _wilson_interval(k: int, n: int, z: float = _Z95) -> tuple[float, float]:
+    """The Wilson score interval of a proportion k / n (two-sided, 95 % by default).
+
+    Stand-in for :func:`twin.evaluation.metrics.wilson_interval`; used only for a summary that
+    does not carry ``drop_rate_ci_low`` / ``drop_rate_ci_high``.
+    """
+    if n <= 0:
+        return (0.0, 1.0)
+    p = k / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def drop_interval(s: dict[str, Any]) -> tuple[float, float] | None:
+    """A summary's 95 % interval on its drop rate: its own ``drop_rate_ci_low/high`` when it has
+    them, else the Wilson interval of ``drop_rate`` x ``trials`` drops (None without a rate)."""
+    lo, hi = s.get("drop_rate_ci_low"), s.get("drop_rate_ci_high")
+    if lo is not None and hi is not None:
+        return (float(lo), float(hi))
+    rate, n = s.get("drop_rate"), s.get("trials")
+    if rate is None or not n:
+        return None
+    return _wilson_interval(round(rate * n), int(n))
+
+
+def _drop_cell(s: dict[str, Any]) -> str:
+    rate = s.get("drop_rate")
+    if rate is None:
+        return "-"
+    ci = drop_interval(s)
+    if ci is None:
+        return f"{100 * rate:.0f}"
+    return f"{100 * rate:.0f} [{100 * ci[0]:.0f}-{100 * ci[1]:.0f}]"
+
+
+def _two(s: dict[str, Any], a: str, b: str, kind: str = "", *, paren: bool = False) -> str:
+    """Two summary fields in one cell, ``a / b`` (or ``a (b)``); '-' when the summary has neither."""
+    va, vb = s.get(a), s.get(b)
+    if va is None and vb is None:
+        return "-"
+    return f"{_fmt(va, kind)} ({_fmt(vb, kind)})" if paren else f"{_fmt(va, kind)} / {_fmt(vb, kind)}"
+
+
+def _method_cell(s: dict[str, Any]) -> str:
+    return str(s["method"]) + (f" ({s['errors']} errors)" if s.get("errors") else "")
+
+
+# (title, how the cell is formed from one method's summary); the reaction columns read fields
+# that the metrics may not carry yet, and show '-' until they do
+_MD_COLUMNS: tuple[tuple[str, Callable[[dict[str, Any]], str]], ...] = (
+    ("method", _method_cell),
+    ("trials", lambda s: _fmt(s.get("trials"))),
+    ("held", lambda s: _fmt(s.get("held_rate"), "pct")),
+    ("drop % [95 % CI]", _drop_cell),
+    ("max slip med / max [mm]", lambda s: _two(s, "max_slip_mm_median", "max_slip_mm_max")),
+    ("grip ratio med (IQR)", lambda s: _two(s, "grip_ratio_median", "grip_ratio_iqr", paren=True)),
+    ("grip / oracle", lambda s: _fmt(s.get("grip_ratio_vs_oracle_median"))),
+    ("grip ratio, held, not resolution-limited (limited)",
+     lambda s: _two(s, "grip_ratio_median_held_unlimited", "resolution_limited_trials", paren=True)),
+    ("mu rel err med / slip ring",
+     lambda s: _two(s, "mu_rel_err_median", "mu_rel_err_slip_ring_median", "pct")),
+    ("mu in 90 % band (below)",
+     lambda s: _two(s, "mu_in_band_fraction", "mu_below_band_fraction", "pct", paren=True)),
+    ("events needing response (failed)", lambda s: _two(s, "events_needed", "events_failed", paren=True)),
+    ("catch med/p90 ms", lambda s: _two(s, "events_catch_median_s", "events_catch_p90_s", "ms")),
+    ("catch slip mm", lambda s: _fmt(s.get("events_catch_slip_median_mm"))),
+)  # fmt: skip
+
+#: the table's column titles, in order
+MD_COLUMN_TITLES = tuple(c[0] for c in _MD_COLUMNS)
 
 
 def markdown_table(summaries: Sequence[dict[str, Any]]) -> str:
-    """One row per method (the numbers of summary.json, rounded)."""
-    head = "| " + " | ".join(c[0] for c in _MD_COLUMNS) + " |"
+    """One row per method (the numbers of summary.json, rounded; '-' for a figure a summary
+    does not carry)."""
+    head = "| " + " | ".join(MD_COLUMN_TITLES) + " |"
     sep = "| " + " | ".join("---" for _ in _MD_COLUMNS) + " |"
     lines = [head, sep]
     for s in summaries:
-        cells = []
-        for _title, key, kind in _MD_COLUMNS:
-            if kind == "slip":
-                cells.append(f"{_fmt(s['max_slip_mm_median'])} / {_fmt(s['max_slip_mm_max'])}")
-            elif kind == "grip":
-                cells.append(f"{_fmt(s['grip_ratio_median'])} ({_fmt(s['grip_ratio_iqr'])})")
-            elif kind == "free":
-                free, lim = s.get("grip_ratio_median_held_unlimited"), s.get("resolution_limited_trials")
-                cells.append(f"{_fmt(free)} ({lim})")
-            elif kind == "band":
-                inside, below = s.get("mu_in_band_fraction"), s.get("mu_below_band_fraction")
-                cells.append(f"{_fmt(inside, 'pct')} ({_fmt(below, 'pct')})")
-            elif kind == "steps":
-                cells.append(f"{s['load_steps']} ({s['load_step_failures']})")
-            elif kind == "resp":
-                cells.append(
-                    f"{_fmt(s['load_step_response_median_s'], 'ms')} / "
-                    f"{_fmt(s['load_step_response_p90_s'], 'ms')}"
-                )
-            else:
-                assert key is not None
-                cells.append(_fmt(s.get(key), kind))
-        if s.get("errors"):
-            cells[0] += f" ({s['errors']} errors)"
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append("| " + " | ".join(cell(s) for _title, cell in _MD_COLUMNS) + " |")
     return "\n".join(lines) + "\n"
+
+
+def seeds_caption(seeds: Sequence[int], tuning_seed: int | None, *, held_out_suite: bool = False) -> str:
+    """Which master seeds a table covers, and whether they are held out: from the tuning seed (the
+    suite's own seed, the one parameters may be tuned on), or all of them for a suite nothing is
+    tuned on (``held_out_suite``). With neither, the seeds only."""
+    many = len(seeds) != 1
+    listed = ", ".join(f"{k} (tuning seed)" if many and k == tuning_seed else str(k) for k in seeds)
+    head = f"seeds {listed} pooled" if many else f"seed {listed}"
+    if held_out_suite:
+        return f"{head}, held out (nothing is tuned on this suite)"
+    if tuning_seed is None:
+        return head
+    if not many and seeds[0] == tuning_seed:
+        return f"{head}, the tuning seed"
+    if not many:
+        return f"{head}, held out (tuning seed {tuning_seed})"
+    if tuning_seed in seeds:
+        return f"{head}: includes the tuning seed, not held out"
+    return f"{head}, held out (tuning seed {tuning_seed} not among them)"
 
 
 def _plt() -> Any:

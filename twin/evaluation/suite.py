@@ -1,5 +1,5 @@
 """Evaluation suites: a YAML file that says which methods run on how many randomized trials, and
-over which ranges the trials are drawn (issue 6, item 4).
+over which ranges the trials are drawn.
 
 Schema (every key is checked; an unknown key or a bad value is a :class:`TwinConfigError` that
 names it)::
@@ -7,12 +7,14 @@ names it)::
     name: standard                     # required, str
     description: ...                   # optional, str
     seed: 0                            # master seed (default 0): the trials follow from it alone
+    held_out: false                    # true: nothing is tuned on this suite (no tuning seed)
     trials: 40                         # required, int >= 1
-    methods:                           # optional (default: the four below)
+    methods:                           # optional (default: the five below)
       - {estimator: paper, controller: paper}
       - {estimator: field, controller: paper}
       - {estimator: field, controller: risk_aware}
       - {estimator: paper, controller: fixed_force}
+      - {estimator: paper, controller: oracle}   # the ground-truth reference (evaluation only)
     base: [pick_cup]                   # base scenario(s), names or YAML paths; one drawn per trial
     objects: [cup, kiwifruit]          # optional: catalogue objects drawn per trial (default: the base's)
     mu: [0.2, 1.2]                     # initial mu, uniform
@@ -51,6 +53,14 @@ recorded per run (``load_step_in_hold``); the load-step response is summarised o
 Every trial draws all of its random values in the same order whatever the probabilities, from
 one ``numpy.random.Generator`` seeded with the master seed, so trials are reproducible and a
 probability change does not reshuffle the other draws. The same trials run for every method.
+
+The ``oracle`` controller reads the twin's ground truth and exists for evaluation only: it is the
+reference the other methods' grip is divided by (``grip_ratio_vs_oracle``), and a trial it drops
+is one that no controller at 30 Hz on this gripper could have saved.
+
+A suite's own ``seed`` is its tuning seed: the one parameters may be tuned on. Results meant to
+be reported come from other master seeds (``python -m twin evaluate --seeds ...``) and from
+suites marked ``held_out`` (``stress``), which nothing is tuned on at any seed.
 """
 
 from __future__ import annotations
@@ -71,6 +81,7 @@ from twin.yamlfiles import list_named, load_named, read_mapping, resolve_named
 
 __all__ = [
     "DEFAULT_METHODS",
+    "ORACLE_CONTROLLER",
     "SUITE_DIR",
     "Method",
     "Suite",
@@ -97,11 +108,15 @@ class Method:
         return f"{self.estimator}/{self.controller}"
 
 
+#: the controller that reads the ground truth: the reference the other methods are paired with
+ORACLE_CONTROLLER = "oracle"
+
 DEFAULT_METHODS = (
     Method("paper", "paper"),
     Method("field", "paper"),
     Method("field", "risk_aware"),
     Method("paper", "fixed_force"),
+    Method("paper", ORACLE_CONTROLLER),
 )
 
 Range = tuple[float, float]
@@ -114,6 +129,7 @@ class Suite:
     trials: int
     description: str = ""
     seed: int = 0
+    held_out: bool = False
     methods: tuple[Method, ...] = DEFAULT_METHODS
     base: tuple[str, ...] = DEFAULT_BASE
     objects: tuple[str, ...] = ()
@@ -136,6 +152,11 @@ class Suite:
     duration_s: float = 20.0
     figures: tuple[str, ...] = ("cup_watering", "shake")
     source: str = ""
+
+    @property
+    def tuning_seed(self) -> int | None:
+        """The seed parameters may be tuned on: the suite's own, or None for a held-out suite."""
+        return None if self.held_out else self.seed
 
 
 @dataclass(frozen=True, slots=True)
@@ -223,8 +244,8 @@ def _base_raw(name: str) -> tuple[dict[str, Any], str]:
 
 
 _TOP_KEYS = {
-    "name", "description", "seed", "trials", "methods", "base", "objects", "mu", "wet", "mass_factor",
-    "mass_step", "event_time_s", "hold_s", "shake", "sensor_noise_n", "duration_s", "figures",
+    "name", "description", "seed", "held_out", "trials", "methods", "base", "objects", "mu", "wet",
+    "mass_factor", "mass_step", "event_time_s", "hold_s", "shake", "sensor_noise_n", "duration_s", "figures",
 }  # fmt: skip
 
 
@@ -250,6 +271,10 @@ def parse_suite(raw: Any, *, source: str = "") -> Suite:
     seed = validate_seed(m.get("seed", 0))
     kw: dict[str, Any] = {"name": name, "trials": trials, "seed": seed, "source": source}
     kw["description"] = str(m.get("description", ""))
+    if "held_out" in m:
+        if not isinstance(m["held_out"], bool):
+            raise TwinConfigError(f"held_out must be true or false, got {brief(m['held_out'])}")
+        kw["held_out"] = m["held_out"]
     if "methods" in m:
         ms = m["methods"]
         if not isinstance(ms, list) or not ms:

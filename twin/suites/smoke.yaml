@@ -1,4 +1,4 @@
-# CI suite: 6 short randomized trials, the four default methods (about 35 s on 2 workers).
+# CI suite: 6 short randomized trials, the default methods with the oracle (about 30 s on 2 workers).
 name: smoke
 description: Six short randomized trials (dry and wet, load steps, a shake, noise) for CI.
 seed: 1

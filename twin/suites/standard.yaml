@@ -1,5 +1,6 @@
-# The README comparison: 40 randomized trials over every catalogue object, the four default
-# methods (paired: every method runs the same 40 trials).
+# The README comparison: 40 randomized trials over every catalogue object, the default methods
+# and the ground-truth oracle (paired: every method runs the same 40 trials). Its seed is the
+# tuning seed: report held-out results with --seeds (other master seeds) and on the stress suite.
 name: standard
 description: >
   40 randomized trials: any catalogue object, mu 0.2-1.2, 40 % dry-to-wet (mu x 0.5-0.8 over
@@ -10,7 +11,9 @@ methods:
   - {estimator: paper, controller: paper}
   - {estimator: field, controller: paper}
   - {estimator: field, controller: risk_aware}
+  - {estimator: field, controller: catch}
   - {estimator: paper, controller: fixed_force}
+  - {estimator: paper, controller: oracle}
 base: [pick_cup]
 objects: [cup, plastic_chips, sponge_wipe, balloon, soft_toy, kiwifruit]
 mu: [0.2, 1.2]

@@ -63,6 +63,8 @@ from controllers.contact import DEFAULT_CONTACT_THRESHOLD_N, GraspContact
 from controllers.errors import ConfigError, PhaseError, brief
 from controllers.robotiq_units import (
     FORCE_RANGE_N,
+    MM_PER_COUNT,
+    SPEED_RANGE_MM_S,
     STROKE_MM,
     force_to_register,
     speed_to_register,
@@ -84,6 +86,11 @@ class Phase(Enum):
 
 CONTACT_DETECTION = ("threshold", "field")
 _REGULATED = frozenset({Phase.LOAD, Phase.LIFT, Phase.HOLD, Phase.REPLACE})
+_HOLDING = frozenset({Phase.LIFT, Phase.HOLD, Phase.REPLACE})
+#: ticks of F_t / F_n history the catch reflex compares the current ratio with
+_RATIO_WINDOW = 8
+#: the fall of F_t right after an opening step that makes the catch reflex undo the step
+_REOPEN_LOAD_DROP = 0.2
 #: phase -> phases a sequencer may request from it (release is allowed from anywhere).
 _REQUESTABLE: dict[Phase, frozenset[Phase]] = {
     Phase.REACH: frozenset({Phase.LIFT}),  # kept until reach and load have ended
@@ -119,6 +126,13 @@ class GraspConfig:
     min_load_ticks: int = 5
     contact_detection: str = "threshold"
     field_contact_points: int = 6
+    catch_step_mm: float = 0.0
+    catch_cf: float = 0.1
+    catch_gain: float = 1.0
+    catch_rise: float = 0.3
+    catch_hold_ticks: int = 15
+    catch_speed_mm_s: float = 150.0
+    catch_stiffness_n_per_mm: float = 2.0
 
     def __post_init__(self) -> None:
         def need(cond: bool, key: str, what: str) -> None:
@@ -169,6 +183,25 @@ class GraspConfig:
             "loose_memory_ticks",
             "an int >= 0",
         )
+        need(0.0 <= self.catch_step_mm <= STROKE_MM, "catch_step_mm", f"in [0, {STROKE_MM}] (0: no catch)")
+        need(
+            0.0 <= self.catch_cf < self.cf_target - self.delta_cf,
+            "catch_cf",
+            "in [0, the band's lower edge)",
+        )
+        need(0.0 <= self.catch_gain <= 10.0, "catch_gain", "in [0, 10]")
+        need(self.catch_rise > 0.0, "catch_rise", "> 0")
+        need(
+            isinstance(self.catch_hold_ticks, int) and self.catch_hold_ticks >= 0,
+            "catch_hold_ticks",
+            "an int >= 0",
+        )
+        need(
+            SPEED_RANGE_MM_S[0] <= self.catch_speed_mm_s <= SPEED_RANGE_MM_S[1],
+            "catch_speed_mm_s",
+            f"in [{SPEED_RANGE_MM_S[0]}, {SPEED_RANGE_MM_S[1]}] (the 2F-85's speed range)",
+        )
+        need(self.catch_stiffness_n_per_mm > 0.0, "catch_stiffness_n_per_mm", "> 0")
 
     def replace(self, **changes: Any) -> GraspConfig:
         """A copy with some fields changed (validated again)."""
@@ -218,6 +251,14 @@ class GraspController:
         self._loose_run_pos = -1
         self._loose_until: dict[int, float] = {}  # POS register -> tick the mark expires (inf: kept)
         self._force_at: dict[int, float] = {}  # POS register -> grip force last seen there
+        self._catching = False  # this tick's step is a catch (bounded by catch_step_mm)
+        self._mu_used = 1.0  # the mu of this tick's cf
+        self._ratio_growth = 1.0  # F_t / F_n now over its recent level
+        self._last_dx = 0.0  # the closing travel commanded on the previous tick
+        self._no_open_until = 0  # no opening step before this tick (after a catch)
+        self._ratios: list[tuple[float, float, float]] = []  # (F_t / F_n, F_n, F_t), recent ticks
+        self._load_kept = 1.0  # F_t now over its recent level
+        self._fast_ticks = 0  # ticks left at the catch speed
 
     # -- sequencing -------------------------------------------------------------------------
     def start(self, width_mm: float) -> None:
@@ -297,8 +338,17 @@ class GraspController:
             self._lift_requested = False
             events.append("lift")
 
-        if dx > c.max_step_mm or (dx < -c.max_open_step_mm and self.phase in _REGULATED):
-            dx = c.max_step_mm if dx > 0 else -c.max_open_step_mm
+        max_close = c.max_step_mm
+        if self._catching:
+            max_close = max(c.max_step_mm, c.catch_step_mm)
+            self._catching = False
+            self._fast_ticks = 2  # the fingers keep the catch speed until they get there
+            self._no_open_until = self._tick + c.catch_hold_ticks
+        if dx < 0.0 and self.phase in _HOLDING and self._tick < self._no_open_until:
+            events.append("catch_hold")  # a grasp that just gave way settles before it relaxes
+            dx = 0.0
+        if dx > max_close or (dx < -c.max_open_step_mm and self.phase in _REGULATED):
+            dx = max_close if dx > 0 else -c.max_open_step_mm
             events.append("step_limited")
         elif dx < -c.max_step_mm:
             dx = -c.max_step_mm
@@ -318,11 +368,14 @@ class GraspController:
             target = min(hi, max(lo, target))
             events.append("range_limited")
         dx = self.width_cmd_mm - target
+        self._last_dx = dx
         self.width_cmd_mm = target
         self._tick += 1
+        speed = c.catch_speed_mm_s if self._fast_ticks > 0 else c.speed_mm_s
+        self._fast_ticks = max(0, self._fast_ticks - 1)
         cmd = GripperCommand(
             position=width_mm_to_position(target),
-            speed=speed_to_register(c.speed_mm_s),
+            speed=speed_to_register(speed),
             force=force_to_register(max(c.force_cap_n, FORCE_RANGE_N[0])),
             width_mm=target,
         )
@@ -355,6 +408,7 @@ class GraspController:
             return c.reach_step_mm, None, None
         acting = contact.acting_sensor(mu_hat)
         cf = contact.cf(mu_hat)
+        self._mu_used = mu_hat
         assert cf is not None  # in contact
         self._force_at[width_mm_to_position(self.width_cmd_mm)] = contact.normal_force_n
         dx, in_band, loose = self._law(contact, cf)
@@ -364,6 +418,17 @@ class GraspController:
             self._mark_loose(permanent=False)
         else:
             self._loose_run = 0
+        rising = self._ratio_rising(contact)
+        if c.catch_step_mm > 0.0 and self.phase in _HOLDING:
+            if cf <= c.catch_cf or rising:
+                dx = max(dx, self._catch_step(contact, cf, events))
+            elif self._last_dx < 0.0 and self._load_kept < 1.0 - _REOPEN_LOAD_DROP:
+                # the last step opened and the contact no longer carries the load it carried (a
+                # contact that holds keeps F_t when F_n eases; one that slips sheds both): undo it
+                self._catching = True
+                events.append("catch_reopened")
+                self._mark_loose(permanent=True)
+                dx = max(dx, -self._last_dx + MM_PER_COUNT)
         if dx > 0.0 and contact.max_normal_force_n >= c.force_cap_n:
             events.append("force_cap")
             dx = 0.0
@@ -377,6 +442,81 @@ class GraspController:
             self.load_done = True
             events.append("load_done")
         return dx, cf, acting
+
+    def _catch_step(self, contact: GraspContact, cf: float, events: list[str]) -> float:
+        """The catch reflex: the closing travel that brings cf back to its target in one step.
+
+        It fires on two cues. cf at or below ``catch_cf``: the tangential load has outgrown
+        what the grip holds at the friction the controller believes in, the grasp slides.
+        F_t / F_n up by more than ``catch_rise`` on its recent level while the grip did not
+        fall: the load grew faster than any friction estimate follows (a load step), so this
+        cue does not depend on mu being right.
+
+        The grip force that restores cf_target at the same F_t and mu is
+        F_n (1 - cf_raw) / (1 - cf_target), cf_raw the unclipped 1 - F_t / (mu F_n). On a load
+        step the grip grows at least with the ratio (F_t / F_n over its recent level), which
+        keeps the margin the grasp had before the step whatever mu is believed. A contact that
+        slides transmits no more than the true mu F_n, so there F_t understates the load: the
+        step asks for at least ``catch_gain`` times more grip force (doubling, by default), and
+        repeats on every tick the grasp still slides, a geometric search that reaches a load
+        several times the grip in a few ticks.
+
+        The travel follows from the contact's stiffness, read from the forces this grasp has
+        seen at neighbouring register counts (the slope towards the nearest looser count
+        visited; ``catch_stiffness_n_per_mm`` before one is known). The step is bounded by
+        ``catch_step_mm`` and by what keeps the pads under the force cap, and runs at
+        ``catch_speed_mm_s``. For ``catch_hold_ticks`` after it the grasp does not open (it settles
+        on its new grip first); then the holding law takes over again, and the count that gave
+        way is remembered as loose, so the grasp never reopens to it.
+        """
+        c = self.config
+        fn = contact.normal_force_n
+        cf_raw = 1.0 - contact.tangential_force_n / (self._mu_used * fn)
+        restore = (1.0 - cf_raw) / (1.0 - c.cf_target) - 1.0
+        sliding = cf <= c.catch_cf
+        grown = self._ratio_growth - 1.0  # the load's growth while the contact still sticks
+        extra_n = fn * (max(restore, c.catch_gain) if sliding else max(restore, grown))
+        k = self._stiffness()
+        headroom_n = c.force_cap_n - contact.max_normal_force_n
+        travel = min(extra_n, headroom_n) / k
+        if travel <= 0.0:
+            return 0.0
+        self._catching = True
+        events.append("catch_slide" if sliding else "catch_load")
+        self._mark_loose(permanent=True)  # the count that gave way: never reopened to this grasp
+        return min(c.catch_step_mm, max(travel, MM_PER_COUNT))
+
+    def _ratio_rising(self, contact: GraspContact) -> bool:
+        """Whether F_t / F_n jumped above its recent level while the grip did not fall: the load
+        grew faster than any friction estimate follows (a load step), whatever mu is believed.
+        Sets the growth factor the catch step is sized by."""
+        ratio = contact.tangential_force_n / contact.normal_force_n
+        recent = self._ratios[-_RATIO_WINDOW:]
+        self._ratios = [*recent, (ratio, contact.normal_force_n, contact.tangential_force_n)]
+        self._load_kept = 1.0
+        if len(recent) < _RATIO_WINDOW // 2:
+            return False
+        base = float(np.median([r for r, _, _ in recent]))
+        grip = float(np.median([f for _, f, _ in recent]))
+        load = float(np.median([t for _, _, t in recent]))
+        self._load_kept = contact.tangential_force_n / load if load > 0.0 else 1.0
+        steady = contact.normal_force_n >= 0.95 * grip  # not a grip that is being let go
+        self._ratio_growth = ratio / base if base > 0.0 else 1.0
+        return steady and base > 0.0 and ratio > base * (1.0 + self.config.catch_rise)
+
+    def _stiffness(self) -> float:
+        """N per mm of closing at the current count, from the forces seen at this count and the
+        nearest looser count this grasp visited (the configured value before there is one)."""
+        c = self.config
+        here = width_mm_to_position(self.width_cmd_mm)
+        f_here = self._force_at.get(here)
+        looser = [p for p, f in self._force_at.items() if p < here and f > self.floor_n]
+        if f_here is not None and looser:
+            p = max(looser)
+            k = (f_here - self._force_at[p]) / ((here - p) * MM_PER_COUNT)
+            if k > 0.0:
+                return min(100.0, max(0.2, k))
+        return c.catch_stiffness_n_per_mm
 
     def _law(self, contact: GraspContact, cf: float) -> tuple[float, bool, int]:
         """The holding law: (closing step dx_g [mm], inside the dead band, looseness: 0 fine,

@@ -317,3 +317,93 @@ def test_never_opens_to_a_count_that_held_almost_nothing_during_reach():
         width = out.command.width_mm
     assert out.command.position >= firm
     assert out.phase is Phase.LOAD and out.load_done  # as gentle as the contact allows
+
+
+def _caught(out) -> bool:
+    return any(e.startswith("catch") for e in out.events)
+
+
+def _holding(cfg: GraspConfig, fn: float = 4.0, ft: float = 1.0) -> GraspController:
+    """A controller in hold on a steady grip (cf 0.5 at MU: inside no band, but steady)."""
+    c = _in_load(cfg)
+    c.step(grip(fn, ft), MU, c.width_cmd_mm)
+    c.request(Phase.LIFT, force=True)
+    c.request(Phase.HOLD)
+    for _ in range(10):  # a steady history of F_t / F_n at this grip
+        c.step(grip(fn, ft), MU, c.width_cmd_mm)
+    return c
+
+
+def test_catch_reflex_closes_by_what_a_load_step_needs_in_one_tick():
+    """A load step: F_t jumps at a steady grip until the contact slides (cf 0.05). With the reflex
+    the controller closes in one tick by more than max_step_mm, at the catch speed; the paper's
+    law alone moves max_step_mm."""
+    on = GraspConfig(min_load_ticks=1, catch_step_mm=4.0, catch_stiffness_n_per_mm=2.0, force_cap_n=40.0)
+    off = on.replace(catch_step_mm=0.0)
+    steps = {}
+    for name, cfg in (("on", on), ("off", off)):
+        c = _holding(cfg)
+        w = c.width_cmd_mm
+        out = c.step(grip(4.0, 1.9), MU, w)  # +90 % load: cf 0.05, the contact slides
+        steps[name] = (out.dx_mm, out.command.speed, _caught(out))
+    assert steps["off"][0] <= off.max_step_mm + 1e-9 and not steps["off"][2]
+    dx, speed, caught = steps["on"]
+    assert caught and off.max_step_mm < dx <= on.catch_step_mm
+    assert speed == ru.speed_to_register(on.catch_speed_mm_s) > ru.speed_to_register(on.speed_mm_s)
+    # sliding: F_t understates the load, so the step doubles the grip (4 N more) at 2 N/mm before a
+    # neighbouring count is known: 2 mm of travel
+    assert dx == pytest.approx(2.0, abs=0.05)
+
+
+def test_catch_reflex_on_a_ratio_jump_grows_the_grip_with_the_load():
+    cfg = GraspConfig(min_load_ticks=1, catch_step_mm=4.0, catch_stiffness_n_per_mm=2.0)
+    c = _holding(cfg)
+    # mu 0.8: the ratio goes 0.25 -> 0.4 (x1.6; cf 0.69 -> 0.5, still in no danger at that mu):
+    # the load grew by 60 % whatever mu is, so the grip grows by 60 %, 2.4 N, 1.2 mm at 2 N/mm
+    out = c.step(grip(4.0, 1.6), 0.8, c.width_cmd_mm)
+    assert _caught(out) and out.dx_mm == pytest.approx(1.2, abs=0.05)
+    c = _holding(cfg)
+    out = c.step(grip(4.0, 1.2), 0.8, c.width_cmd_mm)  # +20 %: below catch_rise, the law's business
+    assert not _caught(out)
+
+
+def test_catch_reflex_fires_on_sliding_and_respects_the_force_cap():
+    cfg = GraspConfig(min_load_ticks=1, catch_step_mm=4.0, force_cap_n=5.0)
+    c = _holding(cfg, fn=4.0, ft=1.0)
+    out = c.step(grip(4.0, 2.0), MU, c.width_cmd_mm)  # F_t = mu F_n: sliding, cf 0
+    assert _caught(out)
+    # one N of headroom to the cap at 2 N/mm: half a mm, not the doubling's 2 mm
+    assert out.dx_mm == pytest.approx(0.5, abs=0.05)
+    c2 = _holding(cfg, fn=5.0, ft=1.0)
+    out = c2.step(grip(5.0, 2.5), MU, c2.width_cmd_mm)  # at the cap: no closing step at all
+    assert out.dx_mm <= 0.0 and "force_cap" in out.events
+
+
+def test_catch_reflex_ignores_noise_at_a_steady_load():
+    cfg = GraspConfig(min_load_ticks=1, catch_step_mm=4.0)
+    c = _holding(cfg, fn=4.0, ft=1.0)
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        out = c.step(grip(4.0, 1.0 * (1 + rng.normal(0, 0.03))), MU, c.width_cmd_mm)
+        assert not _caught(out)
+
+
+def test_catch_reflex_undoes_an_opening_step_that_made_the_contact_slip():
+    """The law opens one step on a grip it believes too firm (a friction estimate above the
+    truth); the contact then sheds load (F_t falls with F_n: it slips): the next tick closes back
+    past the opened count at the catch speed and never reopens to it."""
+    cfg = GraspConfig(min_load_ticks=1, catch_step_mm=4.0)
+    c = _holding(cfg, fn=4.0, ft=0.8)  # cf 0.6 at MU: the law opens
+    pos0 = ru.width_mm_to_position(c.width_cmd_mm)
+    out = c.step(grip(4.0, 0.8), MU, c.width_cmd_mm)
+    assert out.dx_mm < 0.0 and out.command.position < pos0
+    opened_to = out.command.position
+    out = c.step(grip(1.5, 0.5), MU, c.width_cmd_mm)  # F_t 0.8 -> 0.5: the load is no longer carried
+    assert "catch_reopened" in out.events and out.command.position > opened_to
+    assert out.command.speed == ru.speed_to_register(cfg.catch_speed_mm_s)
+    for _ in range(30):  # back on a firm grip: the law opens again, but never to that count
+        out = c.step(grip(4.0, 0.8), MU, c.width_cmd_mm)
+        assert out.command.position > opened_to
+    off = _holding(cfg.replace(catch_step_mm=0.0), fn=4.0, ft=0.8)
+    off.step(grip(4.0, 0.8), MU, off.width_cmd_mm)
+    assert "catch_reopened" not in off.step(grip(1.5, 0.5), MU, off.width_cmd_mm).events

@@ -319,16 +319,24 @@ def _wait_for_start(dashboard: Any, estimator: str) -> str | None:
 
 def cmd_list(args: argparse.Namespace) -> int:
     from twin.backend import BACKENDS, _load_builtin_backends
-    from twin.estimators import CONTROLLERS, ESTIMATORS
+    from twin.estimators import CONTROLLERS, ESTIMATORS, RECOMMENDED_STACK, TRUTH_CONTROLLERS
     from twin.objects import load_catalogue
     from twin.scenario import list_scenarios
 
     _load_builtin_backends()
+    est, ctl = RECOMMENDED_STACK
+
+    def mark(name: str, recommended: str) -> str:
+        if name in TRUTH_CONTROLLERS:
+            return f"{name} (evaluation only: reads ground truth)"
+        return f"{name} (recommended)" if name == recommended else name
+
     print("backends:   ", ", ".join(sorted(BACKENDS)))
     print("scenarios:  ", ", ".join(list_scenarios()))
-    print("estimators: ", ", ".join(sorted(ESTIMATORS)))
-    print("controllers:", ", ".join(sorted(CONTROLLERS)))
+    print("estimators: ", ", ".join(mark(n, est) for n in sorted(ESTIMATORS)))
+    print("controllers:", ", ".join(mark(n, ctl) for n in sorted(CONTROLLERS)))
     print("objects:    ", ", ".join(sorted(load_catalogue())))
+    print(f"recommended: --estimator {est} --controller {ctl} (README, Evaluation)")
     return 0
 
 

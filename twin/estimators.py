@@ -5,7 +5,10 @@
 * controllers: ``paper`` (Algorithm 2, cf from the posterior mean), ``risk_aware`` (the same
   law, cf from a conservative posterior quantile of mu: the scenario's ``risk.mu_quantile``,
   0.1 by default) and ``fixed_force`` (the baseline: a set normal force, no estimation in the
-  loop; the filter still runs so that its estimate is logged).
+  loop; the filter still runs so that its estimate is logged), ``catch`` (``risk_aware`` with
+  the catch reflex: a closing step sized to restore cf when it falls below ``catch_cf``, see
+  :meth:`controllers.GraspController._catch_step`); more register themselves with
+  :func:`register_controller` (the evaluation's ground-truth ``oracle`` does).
 """
 
 from __future__ import annotations
@@ -28,7 +31,17 @@ from controllers import (
 from controllers.baseline import FixedForceController
 from twin.scenario import Scenario
 
-__all__ = ["CONTROLLERS", "ESTIMATORS", "GraspStack", "make_stack"]
+__all__ = [
+    "CATCH_STEP_MM",
+    "CONTROLLERS",
+    "ESTIMATORS",
+    "RECOMMENDED_STACK",
+    "RISK_AWARE",
+    "TRUTH_CONTROLLERS",
+    "GraspStack",
+    "make_stack",
+    "register_controller",
+]
 
 
 @dataclass
@@ -69,12 +82,44 @@ def _fixed_force_controller(scenario: Scenario, cfg: Any) -> GraspController:
     return FixedForceController(cfg, scenario.fixed_force_config())
 
 
-CONTROLLERS: dict[str, Callable[[Scenario, Any], GraspController]] = {
+#: the catch reflex's step bound in the ``catch`` controller (GraspConfig.catch_step_mm): at the
+#: 2F-85's top speed (150 mm/s) the fingers travel 5 mm in one 30 Hz tick
+CATCH_STEP_MM = 4.0
+
+
+def _catch_controller(scenario: Scenario, cfg: Any) -> GraspController:
+    if cfg.catch_step_mm <= 0.0:  # the scenario's own value wins
+        cfg = cfg.replace(catch_step_mm=CATCH_STEP_MM)
+    return GraspController(cfg)
+
+
+ControllerFactory = Callable[[Scenario, Any], GraspController]
+CONTROLLERS: dict[str, ControllerFactory] = {
     "paper": _paper_controller,
     "risk_aware": _paper_controller,
     "fixed_force": _fixed_force_controller,
+    "catch": _catch_controller,
 }
+#: the (estimator, controller) pair the README's evaluation recommends, chosen on the tuning
+#: suite (standard at its seed, and smoke) and reported on held-out seeds and the stress suite
+RECOMMENDED_STACK = ("field", "catch")
+#: controllers that form cf with a low posterior quantile of mu (the scenario's risk.mu_quantile)
+RISK_AWARE = frozenset({"risk_aware", "catch"})
+#: controllers that read the simulator's ground truth (evaluation references): the runner hands
+#: them the truth before every step and refuses them on a backend without it
+TRUTH_CONTROLLERS: set[str] = set()
 ESTIMATORS = OBSERVATION_MODELS
+
+
+def register_controller(name: str, factory: ControllerFactory, *, needs_truth: bool = False) -> None:
+    """Add a controller by name (``factory(scenario, grasp_config)``). A controller that
+    ``needs_truth`` gets ``observe_truth(truth)`` before every step and runs only on a backend
+    with ground truth."""
+    CONTROLLERS[name] = factory
+    if needs_truth:
+        TRUTH_CONTROLLERS.add(name)
+    else:
+        TRUTH_CONTROLLERS.discard(name)
 
 
 def make_stack(
@@ -94,5 +139,5 @@ def make_stack(
     model = make_observation_model(estimator, **params)
     pf = ParticleFilter(model, scenario.filter_config(), rng=rng)
     ctl = CONTROLLERS[controller](scenario, cfg)
-    q = scenario.risk_quantile() if controller == "risk_aware" else None
+    q = scenario.risk_quantile() if controller in RISK_AWARE else None
     return GraspStack(pf, ctl, mu_quantile=q)

@@ -1,9 +1,11 @@
-"""The evaluation suite (issue 6, items 4 and 5): randomized trials for every method, their
-metrics, the summary per method and the figures. ``python -m twin evaluate`` (twin.evaluate)."""
+"""The evaluation suite: randomized trials for every method, their metrics, the summary per method
+and the figures (``python -m twin evaluate``, twin.evaluate), and the ground-truth ``oracle``
+controller they are measured against (registered on import)."""
 
 from __future__ import annotations
 
 from twin.evaluation.metrics import load_step_response_s, summarise_method, trial_metrics
+from twin.evaluation.oracle import OracleController
 from twin.evaluation.suite import (
     DEFAULT_METHODS,
     Method,
@@ -19,6 +21,7 @@ from twin.evaluation.suite import (
 __all__ = [
     "DEFAULT_METHODS",
     "Method",
+    "OracleController",
     "Suite",
     "Trial",
     "build_scenario",

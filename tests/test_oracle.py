@@ -1,0 +1,82 @@
+"""The evaluation-only oracle: it reads the twin's ground truth, so it is refused on a backend
+without any, and on the twin it is the floor of gentleness the other methods are measured by."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from twin.backend import BackendBase, make_backend
+from twin.cli import backend_config
+from twin.errors import TwinConfigError
+from twin.estimators import CONTROLLERS, TRUTH_CONTROLLERS
+from twin.evaluation import OracleController
+from twin.runner import Runner
+from twin.scenario import load_scenario
+
+
+def test_the_oracle_is_registered_as_reading_ground_truth_and_lives_outside_controllers() -> None:
+    import twin.evaluation.oracle as oracle_module
+
+    assert "oracle" in CONTROLLERS and "oracle" in TRUTH_CONTROLLERS
+    assert TRUTH_CONTROLLERS == {"oracle"}  # no controller a rig can run reads the truth
+    assert "controllers" not in Path(oracle_module.__file__).parts[-2:]
+
+
+class _NoTruth(BackendBase):
+    """A backend without ground truth (as the real rig); activating it would be a failure here."""
+
+    def __init__(self) -> None:
+        super().__init__(name="no_truth")
+        self.activated = False
+
+    def _on_configure(self, config: dict) -> None:
+        pass
+
+    def _on_activate(self) -> None:
+        self.activated = True
+        raise AssertionError("activated before the controller was checked")
+
+
+def test_the_oracle_is_refused_before_a_backend_without_truth_is_activated() -> None:
+    b = _NoTruth()
+    b.configure({})
+    runner = Runner(b, load_scenario("pick_cup"), controller="oracle")
+    with pytest.raises(TwinConfigError, match=r"reads ground truth.*backend 'no_truth' has none"):
+        runner.run()
+    assert not b.activated
+
+
+def _run(scenario: str, estimator: str, controller: str) -> dict:
+    sc = load_scenario(scenario)
+    b = make_backend("sim")
+    try:
+        b.configure(backend_config(sc, seed=sc.seed, headless=True))
+        return Runner(b, sc, estimator=estimator, controller=controller, seed=sc.seed).run().summary
+    finally:
+        b.close()
+
+
+def test_the_oracle_holds_and_is_at_least_as_gentle_as_the_estimating_controllers() -> None:
+    oracle = _run("cup_watering", "paper", "oracle")
+    field = _run("cup_watering", "field", "paper")
+    paper = _run("cup_watering", "paper", "paper")
+    assert oracle["held"] and not oracle["dropped"]
+    assert oracle["grip_ratio_median"] <= 1.01 * field["grip_ratio_median"]
+    assert oracle["grip_ratio_median"] < 0.5 * paper["grip_ratio_median"]
+
+
+def test_the_oracle_needs_the_truth_every_tick() -> None:
+    from controllers import GraspConfig
+
+    c = OracleController(GraspConfig())
+    assert c.needs_truth
+    with pytest.raises(RuntimeError, match="observe_truth"):
+        from frames import uniform_grip
+
+        from controllers import Phase, grasp_contact
+
+        c.start(40.0)
+        c.phase = Phase.HOLD
+        c.step(grasp_contact([uniform_grip(2.0, 0.5), uniform_grip(2.0, 0.5)]), 0.5, 40.0)

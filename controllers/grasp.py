@@ -91,6 +91,8 @@ _HOLDING = frozenset({Phase.LIFT, Phase.HOLD, Phase.REPLACE})
 _RATIO_WINDOW = 8
 #: the fall of F_t right after an opening step that makes the catch reflex undo the step
 _REOPEN_LOAD_DROP = 0.2
+#: a change of F_t counts for the catch reflex only beyond this many sigmas of its recent spread
+_NOISE_SIGMAS = 4.0
 #: phase -> phases a sequencer may request from it (release is allowed from anywhere).
 _REQUESTABLE: dict[Phase, frozenset[Phase]] = {
     Phase.REACH: frozenset({Phase.LIFT}),  # kept until reach and load have ended
@@ -128,7 +130,7 @@ class GraspConfig:
     field_contact_points: int = 6
     catch_step_mm: float = 0.0
     catch_cf: float = 0.1
-    catch_gain: float = 1.0
+    catch_gain: float = 0.5
     catch_rise: float = 0.3
     catch_hold_ticks: int = 15
     catch_speed_mm_s: float = 150.0
@@ -253,11 +255,11 @@ class GraspController:
         self._force_at: dict[int, float] = {}  # POS register -> grip force last seen there
         self._catching = False  # this tick's step is a catch (bounded by catch_step_mm)
         self._mu_used = 1.0  # the mu of this tick's cf
-        self._ratio_growth = 1.0  # F_t / F_n now over its recent level
         self._last_dx = 0.0  # the closing travel commanded on the previous tick
         self._no_open_until = 0  # no opening step before this tick (after a catch)
         self._ratios: list[tuple[float, float, float]] = []  # (F_t / F_n, F_n, F_t), recent ticks
-        self._load_kept = 1.0  # F_t now over its recent level
+        self._load_kept = 1.0  # F_t now over its recent level (1 unless it fell out of its noise)
+        self._load_growth_n = 0.0  # F_t now minus its recent level
         self._fast_ticks = 0  # ticks left at the catch speed
 
     # -- sequencing -------------------------------------------------------------------------
@@ -422,9 +424,11 @@ class GraspController:
         if c.catch_step_mm > 0.0 and self.phase in _HOLDING:
             if cf <= c.catch_cf or rising:
                 dx = max(dx, self._catch_step(contact, cf, events))
-            elif self._last_dx < 0.0 and self._load_kept < 1.0 - _REOPEN_LOAD_DROP:
-                # the last step opened and the contact no longer carries the load it carried (a
-                # contact that holds keeps F_t when F_n eases; one that slips sheds both): undo it
+            elif self._last_dx < 0.0 and self._load_kept < 1.0 - _REOPEN_LOAD_DROP and cf < c.cf_target:
+                # the last step opened, the contact no longer carries the load it carried (one
+                # that holds keeps F_t when F_n eases, one that slips sheds both) and the margin
+                # fell under its target (a soft contact whose pressed area shrinks sheds measured
+                # F_t too, but keeps its margin): undo the step
                 self._catching = True
                 events.append("catch_reopened")
                 self._mark_loose(permanent=True)
@@ -448,14 +452,15 @@ class GraspController:
 
         It fires on two cues. cf at or below ``catch_cf``: the tangential load has outgrown
         what the grip holds at the friction the controller believes in, the grasp slides.
-        F_t / F_n up by more than ``catch_rise`` on its recent level while the grip did not
-        fall: the load grew faster than any friction estimate follows (a load step), so this
+        F_t / F_n up by more than ``catch_rise`` on its recent level at a steady grip: the load
+        grew faster than any friction estimate follows (a load step), so this
         cue does not depend on mu being right.
 
         The grip force that restores cf_target at the same F_t and mu is
         F_n (1 - cf_raw) / (1 - cf_target), cf_raw the unclipped 1 - F_t / (mu F_n). On a load
-        step the grip grows at least with the ratio (F_t / F_n over its recent level), which
-        keeps the margin the grasp had before the step whatever mu is believed. A contact that
+        step the grip grows at least by what the added tangential load needs at the believed mu
+        and margin, ΔF_t / (mu (1 - cf_target)) (the increment depends on mu far less than
+        the absolute cf does). A contact that
         slides transmits no more than the true mu F_n, so there F_t understates the load: the
         step asks for at least ``catch_gain`` times more grip force (doubling, by default), and
         repeats on every tick the grasp still slides, a geometric search that reaches a load
@@ -474,7 +479,8 @@ class GraspController:
         cf_raw = 1.0 - contact.tangential_force_n / (self._mu_used * fn)
         restore = (1.0 - cf_raw) / (1.0 - c.cf_target) - 1.0
         sliding = cf <= c.catch_cf
-        grown = self._ratio_growth - 1.0  # the load's growth while the contact still sticks
+        # a load step: the grip the added tangential load needs at the believed mu and margin
+        grown = self._load_growth_n / (self._mu_used * (1.0 - c.cf_target)) / fn
         extra_n = fn * (max(restore, c.catch_gain) if sliding else max(restore, grown))
         k = self._stiffness()
         headroom_n = c.force_cap_n - contact.max_normal_force_n
@@ -487,9 +493,10 @@ class GraspController:
         return min(c.catch_step_mm, max(travel, MM_PER_COUNT))
 
     def _ratio_rising(self, contact: GraspContact) -> bool:
-        """Whether F_t / F_n jumped above its recent level while the grip did not fall: the load
+        """Whether F_t / F_n jumped above its recent level at a steady grip: the load
         grew faster than any friction estimate follows (a load step), whatever mu is believed.
-        Sets the growth factor the catch step is sized by."""
+        Records the rise of F_t the catch step is sized by, and how much of its recent level F_t
+        kept (for the undo of an opening step); changes within F_t's noise count for neither."""
         ratio = contact.tangential_force_n / contact.normal_force_n
         recent = self._ratios[-_RATIO_WINDOW:]
         self._ratios = [*recent, (ratio, contact.normal_force_n, contact.tangential_force_n)]
@@ -498,10 +505,20 @@ class GraspController:
             return False
         base = float(np.median([r for r, _, _ in recent]))
         grip = float(np.median([f for _, f, _ in recent]))
-        load = float(np.median([t for _, _, t in recent]))
-        self._load_kept = contact.tangential_force_n / load if load > 0.0 else 1.0
-        steady = contact.normal_force_n >= 0.95 * grip  # not a grip that is being let go
-        self._ratio_growth = ratio / base if base > 0.0 else 1.0
+        loads = np.array([t for _, _, t in recent])
+        load = float(np.median(loads))
+        # F_t's own spread at this grip (median absolute deviation): a change must stand out of it
+        spread = 1.4826 * float(np.median(np.abs(loads - load)))
+        change = contact.tangential_force_n - load
+        self._load_growth_n = max(0.0, change)
+        self._load_kept = (
+            contact.tangential_force_n / load if load > 0.0 and -change > _NOISE_SIGMAS * spread else 1.0
+        )
+        if change <= _NOISE_SIGMAS * spread:
+            return False
+        # a steady grip: not one being let go, nor one the reflex itself is closing (a contact
+        # taken again after a slide picks its load up again, which is no load step)
+        steady = abs(contact.normal_force_n - grip) <= 0.1 * grip
         return steady and base > 0.0 and ratio > base * (1.0 + self.config.catch_rise)
 
     def _stiffness(self) -> float:

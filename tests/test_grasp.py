@@ -338,7 +338,9 @@ def test_catch_reflex_closes_by_what_a_load_step_needs_in_one_tick():
     """A load step: F_t jumps at a steady grip until the contact slides (cf 0.05). With the reflex
     the controller closes in one tick by more than max_step_mm, at the catch speed; the paper's
     law alone moves max_step_mm."""
-    on = GraspConfig(min_load_ticks=1, catch_step_mm=4.0, catch_stiffness_n_per_mm=2.0, force_cap_n=40.0)
+    on = GraspConfig(
+        min_load_ticks=1, catch_step_mm=4.0, catch_gain=1.0, catch_stiffness_n_per_mm=2.0, force_cap_n=40.0
+    )
     off = on.replace(catch_step_mm=0.0)
     steps = {}
     for name, cfg in (("on", on), ("off", off)):
@@ -359,9 +361,9 @@ def test_catch_reflex_on_a_ratio_jump_grows_the_grip_with_the_load():
     cfg = GraspConfig(min_load_ticks=1, catch_step_mm=4.0, catch_stiffness_n_per_mm=2.0)
     c = _holding(cfg)
     # mu 0.8: the ratio goes 0.25 -> 0.4 (x1.6; cf 0.69 -> 0.5, still in no danger at that mu):
-    # the load grew by 60 % whatever mu is, so the grip grows by 60 %, 2.4 N, 1.2 mm at 2 N/mm
+    # the added 0.6 N of F_t needs 0.6 / (0.8 x 0.75) = 1 N more grip, 0.5 mm at 2 N/mm
     out = c.step(grip(4.0, 1.6), 0.8, c.width_cmd_mm)
-    assert _caught(out) and out.dx_mm == pytest.approx(1.2, abs=0.05)
+    assert _caught(out) and out.dx_mm == pytest.approx(0.5, abs=0.05)
     c = _holding(cfg)
     out = c.step(grip(4.0, 1.2), 0.8, c.width_cmd_mm)  # +20 %: below catch_rise, the law's business
     assert not _caught(out)
@@ -398,7 +400,7 @@ def test_catch_reflex_undoes_an_opening_step_that_made_the_contact_slip():
     out = c.step(grip(4.0, 0.8), MU, c.width_cmd_mm)
     assert out.dx_mm < 0.0 and out.command.position < pos0
     opened_to = out.command.position
-    out = c.step(grip(1.5, 0.5), MU, c.width_cmd_mm)  # F_t 0.8 -> 0.5: the load is no longer carried
+    out = c.step(grip(1.3, 0.5), MU, c.width_cmd_mm)  # F_t 0.8 -> 0.5 and cf 0.23: it slips out
     assert "catch_reopened" in out.events and out.command.position > opened_to
     assert out.command.speed == ru.speed_to_register(cfg.catch_speed_mm_s)
     for _ in range(30):  # back on a firm grip: the law opens again, but never to that count
@@ -406,4 +408,14 @@ def test_catch_reflex_undoes_an_opening_step_that_made_the_contact_slip():
         assert out.command.position > opened_to
     off = _holding(cfg.replace(catch_step_mm=0.0), fn=4.0, ft=0.8)
     off.step(grip(4.0, 0.8), MU, off.width_cmd_mm)
-    assert "catch_reopened" not in off.step(grip(1.5, 0.5), MU, off.width_cmd_mm).events
+    assert "catch_reopened" not in off.step(grip(1.3, 0.5), MU, off.width_cmd_mm).events
+
+
+def test_catch_reflex_leaves_a_soft_contact_that_keeps_its_margin_open():
+    """On a soft contact an opening step shrinks the pressed area, so the measured F_t falls with
+    F_n although nothing slips; with the margin kept (cf above target) the step is not undone."""
+    cfg = GraspConfig(min_load_ticks=1, catch_step_mm=4.0)
+    c = _holding(cfg, fn=4.0, ft=0.8)
+    assert c.step(grip(4.0, 0.8), MU, c.width_cmd_mm).dx_mm < 0.0
+    out = c.step(grip(1.6, 0.36), MU, c.width_cmd_mm)  # F_t -55 %, cf 0.55: margin kept
+    assert not _caught(out)

@@ -80,3 +80,43 @@ def test_the_oracle_needs_the_truth_every_tick() -> None:
         c.start(40.0)
         c.phase = Phase.HOLD
         c.step(grasp_contact([uniform_grip(2.0, 0.5), uniform_grip(2.0, 0.5)]), 0.5, 40.0)
+
+
+def test_a_small_suite_runs_the_oracle_and_the_recommended_stack_against_it(tmp_path: Path) -> None:
+    """What CI runs of the evaluation: two trials with a load step, the oracle beside the
+    recommended stack; every row is paired with the oracle's run of the same trial."""
+    import json
+
+    from twin.estimators import RECOMMENDED_STACK
+    from twin.evaluate import run_suite
+    from twin.evaluation import parse_suite
+
+    est, ctl = RECOMMENDED_STACK
+    suite = parse_suite(
+        {
+            "name": "oracle_ci",
+            "seed": 5,
+            "trials": 2,
+            "methods": [
+                {"estimator": "paper", "controller": "oracle"},
+                {"estimator": est, "controller": ctl},
+            ],
+            "objects": ["cup", "kiwifruit"],
+            "mass_step": {"probability": 1.0, "increase": [1.0, 1.5], "ramp_s": 0.05},
+            "event_time_s": [6.0, 6.2],
+            "hold_s": 3.0,
+            "duration_s": 14,
+            "figures": [],
+        }
+    )
+    res = run_suite(suite, out=tmp_path, workers=2, figures=False, progress=False)
+    assert res.meta["errors"] == []
+    oracle = [r for r in res.rows if r["controller"] == "oracle"]
+    assert all(r["held"] and not r["dropped"] for r in oracle)
+    assert all(r["grip_ratio_vs_oracle"] == 1.0 for r in oracle)
+    for r in res.rows:
+        assert r["oracle_dropped"] is False and r["load_step_carried"] is True
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    by = {m["method"]: m for m in summary["methods"]}
+    assert by[f"{est}/{ctl}"]["grip_ratio_vs_oracle_median"] is not None
+    assert "grip / oracle" in (tmp_path / "summary.md").read_text()

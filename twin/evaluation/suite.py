@@ -115,6 +115,7 @@ DEFAULT_METHODS = (
     Method("paper", "paper"),
     Method("field", "paper"),
     Method("field", "risk_aware"),
+    Method("field", "catch"),
     Method("paper", "fixed_force"),
     Method("paper", ORACLE_CONTROLLER),
 )

@@ -471,3 +471,15 @@ def test_a_recording_missing_its_last_byte_is_incomplete(tmp_path: Path) -> None
     cut.write_bytes(path.read_bytes()[:-1])
     rec = read_recording(cut)
     assert not rec.complete and rec.n_ticks == read_recording(path).n_ticks
+
+
+def test_the_dashboard_is_read_only_on_a_backend_that_drives_hardware() -> None:
+    from twin.backend import BackendBase, make_backend
+    from twin.cli import dashboard_read_only
+
+    rig_like = BackendBase(name="rig")  # no ground truth, as the real backend
+    sim = make_backend("sim")
+    assert dashboard_read_only(rig_like, read_only=False, control=False)
+    assert not dashboard_read_only(rig_like, read_only=False, control=True)  # --dashboard-control
+    assert not dashboard_read_only(sim, read_only=False, control=False)
+    assert dashboard_read_only(sim, read_only=True, control=True)  # --read-only always wins

@@ -23,7 +23,7 @@ from twin.cliargs import OneLineParser, duration_s, output_file, port, seed
 from twin.errors import TwinError
 from twin.tabular import jsonable, write_csv
 
-__all__ = ["backend_config", "main"]
+__all__ = ["backend_config", "dashboard_read_only", "main"]
 
 log = logging.getLogger("twin")
 
@@ -44,6 +44,14 @@ def backend_config(scenario: Any, *, seed: int, headless: bool) -> dict[str, Any
     if scenario.sensor_noise_n is not None:
         cfg["sensor_noise_n"] = scenario.sensor_noise_n
     return cfg
+
+
+def dashboard_read_only(backend: Any, *, read_only: bool, control: bool) -> bool:
+    """Whether the dashboard gets no controls: when asked, and on a backend without ground truth
+    (one that drives hardware) unless ``control`` (``--dashboard-control``) says otherwise."""
+    from twin.backend import GroundTruthSource
+
+    return read_only or (not isinstance(backend, GroundTruthSource) and not control)
 
 
 class Progress:
@@ -110,14 +118,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             from twin.dashboard import Dashboard
         except ModuleNotFoundError as e:
             raise TwinError(f"--dashboard: the dashboard is not available ({e})") from None
-        from twin.backend import GroundTruthSource
         from twin.estimators import ESTIMATORS
 
         choices = (args.estimator, *sorted(set(ESTIMATORS) - {args.estimator}))
-        # a backend without ground truth drives hardware: its dashboard watches unless told otherwise
-        read_only = args.read_only or (
-            not isinstance(backend, GroundTruthSource) and not args.dashboard_control
-        )
+        read_only = dashboard_read_only(backend, read_only=args.read_only, control=args.dashboard_control)
         if read_only and not args.read_only:
             print(
                 f"dashboard: read-only on the {backend.name} backend "

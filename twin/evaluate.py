@@ -191,16 +191,12 @@ def run_suite(
     }  # fmt: skip
     files: list[Path] = []
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        write_csv(rows, out / "trials.csv")
-        write_json({"meta": meta, "methods": summaries}, out / "summary.json")
         md = (
             _heading(suite, len(labels), tuning_seed)
             + markdown_table(summaries)
             + f"\n{len(tasks)} runs in {wall:.0f} s wall ({meta['executor']}, {workers} workers).\n"
         )
-        (out / "summary.md").write_text(md)
-        files += [out / "trials.csv", out / "summary.json", out / "summary.md"]
+        files += _write_tables(out, rows, meta, summaries, md)
         if figures:
             for f in suite.figures:
                 traces = []
@@ -212,6 +208,17 @@ def run_suite(
                     files.append(plot_paper_figure(f, traces, out / f"fig_{f}.png"))
         files += _write_outcome_plots(rows, labels, out)
     return EvaluationResult(rows, summaries, meta, files)
+
+
+def _write_tables(
+    out: Path, rows: list[dict[str, Any]], meta: dict[str, Any], summaries: list[dict[str, Any]], md: str
+) -> list[Path]:
+    """trials.csv, summary.json and summary.md (``md``) in ``out``; the paths written."""
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(rows, out / "trials.csv")
+    write_json({"meta": meta, "methods": summaries}, out / "summary.json")
+    (out / "summary.md").write_text(md)
+    return [out / "trials.csv", out / "summary.json", out / "summary.md"]
 
 
 def _check_seeds(seeds: Sequence[int]) -> None:
@@ -284,9 +291,6 @@ def run_seeds(
     }  # fmt: skip
     files: list[Path] = []
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        write_csv(rows, out / "trials.csv")
-        write_json({"meta": meta, "methods": summaries}, out / "summary.json")
         md = (
             f"# Suite {suite.name}: {len(seeds)} x {suite.trials} trials x {len(labels)} methods, pooled\n\n"
             f"{meta['trials']} trials per method over "
@@ -295,8 +299,7 @@ def run_seeds(
             + f"\nPer seed: {', '.join(f'seed{k}/' for k in seeds)}. {meta['runs']} runs in "
             f"{wall:.0f} s wall ({meta['executor']}, {meta['workers']} workers).\n"
         )
-        (out / "summary.md").write_text(md)
-        files += [out / "trials.csv", out / "summary.json", out / "summary.md"]
+        files += _write_tables(out, rows, meta, summaries, md)
         if figures:
             files += _write_outcome_plots(rows, labels, out)
         files += [p for _k, res in runs for p in res.files]

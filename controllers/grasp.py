@@ -260,6 +260,9 @@ class GraspController:
         self._ratios: list[tuple[float, float, float]] = []  # (F_t / F_n, F_n, F_t), recent ticks
         self._load_kept = 1.0  # F_t now over its recent level (1 unless it fell out of its noise)
         self._load_growth_n = 0.0  # F_t now minus its recent level
+        self._load_rising = False  # F_t rose out of its noise on this tick
+        self._grip_n = 0.0  # the grip's recent level (F_n median)
+        self._follow_n = 0.0  # F_t's rise since the last tick, when out of its noise
         self._fast_ticks = 0  # ticks left at the catch speed
 
     # -- sequencing -------------------------------------------------------------------------
@@ -429,10 +432,22 @@ class GraspController:
                 # that holds keeps F_t when F_n eases, one that slips sheds both) and the margin
                 # fell under its target (a soft contact whose pressed area shrinks sheds measured
                 # F_t too, but keeps its margin): undo the step
+                # F_t no longer tells the load: ask for catch_gain more than the grip before
                 self._catching = True
                 events.append("catch_reopened")
                 self._mark_loose(permanent=True)
-                dx = max(dx, -self._last_dx + MM_PER_COUNT)
+                regrip = ((1.0 + c.catch_gain) * self._grip_n - contact.normal_force_n) / self._stiffness()
+                dx = max(dx, -self._last_dx + MM_PER_COUNT, min(regrip, c.catch_step_mm))
+            elif self._tick < self._no_open_until and self._follow_n > 0.0:
+                # just after a catch the load still grows (a ramp, or a contact still slipping):
+                # follow every rise of F_t with the grip it needs
+                self._catching = True
+                events.append("catch_follow")
+                travel = self._follow_n / (mu_hat * (1.0 - c.cf_target)) / self._stiffness()
+                dx = max(dx, min(c.catch_step_mm, max(travel, MM_PER_COUNT)))
+            elif dx < 0.0 and self._load_rising:
+                events.append("catch_hold")  # never loosen while the load is growing
+                dx = 0.0
         if dx > 0.0 and contact.max_normal_force_n >= c.force_cap_n:
             events.append("force_cap")
             dx = 0.0
@@ -501,6 +516,8 @@ class GraspController:
         recent = self._ratios[-_RATIO_WINDOW:]
         self._ratios = [*recent, (ratio, contact.normal_force_n, contact.tangential_force_n)]
         self._load_kept = 1.0
+        self._load_rising = False
+        self._follow_n = 0.0
         if len(recent) < _RATIO_WINDOW // 2:
             return False
         base = float(np.median([r for r, _, _ in recent]))
@@ -511,6 +528,11 @@ class GraspController:
         spread = 1.4826 * float(np.median(np.abs(loads - load)))
         change = contact.tangential_force_n - load
         self._load_growth_n = max(0.0, change)
+        self._load_rising = change > _NOISE_SIGMAS * spread
+        self._grip_n = grip
+        prev = recent[-1][2]
+        rise = contact.tangential_force_n - prev
+        self._follow_n = rise if rise > _NOISE_SIGMAS * spread else 0.0
         self._load_kept = (
             contact.tangential_force_n / load if load > 0.0 and -change > _NOISE_SIGMAS * spread else 1.0
         )

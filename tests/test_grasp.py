@@ -320,7 +320,7 @@ def test_never_opens_to_a_count_that_held_almost_nothing_during_reach():
 
 
 def _caught(out) -> bool:
-    return any(e.startswith("catch") for e in out.events)
+    return any(e.startswith("catch") and e != "catch_hold" for e in out.events)
 
 
 def _holding(cfg: GraspConfig, fn: float = 4.0, ft: float = 1.0) -> GraspController:

@@ -419,3 +419,17 @@ def test_catch_reflex_leaves_a_soft_contact_that_keeps_its_margin_open():
     assert c.step(grip(4.0, 0.8), MU, c.width_cmd_mm).dx_mm < 0.0
     out = c.step(grip(1.6, 0.36), MU, c.width_cmd_mm)  # F_t -55 %, cf 0.55: margin kept
     assert not _caught(out)
+
+
+def test_catch_reflex_follows_a_load_that_keeps_growing_and_never_loosens_while_it_grows():
+    cfg = GraspConfig(min_load_ticks=1, catch_step_mm=4.0, catch_stiffness_n_per_mm=2.0)
+    c = _holding(cfg, fn=4.0, ft=1.0)
+    out = c.step(grip(4.0, 1.6), MU, c.width_cmd_mm)  # a load step: caught
+    assert "catch_load" in out.events
+    out = c.step(grip(5.0, 2.2), MU, c.width_cmd_mm)  # the ramp goes on (F_n up by the catch)
+    assert "catch_follow" in out.events and out.dx_mm > 0.0
+    # no catch in reach: F_t rising out of its noise blocks the law's opening step
+    c = _holding(cfg, fn=4.0, ft=0.8)  # cf 0.6: the law opens on a steady load ...
+    assert c.step(grip(4.0, 0.8), MU, c.width_cmd_mm).dx_mm < 0.0
+    out = c.step(grip(4.0, 0.9), MU, c.width_cmd_mm)  # ... but not while the load grows
+    assert "catch_hold" in out.events and out.dx_mm == 0.0

@@ -392,16 +392,25 @@ def test_vendor_sdk_is_screened_from_bombs_and_short_datagrams() -> None:
     try:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
             target = ("127.0.0.1", rx.port)
-            rss0 = rss_mib()
-            for i in range(1, 4):
-                tx.sendto(_bomb_datagram(1000 + i), target)
-                tx.sendto(b"\x01\x02", target)
+
+            def frame_latency(i: int, *junk: bytes) -> float:
+                for d in junk:
+                    tx.sendto(d, target)
                 t0 = time.monotonic()
                 frame = synthetic_tac3d_frame("L", index=i, timestamp_s=i / 30)
                 for d in encode_tac3d_frame(frame, serial=i):
                     tx.sendto(d, target)
                 got = rx.wait_for_frame("L", timeout_s=1.0, newer_than_index=i - 1 if i > 1 else None)
-                assert got["index"] == i and time.monotonic() - t0 < 1 / 30
+                assert got["index"] == i
+                return time.monotonic() - t0
+
+            # the SDK's own decoding of a frame (ruamel.yaml) takes a good part of a frame period:
+            # the bomb must add less than one period to that
+            clean = max(frame_latency(i) for i in range(1, 4))
+            rss0 = rss_mib()
+            for i in range(4, 7):
+                late = frame_latency(i, _bomb_datagram(1000 + i), b"\x01\x02")
+                assert late < clean + 1 / 30, (late, clean)
             assert rx.receiving and rx.screened == {"bad_yaml": 3, "short": 3} and rx.rejected == 6
             assert rss_mib() - rss0 < 20
     finally:

@@ -33,6 +33,7 @@ __all__ = [
     "read_mapping",
     "read_yaml",
     "resolve_named",
+    "scan_yaml",
 ]
 
 T = TypeVar("T")
@@ -97,31 +98,65 @@ def parse_yaml(
             raise TwinConfigError(f"{source} is not UTF-8 text (byte {e.start})") from None
     if "\x00" in text:
         raise TwinConfigError(f"{source} is not text (it holds a NUL byte)")
-    depth = nodes = documents = 0
     try:
-        for event in yaml.parse(text, Loader=_Loader):
-            if isinstance(event, yaml.AliasEvent):
-                raise TwinConfigError(f"{source}: YAML aliases (*name) are not accepted")
-            if isinstance(event, _NODE_EVENTS):
-                nodes += 1
-                if nodes > max_nodes:
-                    raise TwinConfigError(f"{source}: more than {max_nodes} YAML nodes")
-            if isinstance(event, yaml.CollectionStartEvent):
-                depth += 1
-                if depth > max_depth:
-                    raise TwinConfigError(f"{source}: YAML nested deeper than {max_depth} levels")
-            elif isinstance(event, yaml.CollectionEndEvent):
-                depth -= 1
-            elif isinstance(event, yaml.DocumentStartEvent):
-                documents += 1
-                if documents > 1:
-                    raise TwinConfigError(f"{source}: more than one YAML document")
+        _scan(text, source, max_depth=max_depth, max_nodes=max_nodes)
         return yaml.load(text, Loader=_Loader)  # a safe loader, on a document that passed the checks
     except TwinConfigError:
         raise
     except (yaml.YAMLError, ValueError, TypeError, OverflowError, RecursionError) as e:
         # ValueError: e.g. an int over Python's 4300-digit limit; TypeError: an unhashable mapping key
         raise TwinConfigError(f"{source} is not valid YAML: {_problem(e)}") from None
+
+
+def scan_yaml(text: str, source: str, *, max_bytes: int, max_depth: int, max_nodes: int) -> dict[str, str]:
+    """The checks of :func:`parse_yaml` without building the document (about a third of its
+    cost): for a screen that only needs to know the document is bounded. Returns the kind
+    (``scalar``, ``mapping`` or ``sequence``) of each top-level value whose key is a plain
+    scalar."""
+    if len(text) > max_bytes:
+        raise TwinConfigError(f"{source} is larger than {max_bytes} bytes")
+    try:
+        return _scan(text, source, max_depth=max_depth, max_nodes=max_nodes)
+    except TwinConfigError:
+        raise
+    except (yaml.YAMLError, ValueError) as e:
+        raise TwinConfigError(f"{source} is not valid YAML: {_problem(e)}") from None
+
+
+_KIND = {yaml.ScalarEvent: "scalar", yaml.MappingStartEvent: "mapping", yaml.SequenceStartEvent: "sequence"}
+
+
+def _scan(text: str, source: str, *, max_depth: int, max_nodes: int) -> dict[str, str]:
+    """Walk the event stream: refuse aliases, more than one document, nesting deeper than
+    ``max_depth`` and more than ``max_nodes`` nodes; collect the top-level values' kinds."""
+    depth = nodes = documents = 0
+    kinds: dict[str, str] = {}
+    key: str | None = None  # a top-level key waiting for its value
+    expect_key = True
+    for event in yaml.parse(text, Loader=_Loader):
+        if isinstance(event, yaml.AliasEvent):
+            raise TwinConfigError(f"{source}: YAML aliases (*name) are not accepted")
+        if isinstance(event, _NODE_EVENTS):
+            nodes += 1
+            if nodes > max_nodes:
+                raise TwinConfigError(f"{source}: more than {max_nodes} YAML nodes")
+            if depth == 1:  # a key or a value of the top-level mapping
+                if expect_key:
+                    key = event.value if isinstance(event, yaml.ScalarEvent) else None
+                elif key is not None:
+                    kinds[key] = _KIND[type(event)]
+                expect_key = not expect_key
+        if isinstance(event, yaml.CollectionStartEvent):
+            depth += 1
+            if depth > max_depth:
+                raise TwinConfigError(f"{source}: YAML nested deeper than {max_depth} levels")
+        elif isinstance(event, yaml.CollectionEndEvent):
+            depth -= 1
+        elif isinstance(event, yaml.DocumentStartEvent):
+            documents += 1
+            if documents > 1:
+                raise TwinConfigError(f"{source}: more than one YAML document")
+    return kinds
 
 
 def read_yaml(path: str | Path, kind: str) -> Any:

@@ -37,7 +37,7 @@ import numpy as np
 from twin.backend import TACTILE_ARRAY_KEYS, TACTILE_RESULTANT_KEYS
 from twin.errors import TwinConfigError, brief
 from twin.real.errors import Tac3DDecodeError, Tac3DEncodeError
-from twin.yamlfiles import parse_yaml
+from twin.yamlfiles import parse_yaml, scan_yaml
 
 __all__ = [
     "REJECTION_REASONS",
@@ -318,8 +318,9 @@ def screen_datagram(datagram: bytes, *, max_frame_datagrams: int = TAC3D_MAX_FRA
     """Why ``datagram`` must not reach a less careful parser, as a :class:`Tac3DCounters` reason, or None.
 
     The vendor SDK's receive thread dies on one short datagram, an index beyond its count or a header
-    whose SN is not a string, and its YAML reader expands aliases; this checks, in bounded time, the
-    framing and (on a header datagram) that the YAML is bounded and holds a string SN and an int index.
+    whose SN is a list or a mapping, and its YAML reader expands aliases; this checks, in bounded time
+    (about 0.1 ms for a header), the framing and, on a header datagram, that the YAML is bounded and
+    holds a scalar SN and index (the SDK copes with the rest, and our decoder checks it all).
     """
     size = len(datagram)
     if size < TAC3D_DATAGRAM_HEADER_BYTES:
@@ -336,15 +337,12 @@ def screen_datagram(datagram: bytes, *, max_frame_datagrams: int = TAC3D_MAX_FRA
         return "bad_chunk_size"
     if index == 0:
         try:
-            head = parse_yaml(bytes(chunk).decode("ascii"), "header", max_bytes=TAC3D_CHUNK_BYTES,
+            kinds = scan_yaml(bytes(chunk).decode("ascii"), "header", max_bytes=TAC3D_CHUNK_BYTES,
                               max_depth=_HEADER_MAX_DEPTH, max_nodes=_HEADER_MAX_NODES)
         except (UnicodeDecodeError, TwinConfigError):
             return "bad_yaml"
-        if not isinstance(head, dict):
-            return "bad_header"
-        sn, idx = head.get("SN"), head.get("index")
-        if not isinstance(sn, str) or not sn or isinstance(idx, bool) or not isinstance(idx, int):
-            return "bad_header"
+        if kinds.get("SN") != "scalar" or kinds.get("index") != "scalar":
+            return "bad_header"  # the SDK indexes a dict by SN: a list or mapping there kills it
     return None
 
 

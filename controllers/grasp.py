@@ -53,6 +53,7 @@ What happened is reported in :attr:`ControllerOutput.events` so that it can be r
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any
@@ -254,10 +255,10 @@ class GraspController:
         self._loose_until: dict[int, float] = {}  # POS register -> tick the mark expires (inf: kept)
         self._force_at: dict[int, float] = {}  # POS register -> grip force last seen there
         self._catching = False  # this tick's step is a catch (bounded by catch_step_mm)
-        self._mu_used = 1.0  # the mu of this tick's cf
         self._last_dx = 0.0  # the closing travel commanded on the previous tick
         self._no_open_until = 0  # no opening step before this tick (after a catch)
-        self._ratios: list[tuple[float, float, float]] = []  # (F_t / F_n, F_n, F_t), recent ticks
+        # (F_t / F_n, F_n, F_t) of the recent regulated ticks
+        self._ratios: deque[tuple[float, float, float]] = deque(maxlen=_RATIO_WINDOW)
         self._load_kept = 1.0  # F_t now over its recent level (1 unless it fell out of its noise)
         self._load_growth_n = 0.0  # F_t now minus its recent level
         self._load_rising = False  # F_t rose out of its noise on this tick
@@ -413,7 +414,6 @@ class GraspController:
             return c.reach_step_mm, None, None
         acting = contact.acting_sensor(mu_hat)
         cf = contact.cf(mu_hat)
-        self._mu_used = mu_hat
         assert cf is not None  # in contact
         self._force_at[width_mm_to_position(self.width_cmd_mm)] = contact.normal_force_n
         dx, in_band, loose = self._law(contact, cf)
@@ -423,31 +423,8 @@ class GraspController:
             self._mark_loose(permanent=False)
         else:
             self._loose_run = 0
-        rising = self._ratio_rising(contact)
-        if c.catch_step_mm > 0.0 and self.phase in _HOLDING:
-            if cf <= c.catch_cf or rising:
-                dx = max(dx, self._catch_step(contact, cf, events))
-            elif self._last_dx < 0.0 and self._load_kept < 1.0 - _REOPEN_LOAD_DROP and cf < c.cf_target:
-                # the last step opened, the contact no longer carries the load it carried (one
-                # that holds keeps F_t when F_n eases, one that slips sheds both) and the margin
-                # fell under its target (a soft contact whose pressed area shrinks sheds measured
-                # F_t too, but keeps its margin): undo the step
-                # F_t no longer tells the load: ask for catch_gain more than the grip before
-                self._catching = True
-                events.append("catch_reopened")
-                self._mark_loose(permanent=True)
-                regrip = ((1.0 + c.catch_gain) * self._grip_n - contact.normal_force_n) / self._stiffness()
-                dx = max(dx, -self._last_dx + MM_PER_COUNT, min(regrip, c.catch_step_mm))
-            elif self._tick < self._no_open_until and self._follow_n > 0.0:
-                # just after a catch the load still grows (a ramp, or a contact still slipping):
-                # follow every rise of F_t with the grip it needs
-                self._catching = True
-                events.append("catch_follow")
-                travel = self._follow_n / (mu_hat * (1.0 - c.cf_target)) / self._stiffness()
-                dx = max(dx, min(c.catch_step_mm, max(travel, MM_PER_COUNT)))
-            elif dx < 0.0 and self._load_rising:
-                events.append("catch_hold")  # never loosen while the load is growing
-                dx = 0.0
+        if c.catch_step_mm > 0.0:
+            dx = self._catch(contact, mu_hat, cf, dx, events)
         if dx > 0.0 and contact.max_normal_force_n >= c.force_cap_n:
             events.append("force_cap")
             dx = 0.0
@@ -462,7 +439,39 @@ class GraspController:
             events.append("load_done")
         return dx, cf, acting
 
-    def _catch_step(self, contact: GraspContact, cf: float, events: list[str]) -> float:
+    def _catch(self, contact: GraspContact, mu_hat: float, cf: float, dx: float, events: list[str]) -> float:
+        """The catch reflex's say on this tick's closing travel ``dx`` (see :meth:`_catch_step`).
+        The F_t history it reads runs through every regulated phase; it acts in the holding ones."""
+        c = self.config
+        rising = self._ratio_rising(contact)
+        if self.phase not in _HOLDING:
+            return dx
+        if cf <= c.catch_cf or rising:
+            dx = max(dx, self._catch_step(contact, mu_hat, cf, events))
+        elif self._last_dx < 0.0 and self._load_kept < 1.0 - _REOPEN_LOAD_DROP and cf < c.cf_target:
+            # the last step opened, the contact no longer carries the load it carried (one
+            # that holds keeps F_t when F_n eases, one that slips sheds both) and the margin
+            # fell under its target (a soft contact whose pressed area shrinks sheds measured
+            # F_t too, but keeps its margin): undo the step; F_t no longer tells the load, so ask
+            # for catch_gain more than the grip before
+            self._catching = True
+            events.append("catch_reopened")
+            self._mark_loose(permanent=True)
+            regrip = ((1.0 + c.catch_gain) * self._grip_n - contact.normal_force_n) / self._stiffness()
+            dx = max(dx, -self._last_dx + MM_PER_COUNT, min(regrip, c.catch_step_mm))
+        elif self._tick < self._no_open_until and self._follow_n > 0.0:
+            # just after a catch the load still grows (a ramp, or a contact still slipping):
+            # follow every rise of F_t with the grip it needs
+            self._catching = True
+            events.append("catch_follow")
+            travel = self._follow_n / (mu_hat * (1.0 - c.cf_target)) / self._stiffness()
+            dx = max(dx, min(c.catch_step_mm, max(travel, MM_PER_COUNT)))
+        elif dx < 0.0 and self._load_rising:
+            events.append("catch_hold")  # never loosen while the load is growing
+            dx = 0.0
+        return dx
+
+    def _catch_step(self, contact: GraspContact, mu: float, cf: float, events: list[str]) -> float:
         """The catch reflex: the closing travel that brings cf back to its target in one step.
 
         It fires on two cues. cf at or below ``catch_cf``: the tangential load has outgrown
@@ -477,7 +486,7 @@ class GraspController:
         and margin, ΔF_t / (mu (1 - cf_target)) (the increment depends on mu far less than
         the absolute cf does). A contact that
         slides transmits no more than the true mu F_n, so there F_t understates the load: the
-        step asks for at least ``catch_gain`` times more grip force (doubling, by default), and
+        step asks for at least ``catch_gain`` times more grip force (half again, by default), and
         repeats on every tick the grasp still slides, a geometric search that reaches a load
         several times the grip in a few ticks.
 
@@ -491,11 +500,11 @@ class GraspController:
         """
         c = self.config
         fn = contact.normal_force_n
-        cf_raw = 1.0 - contact.tangential_force_n / (self._mu_used * fn)
+        cf_raw = 1.0 - contact.tangential_force_n / (mu * fn)
         restore = (1.0 - cf_raw) / (1.0 - c.cf_target) - 1.0
         sliding = cf <= c.catch_cf
         # a load step: the grip the added tangential load needs at the believed mu and margin
-        grown = self._load_growth_n / (self._mu_used * (1.0 - c.cf_target)) / fn
+        grown = self._load_growth_n / (mu * (1.0 - c.cf_target)) / fn
         extra_n = fn * (max(restore, c.catch_gain) if sliding else max(restore, grown))
         k = self._stiffness()
         headroom_n = c.force_cap_n - contact.max_normal_force_n
@@ -513,8 +522,8 @@ class GraspController:
         Records the rise of F_t the catch step is sized by, and how much of its recent level F_t
         kept (for the undo of an opening step); changes within F_t's noise count for neither."""
         ratio = contact.tangential_force_n / contact.normal_force_n
-        recent = self._ratios[-_RATIO_WINDOW:]
-        self._ratios = [*recent, (ratio, contact.normal_force_n, contact.tangential_force_n)]
+        recent = list(self._ratios)
+        self._ratios.append((ratio, contact.normal_force_n, contact.tangential_force_n))
         self._load_kept = 1.0
         self._load_rising = False
         self._follow_n = 0.0

@@ -53,6 +53,7 @@ __all__ = [
     "Tac3DReassembler",
     "decode_tac3d_frame",
     "encode_tac3d_frame",
+    "framing_problem",
     "parse_datagram_header",
     "screen_datagram",
 ]
@@ -314,6 +315,29 @@ def decode_tac3d_frame(
     return frame
 
 
+def framing_problem(
+    datagram: bytes, *, max_frame_datagrams: int = TAC3D_MAX_FRAME_DATAGRAMS
+) -> tuple[str, str] | None:
+    """What is wrong with a datagram's framing, as (:class:`Tac3DCounters` reason, detail), or None:
+    shorter than its header, longer than 1400 bytes, an index beyond its count, more data datagrams
+    announced than ``max_frame_datagrams``, or a data chunk of the wrong size."""
+    size = len(datagram)
+    if size < TAC3D_DATAGRAM_HEADER_BYTES:
+        return "short", f"{size}-byte datagram"
+    if size > TAC3D_MAX_DATAGRAM_BYTES:
+        return "oversized", f"{size}-byte datagram (max {TAC3D_MAX_DATAGRAM_BYTES})"
+    serial, n_data, index = TAC3D_DATAGRAM_HEADER.unpack_from(datagram)
+    if index > n_data:
+        return "bad_index", f"serial {serial}: index {index} > N {n_data}"
+    if n_data > max_frame_datagrams:
+        return "too_large", f"serial {serial}: N {n_data} > {max_frame_datagrams}"
+    n_chunk = size - TAC3D_DATAGRAM_HEADER_BYTES
+    if not n_chunk or (0 < index < n_data and n_chunk != TAC3D_CHUNK_BYTES):
+        return "bad_chunk_size", (f"serial {serial}: chunk {index}/{n_data} has {n_chunk} bytes "
+                                  f"(all but the last must be {TAC3D_CHUNK_BYTES})")
+    return None
+
+
 def screen_datagram(datagram: bytes, *, max_frame_datagrams: int = TAC3D_MAX_FRAME_DATAGRAMS) -> str | None:
     """Why ``datagram`` must not reach a less careful parser, as a :class:`Tac3DCounters` reason, or None.
 
@@ -322,20 +346,11 @@ def screen_datagram(datagram: bytes, *, max_frame_datagrams: int = TAC3D_MAX_FRA
     (about 0.1 ms for a header), the framing and, on a header datagram, that the YAML is bounded and
     holds a scalar SN and index (the SDK copes with the rest, and our decoder checks it all).
     """
-    size = len(datagram)
-    if size < TAC3D_DATAGRAM_HEADER_BYTES:
-        return "short"
-    if size > TAC3D_MAX_DATAGRAM_BYTES:
-        return "oversized"
-    _serial, n_data, index = TAC3D_DATAGRAM_HEADER.unpack_from(datagram)
-    if index > n_data:
-        return "bad_index"
-    if n_data > max_frame_datagrams:
-        return "too_large"
-    chunk = datagram[TAC3D_DATAGRAM_HEADER_BYTES:]
-    if not chunk or (0 < index < n_data and len(chunk) != TAC3D_CHUNK_BYTES):
-        return "bad_chunk_size"
-    if index == 0:
+    problem = framing_problem(datagram, max_frame_datagrams=max_frame_datagrams)
+    if problem is not None:
+        return problem[0]
+    if TAC3D_DATAGRAM_HEADER.unpack_from(datagram)[2] == 0:
+        chunk = datagram[TAC3D_DATAGRAM_HEADER_BYTES:]
         try:
             kinds = scan_yaml(bytes(chunk).decode("ascii"), "header", max_bytes=TAC3D_CHUNK_BYTES,
                               max_depth=_HEADER_MAX_DEPTH, max_nodes=_HEADER_MAX_NODES)
@@ -490,25 +505,12 @@ class Tac3DReassembler:
         now_s = time.monotonic() if recv_time_s is None else float(recv_time_s)
         self.counters.datagrams += 1
         self.expire(now_s)
-        size = len(datagram)
-        if size < TAC3D_DATAGRAM_HEADER_BYTES:
-            self._reject("short", f"{size}-byte datagram", addr)
-            return None
-        if size > TAC3D_MAX_DATAGRAM_BYTES:
-            self._reject("oversized", f"{size}-byte datagram (max {TAC3D_MAX_DATAGRAM_BYTES})", addr)
+        problem = framing_problem(datagram, max_frame_datagrams=self.max_frame_datagrams)
+        if problem is not None:
+            self._reject(*problem, addr)
             return None
         serial, n_data, index = TAC3D_DATAGRAM_HEADER.unpack_from(datagram)
-        if index > n_data:
-            self._reject("bad_index", f"serial {serial}: index {index} > N {n_data}", addr)
-            return None
-        if n_data > self.max_frame_datagrams:
-            self._reject("too_large", f"serial {serial}: N {n_data} > {self.max_frame_datagrams}", addr)
-            return None
         chunk = bytes(datagram[TAC3D_DATAGRAM_HEADER_BYTES:])
-        if not chunk or (0 < index < n_data and len(chunk) != TAC3D_CHUNK_BYTES):
-            self._reject("bad_chunk_size", f"serial {serial}: chunk {index}/{n_data} has {len(chunk)} bytes "
-                         f"(all but the last must be {TAC3D_CHUNK_BYTES})", addr)
-            return None
         if serial in self._finished:
             self._reject("late", f"serial {serial} (index {index}) is already finished", addr)
             return None

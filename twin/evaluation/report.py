@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from twin.evaluation.metrics import wilson_interval
 from twin.tabular import jsonable, write_csv
 
 __all__ = [
@@ -40,25 +41,6 @@ def _fmt(v: Any, kind: str = "") -> str:
     return str(v)
 
 
-#: z of a two-sided 95 % interval
-_Z95 = 1.959963984540054
-
-
-def _wilson_interval(k: int, n: int, z: float = _Z95) -> tuple[float, float]:
-    """The Wilson score interval of a proportion k / n (two-sided, 95 % by default).
-
-    Stand-in for :func:`twin.evaluation.metrics.wilson_interval`; used only for a summary that
-    does not carry ``drop_rate_ci_low`` / ``drop_rate_ci_high``.
-    """
-    if n <= 0:
-        return (0.0, 1.0)
-    p = k / n
-    denom = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return (max(0.0, centre - half), min(1.0, centre + half))
-
-
 def drop_interval(s: dict[str, Any]) -> tuple[float, float] | None:
     """A summary's 95 % interval on its drop rate: its own ``drop_rate_ci_low/high`` when it has
     them, else the Wilson interval of ``drop_rate`` x ``trials`` drops (None without a rate)."""
@@ -68,7 +50,7 @@ def drop_interval(s: dict[str, Any]) -> tuple[float, float] | None:
     rate, n = s.get("drop_rate"), s.get("trials")
     if rate is None or not n:
         return None
-    return _wilson_interval(round(rate * n), int(n))
+    return wilson_interval(round(rate * n), int(n))
 
 
 def _drop_cell(s: dict[str, Any]) -> str:

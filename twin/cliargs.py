@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import NoReturn
 
 from twin.errors import brief
-from twin.validate import MAX_SEED
+from twin.validate import MAX_DURATION_S, MAX_SEED
 
 __all__ = [
     "OneLineParser",
@@ -54,10 +54,6 @@ def _int(text: str) -> int:
         return int(text, 10)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not an integer: {brief(text)}") from None
-
-
-#: the longest run a command line may ask for: a day of run time
-MAX_DURATION_S = 86_400.0
 
 
 def duration_s(text: str) -> float:

@@ -6,9 +6,10 @@
   law, cf from a conservative posterior quantile of mu: the scenario's ``risk.mu_quantile``,
   0.1 by default) and ``fixed_force`` (the baseline: a set normal force, no estimation in the
   loop; the filter still runs so that its estimate is logged), ``catch`` (``risk_aware`` with
-  the catch reflex: a closing step sized to restore cf when it falls below ``catch_cf``, see
-  :meth:`controllers.GraspController._catch_step`); more register themselves with
-  :func:`register_controller` (the evaluation's ground-truth ``oracle`` does).
+  the catch reflex: a closing step within the tick, sized to what a load step, a slide or an
+  opening that slipped needs, see :meth:`controllers.GraspController._catch_step`); more
+  register themselves with :func:`register_controller` (the evaluation's ground-truth
+  ``oracle`` does).
 """
 
 from __future__ import annotations
@@ -101,7 +102,8 @@ CONTROLLERS: dict[str, ControllerFactory] = {
     "catch": _catch_controller,
 }
 #: the (estimator, controller) pair the README's evaluation recommends, chosen on the tuning
-#: suite (standard at its seed, and smoke) and reported on held-out seeds and the stress suite
+#: runs (standard at its seed and at 101, smoke, stress at 5) and reported on held-out seeds and
+#: the stress suite at its own seed
 RECOMMENDED_STACK = ("field", "catch")
 #: controllers that form cf with a low posterior quantile of mu (the scenario's risk.mu_quantile)
 RISK_AWARE = frozenset({"risk_aware", "catch"})

@@ -47,7 +47,7 @@ from controllers import ControllerError, FilterConfig, GraspConfig, Phase
 from controllers.baseline import FixedForceConfig
 from twin.errors import TwinConfigError, brief
 from twin.objects import Schedule, load_catalogue, parse_schedule
-from twin.validate import check_keys, integer, mapping, number
+from twin.validate import MAX_DURATION_S, check_keys, integer, mapping, number
 from twin.validate import seed as validate_seed
 from twin.yamlfiles import list_named, load_named
 
@@ -67,8 +67,8 @@ UNTIL = ("contact", "load_done", "arm_done", "duration", "unloaded")
 #: the risk-aware controller forms cf with this posterior quantile of mu unless a scenario says
 DEFAULT_MU_QUANTILE = 0.1
 #: Bounds that keep an untrusted scenario file from asking for unbounded time or memory: a run of at
-#: most a day, a loop of at most 1 kHz (the rig's sensors send 30 Hz), at most 10 000 arm moves a step.
-MAX_DURATION_S = 86_400.0
+#: most a day (MAX_DURATION_S), a loop of at most 1 kHz (the rig's sensors send 30 Hz), at most
+#: 10 000 arm moves a step.
 MAX_CONTROL_HZ = 1000.0
 MAX_ARM_MOVES = 10_000
 #: observation models whose parameters a scenario may set under ``estimator.<name>``

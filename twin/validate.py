@@ -9,11 +9,23 @@ from typing import Any
 
 from twin.errors import TwinConfigError, brief
 
-__all__ = ["MAX_SEED", "check_keys", "integer", "key_names", "mapping", "network_port", "number", "seed"]
+__all__ = [
+    "MAX_DURATION_S",
+    "MAX_SEED",
+    "check_keys",
+    "integer",
+    "key_names",
+    "mapping",
+    "network_port",
+    "number",
+    "seed",
+]
 
 
 #: the largest seed the CLI and the config files accept (numpy and PyBullet both take 32 bits)
 MAX_SEED = 2**32 - 1
+#: the longest run a scenario, a suite or a command line may ask for: a day of run time
+MAX_DURATION_S = 86_400.0
 
 
 def number(

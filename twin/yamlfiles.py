@@ -61,7 +61,9 @@ _Loader.add_implicit_resolver(
     list("-+0123456789"),
 )
 
-_NODE_EVENTS = (yaml.ScalarEvent, yaml.MappingStartEvent, yaml.SequenceStartEvent)
+#: the events that open a node, and the kind of node each opens
+_KIND = {yaml.ScalarEvent: "scalar", yaml.MappingStartEvent: "mapping", yaml.SequenceStartEvent: "sequence"}
+_NODE_EVENTS = tuple(_KIND)
 
 
 def _problem(e: BaseException) -> str:
@@ -121,9 +123,6 @@ def scan_yaml(text: str, source: str, *, max_bytes: int, max_depth: int, max_nod
         raise
     except (yaml.YAMLError, ValueError) as e:
         raise TwinConfigError(f"{source} is not valid YAML: {_problem(e)}") from None
-
-
-_KIND = {yaml.ScalarEvent: "scalar", yaml.MappingStartEvent: "mapping", yaml.SequenceStartEvent: "sequence"}
 
 
 def _scan(text: str, source: str, *, max_depth: int, max_nodes: int) -> dict[str, str]:

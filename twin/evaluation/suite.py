@@ -74,8 +74,8 @@ from typing import Any
 import numpy as np
 
 from twin.errors import TwinConfigError, brief
-from twin.scenario import MAX_DURATION_S, SCENARIO_DIR, Scenario, parse_scenario
-from twin.validate import check_keys, integer, mapping, number
+from twin.scenario import SCENARIO_DIR, Scenario, parse_scenario
+from twin.validate import MAX_DURATION_S, check_keys, integer, mapping, number
 from twin.validate import seed as validate_seed
 from twin.yamlfiles import list_named, load_named, read_mapping, resolve_named
 

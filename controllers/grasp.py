@@ -46,7 +46,9 @@ lost (kept for the whole grasp). It also remembers the grip force last seen at e
 (from reach on) and treats a count where it was at or below the contact floor as loose: on a
 stiff contact the count just below the first one past F_n_thr can hold almost nothing. It never
 opens to a remembered loose position or wider ("quantization_hold"); the grasp then rests on
-the gentlest position that held.
+the gentlest position that held. With the catch reflex on it also does not open over a cliff
+("short_hold", :meth:`GraspController._opens_short`): a count that, seen at rest, held under
+half the present grip and too little for the present load.
 
 What happened is reported in :attr:`ControllerOutput.events` so that it can be recorded.
 """
@@ -88,6 +90,11 @@ class Phase(Enum):
 CONTACT_DETECTION = ("threshold", "field")
 _REGULATED = frozenset({Phase.LOAD, Phase.LIFT, Phase.HOLD, Phase.REPLACE})
 _HOLDING = frozenset({Phase.LIFT, Phase.HOLD, Phase.REPLACE})
+#: an opening step to a count whose grip, as last seen, is under this share of the present grip
+#: is a cliff (a soft or curved contact losing its pressed area)
+_CLIFF = 0.5
+#: fingers that moved less than this since the last tick, on an unchanged command, are at rest
+_SETTLED_MM = 0.05
 #: ticks of F_t / F_n history the catch reflex compares the current ratio with
 _RATIO_WINDOW = 8
 #: the fall of F_t right after an opening step that makes the catch reflex undo the step
@@ -254,6 +261,8 @@ class GraspController:
         self._loose_run_pos = -1
         self._loose_until: dict[int, float] = {}  # POS register -> tick the mark expires (inf: kept)
         self._force_at: dict[int, float] = {}  # POS register -> grip force last seen there
+        self._settled_at: dict[int, float] = {}  # POS register -> grip force last seen at rest there
+        self._width_seen_mm = float("nan")  # the measured opening on the previous tick
         self._catching = False  # this tick's step is a catch (bounded by catch_step_mm)
         self._last_dx = 0.0  # the closing travel commanded on the previous tick
         self._no_open_until = 0  # no opening step before this tick (after a catch)
@@ -332,10 +341,13 @@ class GraspController:
                 dx = c.reach_step_mm
         if contact is not None and self.phase in _REGULATED:
             dx, cf, acting = self._regulate(contact, mu_hat, events)
+            if self._last_dx == 0.0 and abs(width_mm - self._width_seen_mm) <= _SETTLED_MM:
+                self._settled_at[width_mm_to_position(self.width_cmd_mm)] = contact.normal_force_n
         elif contact is not None and self.phase is Phase.UNLOAD:
             dx = -c.unload_step_mm
             if not contact.in_contact:
                 events.append("unloaded")
+        self._width_seen_mm = width_mm
         if self.phase is Phase.RELEASE:
             dx = -c.max_step_mm
 
@@ -365,6 +377,9 @@ class GraspController:
             if self.phase is Phase.LOAD and not self.load_done and self._load_ticks >= c.min_load_ticks:
                 self.load_done = True  # as gentle as this contact allows
                 events.append("load_done")
+        if dx < 0.0 and contact is not None and self._opens_short(self.width_cmd_mm - dx, contact, mu_hat):
+            events.append("short_hold")
+            dx = 0.0
         target = self.width_cmd_mm - dx
         lo = max(c.min_width_mm, width_mm - c.max_lead_mm)
         hi = min(c.max_width_mm, width_mm + c.max_lead_mm)
@@ -590,6 +605,26 @@ class GraspController:
         if self._loose_run >= self.config.loose_ticks:
             keep = self._loose_until.get(pos, -1.0)
             self._loose_until[pos] = max(keep, float(self._tick + self.config.loose_memory_ticks))
+
+    def _opens_short(self, target_mm: float, contact: GraspContact, mu_hat: float) -> bool:
+        """With the catch reflex on, in the holding phases: would the command open over a cliff?
+
+        A cliff is a count between the target and the present one whose grip force, last seen there
+        with the fingers at rest, is under ``_CLIFF`` of the present grip and would not carry the
+        present tangential load at the believed mu with the cf target's margin. On a soft or
+        curved contact one count can take most of the grip away (the pressed area shrinks), and
+        the law, which sees only the present count, would step there and then have to catch.
+        Forces seen while the fingers travel (a catch, a load) are not used: they are transients.
+        """
+        c = self.config
+        if c.catch_step_mm <= 0.0 or self.phase not in _HOLDING or not contact.in_contact:
+            return False
+        new = width_mm_to_position(target_mm)
+        here = width_mm_to_position(self.width_cmd_mm)
+        seen = [f for p, f in self._settled_at.items() if new <= p < here]
+        if not seen or min(seen) >= _CLIFF * contact.normal_force_n:
+            return False
+        return min(seen) * mu_hat * (1.0 - c.cf_target) < contact.tangential_force_n
 
     def _opens_into_loose(self, target_mm: float) -> bool:
         """Would the command reach a position (register) found loose, or a wider one, or one

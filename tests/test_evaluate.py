@@ -10,6 +10,7 @@ import math
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from twin.errors import TwinConfigError
@@ -137,6 +138,25 @@ def test_load_step_response_time() -> None:
     rows = _trace([3.0] * 20, need, gt_held=False)  # not carried: a failure, not a response
     assert load_step_response_s(rows, 1.0, 0.1) is None
     assert load_step_response_s(_trace(fn, need), 1.0, 0.1, level=0.9) == pytest.approx(0.2)  # 1.8 N at 1.2 s
+
+
+def test_field_reference_pools_the_true_slip_set_until_the_surface_changes() -> None:
+    """The reference reads sum |f_t| / sum |f_n| over the truly slipping points, pooled since the
+    true mu last moved: a tick without slipping points adds nothing, a wetting starts a new pool."""
+    rows = _trace([2.0] * 20, [1.0] * 20, gt_stick_fraction_1=0.8)
+    for i, r in enumerate(rows):
+        r["gt_slip_points_force_n_0"], r["gt_slip_points_force_n_1"] = (0.0, 0.0) if i == 0 else (0.45, 1.0)
+        if i >= 10:  # wet: mu 0.5 -> 0.3; the slipping points read 0.3 and 0.33 in turn
+            r["gt_mu"] = 0.3
+            r["gt_slip_points_force_n_0"] = 0.3 if i % 2 == 0 else 0.33
+    m = trial_metrics(rows, {"held": True, "dropped": False, "grip_ratio_median": 2.0})
+    # dry: 9 ticks at 10 % (the first has nothing to read); wet: the pool of 0.3 and 0.33 gives 0,
+    # 5 %, 3.3 %, 5 %, ... (a pool kept across the wetting would stay near 30 % too high)
+    wet = [abs(sum(0.3 if j % 2 == 0 else 0.33 for j in range(10, i + 1)) / (i - 9) - 0.3) / 0.3
+           for i in range(10, 20)]  # fmt: skip
+    assert m["mu_rel_err_slip_ring_reference_median"] == pytest.approx(float(np.median([0.1] * 9 + wet)))
+    # the estimate, 0.55 throughout: 10 % dry, 83 % wet
+    assert m["mu_rel_err_slip_ring_median"] == pytest.approx(float(np.median([0.1] * 10 + [0.25 / 0.3] * 10)))
 
 
 def test_trial_metrics_and_summary() -> None:

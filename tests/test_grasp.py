@@ -433,3 +433,43 @@ def test_catch_reflex_follows_a_load_that_keeps_growing_and_never_loosens_while_
     assert c.step(grip(4.0, 0.8), MU, c.width_cmd_mm).dx_mm < 0.0
     out = c.step(grip(4.0, 0.9), MU, c.width_cmd_mm)  # ... but not while the load grows
     assert "catch_hold" in out.events and out.dx_mm == 0.0
+
+
+def test_catch_stack_never_opens_over_a_cliff_it_has_seen():
+    """A soft, curved contact: the count the grasp rested on held 1.2 N, one count firmer holds 4 N.
+    Once there the law sees a big margin and wants to open; with the reflex on it does not step back
+    to a count whose grip, seen at rest, was under half the present one and too little for the load
+    at the believed mu. The paper's law (reflex off) steps back; so does the reflex on a gentle slope."""
+
+    def run(cfg: GraspConfig, loose_n: float, load_n: float = 0.5) -> tuple[int, int, tuple[str, ...]]:
+        c = _in_load(cfg)
+        p0 = ru.width_mm_to_position(c.width_cmd_mm)
+
+        def plant() -> object:
+            return grip(4.0 if ru.width_mm_to_position(c.width_cmd_mm) > p0 else loose_n, load_n)
+
+        for _ in range(2):  # at rest on p0, cf in its band at the load on the table
+            c.step(grip(loose_n, 0.45 * loose_n / 1.2), MU, c.width_cmd_mm)
+        assert c.load_done
+        c.request(Phase.LIFT, force=True)
+        c.request(Phase.HOLD)
+        for _ in range(20):  # the lift's load: cf under its band at p0, so the law closes
+            out = c.step(plant(), MU, c.width_cmd_mm)
+            if out.command.position > p0:
+                break
+        assert out.command.position == p0 + 1
+        events: tuple[str, ...] = ()
+        lowest = out.command.position
+        for _ in range(5):
+            out = c.step(plant(), MU, c.width_cmd_mm)
+            events += out.events
+            lowest = min(lowest, out.command.position)
+        return p0, lowest, events
+
+    on = GraspConfig(min_load_ticks=1, catch_step_mm=4.0, loose_ticks=1000)
+    p0, pos, events = run(on, 1.2)
+    assert pos == p0 + 1 and "short_hold" in events
+    p0, pos, events = run(on.replace(catch_step_mm=0.0), 1.2)
+    assert pos <= p0 and "short_hold" not in events
+    p0, pos, events = run(on, 3.0, load_n=1.3)  # not a cliff: 3 N of 4 N
+    assert pos <= p0 and "short_hold" not in events

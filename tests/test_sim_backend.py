@@ -157,7 +157,7 @@ def test_stick_fraction_and_cf_follow_the_load_then_the_object_slides(multirate)
     assert gt.held
     t0, m0 = obs.time_s, gt.mass_kg
     be.set_schedules(mass_kg={"schedule": [[t0, m0], [t0 + 5.0, 1.0]]})
-    loads, cfs, sfs = [], [], []
+    loads, cfs, sfs, ring_ratios = [], [], [], []
     slid = False
     for _ in range(200):
         obs = be.read()
@@ -170,7 +170,15 @@ def test_stick_fraction_and_cf_follow_the_load_then_the_object_slides(multirate)
         loads.append(q_over_mufn)
         cfs.append(contact.cf(gt.mu))
         sfs.append(np.mean(gt.stick_fraction))
-    loads, cfs, sfs = map(np.array, (loads, cfs, sfs))
+        ft_slip, fn_slip = gt.slip_points_force_n
+        ring_ratios.append(ft_slip / fn_slip if fn_slip > 0.0 else np.nan)
+    loads, cfs, sfs, ring_ratios = map(np.array, (loads, cfs, sfs, ring_ratios))
+    # the truly slipping points sit on their Coulomb cap: without noise their field reads mu (the
+    # reference of the evaluation's mu error) within 1 % (the frame's forces are those of the last
+    # physics step, whose linearised update leaves a point just under its cap), on every ring tick
+    ring = sfs < 1.0
+    assert ring.sum() > 20 and np.all(np.isfinite(ring_ratios[ring]))
+    np.testing.assert_allclose(ring_ratios[ring], gt.mu, rtol=0.01)
     assert slid and loads.max() > 0.95, "the object should slide once the load passes mu F_n"
     for _ in range(15):
         be.read()

@@ -235,6 +235,7 @@ _TRUTH = _obj(
         "mass_kg": _NUM,
         "slip_mm": _vec(),
         "stick_fraction": _vec(),
+        "slip_load_fraction": _vec(),
         "normal_force_n": _vec(),
         "tangential_force_n": _vec(),
         "held": _BOOL,
@@ -242,6 +243,9 @@ _TRUTH = _obj(
         "min_normal_force_n": _NUM,
         "object_pos_m": _vec(3),
         "object_lin_vel_m_s": _vec(3),
+        "patch_force_on_object_n": _vec(3),
+        "patch_force_on_pads_n": {"type": "array", "items": _vec(3), "minItems": 2, "maxItems": 2},
+        "slip_points_force_n": _vec(2),
     },
     [],
 )

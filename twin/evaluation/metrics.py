@@ -46,6 +46,12 @@ Per trial, beside the runner's summary:
   relative mu error on those ticks only; ``mu_rel_err_loaded_ring_median``: on the ticks whose
   slipping points carry more than ``LOADED_RING`` of a pad's normal load
   (``gt_slip_load_fraction_i``), a ring big enough to show in the field.
+* ``mu_rel_err_slip_ring_reference_median``: the same error, on the same ticks, of a reference
+  that knows which points slip: sum |f_t,i| / sum |f_n,i| over the truly slipping points of the
+  measured (noisy) field (``gt_slip_points_force_n``), pooled over every tick since the true mu
+  last moved by more than ``REFERENCE_MU_STEP``. No estimator reading the field can expect to do
+  better than a reader told the slip set and when the surface changed; where this reference
+  misses by more than a target, the target is out of reach of the sensor, not of the estimator.
 """
 
 from __future__ import annotations
@@ -86,6 +92,8 @@ _EPS = 1e-9
 RESOLUTION_LIMITED = 0.5
 #: a slip ring whose points carry more than this share of a pad's F_n is "loaded"
 LOADED_RING = 0.05
+#: the field reference pools its sums until the true mu moves by more than this share
+REFERENCE_MU_STEP = 0.01
 #: the runner summary's keys copied into each trial's row
 _RUN_KEYS = (
     "held", "dropped", "max_slip_mm", "mu_true_final", "mu_hat_final", "mu_abs_err_median",
@@ -372,10 +380,19 @@ def trial_metrics(
     below_band = []
     rel_ring = []
     rel_loaded_ring = []
+    rel_ref = []
+    pool = np.zeros(2)
+    pool_mu = None
     ring_ticks = 0
     contact_ticks = 0
     for r in holding:
         mu, mh = r.get("gt_mu"), r.get("mu_hat")
+        if mu and (pool_mu is None or abs(mu - pool_mu) > REFERENCE_MU_STEP * pool_mu):
+            pool[:] = 0.0
+            pool_mu = mu
+        sums = _per_pad(r, "slip_points_force_n")
+        if len(sums) == 2 and all(math.isfinite(v) for v in sums):
+            pool += sums
         e = abs(mh - mu) / mu if mu and mh is not None and math.isfinite(mh) else None
         if e is not None:
             rel.append(e)
@@ -392,6 +409,8 @@ def trial_metrics(
         contact_ticks += 1
         if ring:
             ring_ticks += 1
+            if mu and pool[1] > 0.0:
+                rel_ref.append(abs(pool[0] / pool[1] - mu) / mu)
             if e is not None:
                 rel_ring.append(e)
                 share = _per_pad(r, "slip_load_fraction")
@@ -403,6 +422,7 @@ def trial_metrics(
     out["slip_ring_fraction"] = ring_ticks / contact_ticks if contact_ticks else None
     out["mu_rel_err_slip_ring_median"] = _median(rel_ring)
     out["mu_rel_err_loaded_ring_median"] = _median(rel_loaded_ring)
+    out["mu_rel_err_slip_ring_reference_median"] = _median(rel_ref)
     if events is None:
         events = trial_events(trial) if trial is not None else []
     out.update(event_columns(rows, events))
@@ -444,6 +464,7 @@ SUMMARY_FIELDS = (
     "grip_ratio_floor_median",
     "mu_abs_err_median", "mu_rel_err_median", "mu_in_band_fraction", "mu_below_band_fraction",
     "slip_ring_fraction_median", "mu_rel_err_slip_ring_median", "mu_rel_err_loaded_ring_median",
+    "mu_rel_err_slip_ring_reference_median",
     "load_steps", "load_steps_outside_hold",
     "load_step_failures",
     "load_step_response_median_s", "load_step_response_p90_s",
@@ -554,6 +575,9 @@ def summarise_method(method: str, results: Sequence[dict[str, Any]]) -> dict[str
         "slip_ring_fraction_median": _median(r.get("slip_ring_fraction") for r in ok),
         "mu_rel_err_slip_ring_median": _median(r.get("mu_rel_err_slip_ring_median") for r in ok),
         "mu_rel_err_loaded_ring_median": _median(r.get("mu_rel_err_loaded_ring_median") for r in ok),
+        "mu_rel_err_slip_ring_reference_median": _median(
+            r.get("mu_rel_err_slip_ring_reference_median") for r in ok
+        ),
         "load_steps": len(steps),
         "load_steps_outside_hold": len(all_steps) - len(steps),
         "load_step_failures": sum(1 for x in resp if x is None),

@@ -134,6 +134,11 @@ class GroundTruth:
         object_pos_m, object_lin_vel_m_s: object centre of mass pose/velocity (world).
         patch_force_on_object_n: sum of the per-point forces on the object over the last step (world).
         patch_force_on_pads_n: per pad, the opposite forces on the pads (world), 2 x 3.
+        slip_points_force_n: (sum of |f_t,i|, sum of |f_n,i|) over the points that truly slip, on
+            both pads, read from the last emitted (noisy) tactile frames, |f_t,i| de-biased in
+            the square as the field model does; (0, 0) while every point sticks. Their ratio is
+            what an estimator that knew which points slip would read off the measured field: the
+            evaluation's reference for the mu error on slip-ring ticks.
     """
 
     time_s: float
@@ -151,6 +156,16 @@ class GroundTruth:
     object_lin_vel_m_s: tuple[float, float, float]
     patch_force_on_object_n: tuple[float, float, float]
     patch_force_on_pads_n: tuple[tuple[float, float, float], tuple[float, float, float]]
+    slip_points_force_n: tuple[float, float] = (0.0, 0.0)
+
+
+def _measured_sums(force: F64, normals: F64, sigma: float) -> F64:
+    """(sum |f_t,i|, sum |f_n,i|) of measured point forces, |f_t,i| de-biased in the square for
+    2-D Gaussian noise of ``sigma`` per component (E|v + n|^2 = |v|^2 + 2 sigma^2)."""
+    fn = np.einsum("ij,ij->i", force, normals)
+    ft = force - fn[:, None] * normals
+    ft2 = np.maximum(np.einsum("ij,ij->i", ft, ft) - 2.0 * sigma * sigma, 0.0)
+    return np.array([float(np.sqrt(ft2).sum()), float(np.abs(fn).sum())])
 
 
 def _num(
@@ -261,6 +276,7 @@ class SimBackend(BackendBase):
         self._next_frame_step = 0
         self._frame_index = -1
         self._frames: tuple[TactileFrame, ...] = ()
+        self._slip_points_force_n = (0.0, 0.0)
         self._delivered_index = -1
         self._q = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
         self._grip_force_n = 0.0
@@ -368,6 +384,7 @@ class SimBackend(BackendBase):
             object_lin_vel_m_s=tuple(map(float, st.lin_vel)),
             patch_force_on_object_n=tuple(map(float, f_obj)),
             patch_force_on_pads_n=(tuple(map(float, f_pads[0])), tuple(map(float, f_pads[1]))),
+            slip_points_force_n=self._slip_points_force_n,
         )  # type: ignore[arg-type]
 
     # -- physics ------------------------------------------------------------------------------------
@@ -521,10 +538,13 @@ class SimBackend(BackendBase):
         arrays = self.patch.sensor_arrays()
         frames = []
         rng = self._rng
+        slipping = self.patch.slipping_points()
+        sums = np.zeros(2)
         for k in range(2):
             force, disp, normals = arrays[k]
             if self.sensor_noise_n > 0:
                 force = force + rng.normal(0.0, self.sensor_noise_n, size=force.shape)
+            sums += _measured_sums(force[slipping[k]], normals[slipping[k]], self.sensor_noise_n)
             if self.displacement_noise_mm > 0:
                 disp = disp + rng.normal(0.0, self.displacement_noise_mm, size=disp.shape)
             positions = self.patch.ref_mm + disp
@@ -544,6 +564,7 @@ class SimBackend(BackendBase):
                 }
             )
         self._frames = tuple(frames)
+        self._slip_points_force_n = (float(sums[0]), float(sums[1]))
 
     # -- arm and gripper ------------------------------------------------------------------------------
     def _arm_request(self, a: ArmMotion) -> None:

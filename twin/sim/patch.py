@@ -723,6 +723,15 @@ class PatchModel:
                 out[k] = float(np.abs(fn[m & ~st.stick]).sum()) / tot
         return (out[0], out[1])
 
+    def slipping_points(self) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """Per pad, a mask over its grid points: True where the point is in contact and slips."""
+        n = self.n_per_pad
+        mask = np.zeros(2 * n, dtype=bool)
+        st = self.last
+        if st is not None and len(st.idx):
+            mask[st.idx[~st.stick]] = True
+        return mask[:n], mask[n:]
+
     def stick_fraction(self) -> tuple[float, float]:
         """Fraction of the points in contact that stick, per pad (1.0 without contact)."""
         st = self.last

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from twin.backend import BackendBase, make_backend
@@ -20,7 +21,8 @@ def test_the_oracle_is_registered_as_reading_ground_truth_and_lives_outside_cont
     import twin.evaluation.oracle as oracle_module
 
     assert "oracle" in CONTROLLERS and "oracle" in TRUTH_CONTROLLERS
-    assert TRUTH_CONTROLLERS == {"oracle"}  # no controller a rig can run reads the truth
+    # the references, and no controller a rig can run, read the truth
+    assert TRUTH_CONTROLLERS == {"oracle", "catch_true_mu"}
     assert "controllers" not in Path(oracle_module.__file__).parts[-2:]
 
 
@@ -39,10 +41,11 @@ class _NoTruth(BackendBase):
         raise AssertionError("activated before the controller was checked")
 
 
-def test_the_oracle_is_refused_before_a_backend_without_truth_is_activated() -> None:
+@pytest.mark.parametrize("controller", ["oracle", "catch_true_mu"])
+def test_the_references_are_refused_before_a_backend_without_truth_is_activated(controller: str) -> None:
     b = _NoTruth()
     b.configure({})
-    runner = Runner(b, load_scenario("pick_cup"), controller="oracle")
+    runner = Runner(b, load_scenario("pick_cup"), controller=controller)
     with pytest.raises(TwinConfigError, match=r"reads ground truth.*backend 'no_truth' has none"):
         runner.run()
     assert not b.activated
@@ -80,6 +83,29 @@ def test_the_oracle_needs_the_truth_every_tick() -> None:
         c.start(40.0)
         c.phase = Phase.HOLD
         c.step(grasp_contact([uniform_grip(2.0, 0.5), uniform_grip(2.0, 0.5)]), 0.5, 40.0)
+
+
+def test_the_true_mu_reference_is_the_catch_controller_forming_cf_with_the_true_mu() -> None:
+    from types import SimpleNamespace
+
+    from frames import uniform_grip
+
+    from controllers import Phase, grasp_contact
+    from twin.estimators import make_stack
+
+    sc = load_scenario("pick_cup")
+    ref = CONTROLLERS["catch_true_mu"](sc, sc.grasp_config(0.5))
+    rng = np.random.default_rng(0)
+    catch = make_stack(sc, estimator="paper", controller="catch", contact_threshold_n=0.5, rng=rng).controller
+    assert ref.config == catch.config and ref.config.catch_step_mm > 0.0  # the reflex, as configured
+    contact = grasp_contact([uniform_grip(2.0, 0.5), uniform_grip(2.0, 0.5)])
+    for c in (ref, catch):
+        c.start(40.0)
+        c.phase = Phase.HOLD
+    ref.observe_truth(SimpleNamespace(mu=0.4))
+    out = ref.step(contact, 0.9, 40.0)  # the estimate (0.9) is ignored
+    assert out.mu_used == 0.4 and out.cf == pytest.approx(contact.cf(0.4))
+    assert catch.step(contact, 0.4, 40.0).command == out.command
 
 
 def test_a_small_suite_runs_the_oracle_and_the_recommended_stack_against_it(tmp_path: Path) -> None:

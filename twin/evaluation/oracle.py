@@ -1,4 +1,4 @@
-"""The oracle: an evaluation-only reference controller that reads the twin's ground truth.
+"""The oracle and the true-mu reference: evaluation-only controllers that read the twin's ground truth.
 
 Every tick it knows what no sensor reports: the true friction coefficient, the true load and so the
 least per-pad normal force that holds the object now (``min_normal_force_n``, which includes the
@@ -13,6 +13,11 @@ So its drops mark the trials that no 30 Hz controller on a 2F-85 with these step
 save, and its grip ratio is the floor of gentleness on each trial: every method is reported
 against it on the same trials. It never lives in ``controllers/`` (controllers consume only what
 the real sensors report), and a run refuses it on a backend without ground truth.
+
+``catch_true_mu`` is the recommended controller (``catch``: the law, the quantization memory and
+the catch reflex, exactly as configured) fed the true mu instead of an estimate. It splits the
+gap between the recommended stack and the oracle in two: what a perfect friction estimate would
+win (the stack against it), and what the controller itself leaves (it against the oracle).
 """
 
 from __future__ import annotations
@@ -24,9 +29,9 @@ from typing import Any
 from controllers import GraspContact, GraspController
 from controllers.grasp import Phase
 from controllers.robotiq_units import MM_PER_COUNT, width_mm_to_position
-from twin.estimators import CATCH_STEP_MM, register_controller
+from twin.estimators import CATCH_STEP_MM, CONTROLLERS, register_controller
 
-__all__ = ["OracleController"]
+__all__ = ["OracleController", "TrueMuController"]
 
 #: the stiffness (N per mm of closing) assumed before two positions have been seen in contact: a
 #: soft one, so that the oracle tries the next looser count when the margin may allow it (a count
@@ -115,6 +120,30 @@ class OracleController(GraspController):
         return dx, cf, acting
 
 
+class TrueMuController(GraspController):
+    """A :class:`~controllers.GraspController` that forms cf with the true mu, whatever the
+    estimator says. :meth:`observe_truth` must be called before every :meth:`step`."""
+
+    needs_truth = True
+
+    def __init__(self, config: Any = None) -> None:
+        super().__init__(config)
+        self._mu: float | None = None
+
+    def observe_truth(self, truth: Any) -> None:
+        """This tick's ground truth (the sim backend's ``GroundTruth``)."""
+        self._mu = float(truth.mu)
+
+    def step(self, contact: GraspContact | None, mu_hat: float, width_mm: float) -> Any:
+        if self._mu is None:
+            raise RuntimeError("the true-mu reference needs observe_truth() before every step")
+        return super().step(contact, self._mu, width_mm)
+
+
+def _true_mu_catch(scenario: Any, cfg: Any) -> GraspController:
+    return TrueMuController(CONTROLLERS["catch"](scenario, cfg).config)
+
+
 def _oracle(scenario: Any, cfg: Any) -> GraspController:
     # the same closing bound as the catch reflex of the recommended stack, so that the oracle is
     # the floor of what a controller with that step bound can do
@@ -124,3 +153,4 @@ def _oracle(scenario: Any, cfg: Any) -> GraspController:
 
 
 register_controller("oracle", _oracle, needs_truth=True)
+register_controller("catch_true_mu", _true_mu_catch, needs_truth=True)

@@ -1,6 +1,7 @@
 # The README comparison: 40 randomized trials over every catalogue object, the default methods
-# and the ground-truth oracle (paired: every method runs the same 40 trials). Its seed is the
-# tuning seed: report held-out results with --seeds (other master seeds) and on the stress suite.
+# and the two ground-truth references (the catch controller fed the true mu, and the oracle),
+# paired: every method runs the same 40 trials. Its seed is the tuning seed: report held-out
+# results with --seeds (other master seeds) and on the stress suite.
 name: standard
 description: >
   40 randomized trials: any catalogue object, mu 0.2-1.2, 40 % dry-to-wet (mu x 0.5-0.8 over
@@ -13,6 +14,7 @@ methods:
   - {estimator: field, controller: risk_aware}
   - {estimator: field, controller: catch}
   - {estimator: paper, controller: fixed_force}
+  - {estimator: paper, controller: catch_true_mu}
   - {estimator: paper, controller: oracle}
 base: [pick_cup]
 objects: [cup, plastic_chips, sponge_wipe, balloon, soft_toy, kiwifruit]

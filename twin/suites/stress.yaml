@@ -15,6 +15,7 @@ methods:
   - {estimator: field, controller: risk_aware}
   - {estimator: field, controller: catch}
   - {estimator: paper, controller: fixed_force}
+  - {estimator: paper, controller: catch_true_mu}
   - {estimator: paper, controller: oracle}
 base: [pick_cup]
 objects: [cup, plastic_chips, sponge_wipe, balloon, soft_toy, kiwifruit]

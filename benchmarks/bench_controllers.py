@@ -10,7 +10,7 @@ Figures, all from this one run on this machine:
   built on filterpy's ``systematic_resample``, and the ratios against ours;
 * the filter-versus-exact-grid posterior error on a fixed observation sequence (M = 1000).
 
-Targets (issue 2): tick median <= 0.2 ms and p99 <= 1 ms; vectorised >= 20x the literal loop.
+Targets: tick median <= 0.2 ms and p99 <= 1 ms; vectorised >= 20x the literal loop.
 Timing is noisy on shared machines: compare the ratios, which come from the same run.
 """
 

@@ -2,7 +2,7 @@
 process) and with a 2-worker process pool (spawned) in the same run, wall times and speedup.
 
 Usage: ``.venv/bin/python benchmarks/bench_evaluate.py [--suite smoke] [--trials 4] [--workers 1 2]
-[--ray]``. Prints figures; the last line is JSON. Target (issue 6 item 5): report the 1 -> 2
+[--ray]``. Prints figures; the last line is JSON. Target: report the 1 -> 2
 worker speedup (ideal 2x on two free cores; the pool's spawn and import cost, about 1-2 s per
 worker, is included).
 """

@@ -2,7 +2,7 @@
 side by side with bare PyBullet stepping of the same scene (same bodies, same rate) in the same run.
 
 Usage: ``.venv/bin/python benchmarks/bench_twin.py [--object cup] [--physics-hz 240] [--repeats 3]``.
-Prints figures; the last line is JSON. Targets (issue 3): real-time factor >= 20 in one process,
+Prints figures; the last line is JSON. Targets: real-time factor >= 20 in one process,
 tactile overhead (twin step - bare step) <= 3x the bare step.
 """
 

@@ -1,7 +1,7 @@
 """A field-aware observation model: mu from the whole tactile force field, not from F_t / F_n.
 
 The paper's model explains F_t with mu F_n (1 - cf_target): its likelihood peaks at
-mu = F_t / (F_n (1 - cf_target)) whatever the true mu is (physics.md, the identifiability gap).
+mu = F_t / (F_n (1 - cf_target)) whatever the true mu is (docs/physics.md, the identifiability gap).
 This model reads the 20 x 20 field instead, per point, in force space, with two pieces of
 Coulomb's law:
 

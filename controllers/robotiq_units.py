@@ -1,4 +1,4 @@
-"""Robotiq 2F-85 register units <-> physical units (hardware.md).
+"""Robotiq 2F-85 register units <-> physical units (docs/hardware.md).
 
 Position: 0 = open, 255 = closed; real units read about 3 fully open and about 230 fully closed,
 and drivers use ``width_mm = 85 * (230 - n) / 227`` (about 0.37 mm per count). Speed 20-150 mm/s

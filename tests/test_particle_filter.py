@@ -56,7 +56,7 @@ def test_posterior_mean_converges_to_the_models_fixed_point():
 
 
 def test_the_papers_model_reads_mu_from_the_force_ratio_alone():
-    """physics.md's identifiability gap: the estimate is F_t / (0.75 F_n) whatever mu really is."""
+    """docs/physics.md's identifiability gap: the estimate is F_t / (0.75 F_n) whatever mu really is."""
     model = PaperObservationModel(sigma_o=0.05)
     pf = ParticleFilter(model, FilterConfig(sigma_p=0.005), rng=np.random.default_rng(0))
     # an object sliding with true mu = 0.6: F_t = mu F_n, cf = 0

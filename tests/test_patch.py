@@ -1,4 +1,4 @@
-"""The tactile patch model (pure numpy) against closed-form contact results (physics.md)."""
+"""The tactile patch model (pure numpy) against closed-form contact results (docs/physics.md)."""
 
 from __future__ import annotations
 
@@ -105,7 +105,7 @@ def _tangential_sweep(pm: PatchModel, depth_m: float, mu: float, shifts_m: np.nd
 def test_stick_fraction_falls_continuously_and_follows_the_brush_closed_form():
     """Brush model on a paraboloid gap (sphere on a domed pad): with Q/(mu P) = 1 - s^2,
     the stick area fraction is s = (c/a)^2 = sqrt(1 - Q/(mu P)) = sqrt(cf)
-    (physics.md: c/a 0.71 at cf 0.25)."""
+    (docs/physics.md: c/a 0.71 at cf 0.25)."""
     pm = _model()
     mu = 0.5
     res = _tangential_sweep(pm, 1e-3, mu, np.linspace(0.0, 1.2e-3, 61))

@@ -1,4 +1,4 @@
-"""Recording to MCAP, replaying through the runner, plotting, and durability (issue 8).
+"""Recording to MCAP, replaying through the runner, plotting, and durability.
 
 One short twin run is recorded once per module (3 s of cup_watering) and reused."""
 

@@ -2,7 +2,7 @@
 against what physics and the method imply.
 
 Measured outcomes, stated as they are (README, "Results on the twin"): the paper's observation
-model cannot tell mu from the force ratio (physics.md). On the twin this shows as an estimate
+model cannot tell mu from the force ratio (docs/physics.md). On the twin this shows as an estimate
 that follows F_t / (0.75 F_n) instead of the true mu; because one register count of the gripper
 already gives several times the least holding force on these stiff contacts, the objects are
 held, but at several times the least force, not at the paper's 1.33x. The field-aware model

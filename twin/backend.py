@@ -10,7 +10,7 @@ backends are registered by name in :data:`BACKENDS`.
 
 An :class:`Observation` holds only what the real devices report: the two tactile frames as the
 Tac3D SDK delivers them (a dict per sensor with the vendor's keys, units mm / N / N*mm and sign
-conventions, see hardware.md), the gripper's state as the Robotiq reports it, and the arm's state
+conventions, see docs/hardware.md), the gripper's state as the Robotiq reports it, and the arm's state
 as ur_rtde reports it. Simulator ground truth is never in it; a simulated backend exposes it
 separately (:class:`GroundTruthSource`) for scoring and logging.
 """
@@ -68,7 +68,7 @@ def frame_forces_normals(frame: Mapping[str, Any]) -> tuple[NDArray[np.float64],
 
 @dataclass(frozen=True, slots=True)
 class GripperState:
-    """Robotiq status registers (0-255 / codes, see hardware.md) and the opening in mm."""
+    """Robotiq status registers (0-255 / codes, see docs/hardware.md) and the opening in mm."""
 
     POS: int
     PRE: int

@@ -3,7 +3,7 @@
 python -m twin run --scenario cup_watering --fast --headless --summary s.json
 python -m twin run --scenario shake --realtime --dashboard
 python -m twin list
-python -m twin run --scenario cup_watering --record run.mcap   # issue 8: record, replay, plot
+python -m twin run --scenario cup_watering --record run.mcap   # record, replay, plot
 python -m twin replay run.mcap --estimator paper --summary replay.json
 python -m twin plot run.mcap --out run.png
 """
@@ -91,7 +91,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     seed = args.seed if args.seed is not None else scenario.seed
-    # --- recording (issue 8): open the file first, so a bad path fails before the run starts
+    # --- recording: open the file first, so a bad path fails before the run starts
     recorder = None
     if args.record:
         import atexit
@@ -111,7 +111,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     sinks: list[Any] = []
     commands = None
     dashboard = None
-    if recorder is not None:  # recording (issue 8)
+    if recorder is not None:  # recording
         sinks.append(recorder)
     if args.dashboard:
         try:
@@ -159,7 +159,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 Path(args.summary).write_text(json.dumps(summary, indent=2) + "\n")
             if args.trace:
                 write_csv(result.rows, Path(args.trace))
-            if recorder is not None and not recorder.closed:  # recording (issue 8): the first run only
+            if recorder is not None and not recorder.closed:  # recording: the first run only
                 recorder.add_metadata("summary", summary)
                 recorder.close()
                 sinks.remove(recorder)
@@ -186,13 +186,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         backend.close()
         if dashboard is not None:
             dashboard.close()
-        if recorder is not None and not recorder.closed:  # recording (issue 8): interrupted
+        if recorder is not None and not recorder.closed:  # recording: interrupted
             recorder.close()
             _report_recording(recorder, quiet=args.quiet)
     return 0
 
 
-# --- recording, replay and plot (issue 8) ---------------------------------------------------------------
+# --- recording, replay and plot -------------------------------------------------------------------------
 def _run_metadata(args: argparse.Namespace, scenario: Any, seed: int) -> dict[str, Any]:
     """What a replay needs to rebuild the run: scenario (name and the --scenario given), seed, ..."""
     return {
@@ -393,7 +393,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     r.set_defaults(func=cmd_run)
 
-    # recording, replay and plot (issue 8)
+    # recording, replay and plot
     rp = sub.add_parser("replay", help="re-run the estimator and controller on a recording (offline)")
     rp.add_argument("recording", metavar="RUN.mcap", help="a recording made with run --record")
     rp.add_argument("--scenario", default=None, help="override the scenario recorded in the file")

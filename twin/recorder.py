@@ -112,7 +112,7 @@ def _obj(title: str, description: str, props: Mapping[str, Any], required: list[
 
 _TACTILE = _obj(
     "gentle_grasp.TactileFrame",
-    "One Tac3D frame as PyTac3D.Sensor.getFrame() returns it (units mm, N, N*mm; see hardware.md).",
+    "One Tac3D frame as PyTac3D.Sensor.getFrame() returns it (units mm, N, N*mm; see docs/hardware.md).",
     {
         "sensor": {**_INT, "description": "sensor index in the backend's order (0 = left pad)"},
         "obs_time_s": {**_NUM, "description": "Observation.time_s (the backend's clock) [s]"},

@@ -55,7 +55,7 @@ ROBOTIQ_WRITE_VARIABLES = ("ACT", "GTO", "ATR", "ADR", "ARD", "POS", "SPE", "FOR
 ROBOTIQ_READ_VARIABLES = (*ROBOTIQ_WRITE_VARIABLES, "STA", "PRE", "OBJ", "FLT")
 _BINARY_VARIABLES = frozenset({"ACT", "GTO", "ATR", "ADR", "ARD"})
 
-#: FLT codes of the 2F-85 (hardware.md).
+#: FLT codes of the 2F-85 (docs/hardware.md).
 FAULT_CODES: dict[int, str] = {
     0x00: "no fault",
     0x05: "action delayed: the (re)activation must complete first",
@@ -70,7 +70,7 @@ FAULT_CODES: dict[int, str] = {
     0x0F: "automatic release completed",
 }
 
-# Mappings (hardware.md): 0 = open (85 mm), 255 = closed; real units read about 3 open and 230 closed.
+# Mappings (docs/hardware.md): 0 = open (85 mm), 255 = closed; real units read about 3 open and 230 closed.
 # One definition, in controllers.robotiq_units; these names stay for the protocol layer's callers.
 STROKE_MM = _units.STROKE_MM
 POS_CLOSED_COUNTS = _units.POS_CLOSED

@@ -1,6 +1,6 @@
 """An emulator of the Robotiq URCap socket server (TCP, default 63352) in front of a pluggable gripper model.
 
-Protocol as the real server speaks it (hardware.md): ``SET <VAR> <int> ...\\n`` -> ``ack`` (3 bytes, no
+Protocol as the real server speaks it (docs/hardware.md): ``SET <VAR> <int> ...\\n`` -> ``ack`` (3 bytes, no
 newline, one write); ``GET <VAR>\\n`` -> ``<VAR> <int>\\n`` (one write per reply; several requests arriving
 in one recv are answered in order). A request the server cannot parse (unknown command or variable, value
 not an int or out of range) is answered ``err`` (SET) or ``err\\n`` (GET): the real server's answer to such

@@ -11,7 +11,7 @@ Per sensing point i (reference surface point p_i, outward unit normal n_i of the
 
 The object's response to the patch is integrated *linearly implicitly* (backward Euler on the
 6-DOF object with the patch's stiffness and damping matrices), so that stiff pads and light
-objects stay stable at the physics rate (physics.md): the per-point forces returned are the
+objects stay stable at the physics rate (docs/physics.md): the per-point forces returned are the
 linearised end-of-step forces, and their sum is the wrench to apply to the object for the step.
 Their opposite acts on the pads. Everything is in SI units (m, N, s) and world coordinates;
 :meth:`PatchModel.sensor_arrays` converts to the Tac3D frame conventions (mm, N, z out of the

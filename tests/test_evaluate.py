@@ -65,7 +65,9 @@ def test_suite_errors_name_the_key(raw: dict, needle: str) -> None:
 def test_packaged_suites_load() -> None:
     assert {"smoke", "standard"} <= set(list_suites())
     s = load_suite("standard")
-    assert s.trials == 40 and s.methods == DEFAULT_METHODS
+    # the default methods, and the true-mu reference beside the oracle
+    assert s.trials == 40 and s.methods[:-2] == DEFAULT_METHODS[:-1] and s.methods[-1] == DEFAULT_METHODS[-1]
+    assert (s.methods[-2].estimator, s.methods[-2].controller) == ("paper", "catch_true_mu")
     assert load_suite("smoke").trials <= 8
     with pytest.raises(TwinConfigError, match=r"unknown suite 'nope'; known: .*smoke"):
         load_suite("nope")

@@ -1,7 +1,7 @@
 """The paper's experiments end to end on the twin, in fast mode, with their outcomes checked
 against what physics and the method imply.
 
-Measured outcomes, stated as they are (README, "Results on the twin"): the paper's observation
+Measured outcomes, stated as they are (docs/twin.md, "Results on the twin"): the paper's observation
 model cannot tell mu from the force ratio (docs/physics.md). On the twin this shows as an estimate
 that follows F_t / (0.75 F_n) instead of the true mu; because one register count of the gripper
 already gives several times the least holding force on these stiff contacts, the objects are

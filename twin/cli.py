@@ -340,7 +340,7 @@ def cmd_list(args: argparse.Namespace) -> int:
     print("estimators: ", ", ".join(mark(n, est) for n in sorted(ESTIMATORS)))
     print("controllers:", ", ".join(mark(n, ctl) for n in sorted(CONTROLLERS)))
     print("objects:    ", ", ".join(sorted(load_catalogue())))
-    print(f"recommended: --estimator {est} --controller {ctl} (README, Evaluation)")
+    print(f"recommended: --estimator {est} --controller {ctl} (docs/results.md)")
     return 0
 
 

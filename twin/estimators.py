@@ -101,7 +101,7 @@ CONTROLLERS: dict[str, ControllerFactory] = {
     "fixed_force": _fixed_force_controller,
     "catch": _catch_controller,
 }
-#: the (estimator, controller) pair the README's evaluation recommends, chosen on the tuning
+#: the (estimator, controller) pair the evaluation recommends (docs/results.md), chosen on the tuning
 #: runs (standard at its seed and at 101, smoke, stress at 5) and reported on held-out seeds and
 #: the stress suite at its own seed
 RECOMMENDED_STACK = ("field", "catch")

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The project's test command (README quick start, and what .ci/run calls):
 # set up .venv (and Debian's chromium for the browser tests, where this machine can install it),
-# lint (ruff), type-check (mypy on controllers/), run the test suite and a quick benchmark
+# lint (ruff), type-check (mypy on controllers/ and twin/), run the test suite and a quick benchmark
 # smoke run. Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -16,7 +16,7 @@ import logging
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from controllers import ControllerError
 from twin.cliargs import OneLineParser, duration_s, output_file, port, seed
@@ -132,7 +132,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         sinks.append(dashboard.publish)
         commands = dashboard.commands
         print(f"dashboard: {dashboard.url}", flush=True)
-    pacing = "realtime" if args.realtime else "fast"
+    pacing: Literal["realtime", "fast"] = "realtime" if args.realtime else "fast"
     progress = Progress(
         scenario.name, enabled=not args.quiet and (pacing == "realtime" or sys.stderr.isatty())
     )

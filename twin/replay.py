@@ -79,7 +79,7 @@ def recorded_ticks(rec: Recording) -> list[dict[str, Any]]:
             arm=ArmState(
                 tuple(a["tcp_pose"]),
                 tuple(a["tcp_speed"]),
-                tuple(a["q"]),  # type: ignore[arg-type]
+                tuple(a["q"]),
                 float(a.get("timestamp_s", 0.0)),
             ),
             tactile_fresh=fresh,
@@ -208,6 +208,8 @@ class ReplayBackend(BackendBase):
 
     def tactile_calibration(self) -> dict[str, float] | None:
         """The recorded run's tactile noise floor and contact-area mask (None if not recorded)."""
+        if self.recording is None:
+            return None
         cal = self.recording.metadata.get("calibration")
         if not cal:
             return None

@@ -701,7 +701,7 @@ def _start_viser(viser: Any, host: str, port: int, gate: _Gate) -> Any:
             box["server"] = server
 
     with _START_LOCK:
-        ws_server.serve = serve
+        ws_server.serve = serve  # type: ignore[misc,assignment]
         try:
             builder = threading.Thread(target=build, name="dashboard-start", daemon=True)
             builder.start()
@@ -716,7 +716,7 @@ def _start_viser(viser: Any, host: str, port: int, gate: _Gate) -> Any:
             with box_lock:  # before ``serve`` is put back: a server that still comes up is stopped
                 abandoned = box["abandoned"] = "server" not in box and "error" not in box
         finally:
-            ws_server.serve = real_serve
+            ws_server.serve = real_serve  # type: ignore[misc]
     if abandoned:
         raise DashboardStartError(f"{failure} (see the error printed above, if any)")
     if "error" in box:

@@ -159,6 +159,16 @@ class GroundTruth:
     slip_points_force_n: tuple[float, float] = (0.0, 0.0)
 
 
+def _vec3(v: Any) -> tuple[float, float, float]:
+    x, y, z = map(float, v)
+    return (x, y, z)
+
+
+def _vec6(v: Any) -> tuple[float, float, float, float, float, float]:
+    a, b, c, d, e, f = map(float, v)
+    return (a, b, c, d, e, f)
+
+
 def _measured_sums(force: F64, normals: F64, sigma: float) -> F64:
     """(sum |f_t,i|, sum |f_n,i|) of measured point forces, |f_t,i| de-biased in the square for
     2-D Gaussian noise of ``sigma`` per component (E|v + n|^2 = |v|^2 + 2 sigma^2)."""
@@ -241,7 +251,8 @@ class SimBackend(BackendBase):
         self.implicit = bool(config.get("implicit", True))
         self.multirate = bool(config.get("multirate", True)) and self.implicit
         self.update_arm_ik = bool(config.get("update_arm_ik", True))
-        xy = _vec(config, "object_xy_m", 2) or TABLE_CENTRE_XY_M
+        given = _vec(config, "object_xy_m", 2)
+        xy = (given[0], given[1]) if given else TABLE_CENTRE_XY_M
         yaw = _num(config, "object_yaw_rad", 0.0)
         table_mu = _num(config, "table_mu", 0.5, lo=0.0, strict=False)
         width0 = _num(config, "gripper_start_width_mm", STROKE_MM, lo=0.0, strict=False)
@@ -380,12 +391,12 @@ class SimBackend(BackendBase):
             held=self._held,
             dropped=self._dropped,
             min_normal_force_n=float(np.linalg.norm(load_t) / (2.0 * mu)),
-            object_pos_m=tuple(map(float, st.pos)),
-            object_lin_vel_m_s=tuple(map(float, st.lin_vel)),
-            patch_force_on_object_n=tuple(map(float, f_obj)),
-            patch_force_on_pads_n=(tuple(map(float, f_pads[0])), tuple(map(float, f_pads[1]))),
+            object_pos_m=_vec3(st.pos),
+            object_lin_vel_m_s=_vec3(st.lin_vel),
+            patch_force_on_object_n=_vec3(f_obj),
+            patch_force_on_pads_n=(_vec3(f_pads[0]), _vec3(f_pads[1])),
             slip_points_force_n=self._slip_points_force_n,
-        )  # type: ignore[arg-type]
+        )
 
     # -- physics ------------------------------------------------------------------------------------
     def _pad_frames(self) -> tuple[F64, F64, F64, F64]:
@@ -608,6 +619,6 @@ class SimBackend(BackendBase):
         return ArmState(
             tcp_pose=self.tcp.pose(),
             tcp_speed=self.tcp.twist(),
-            q=tuple(map(float, self._q)),
+            q=_vec6(self._q),
             timestamp_s=self.time_s,
-        )  # type: ignore[arg-type]
+        )

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -90,7 +91,7 @@ class TcpTrajectory:
         self.ang_vel = np.zeros(3)
         self.lin_acc = np.zeros(3)
         self._mode = "idle"
-        self._p = None  # mode parameters
+        self._p: dict[str, Any] = {}  # mode parameters
 
     @property
     def mode(self) -> str:

@@ -284,8 +284,8 @@ class PatchModel:
         self.anchors_obj[:] = 0.0
         self.in_contact[:] = False
         self.last = None
-        self._cand_ref = None
-        self._H = None
+        self._cand_ref: tuple[F64, F64, float] | None = None
+        self._H: F64 | None = None
         self._lin_ok = False
 
     # -- one step ---------------------------------------------------------------------------------
@@ -303,12 +303,12 @@ class PatchModel:
         self._sign = sign
         self._P_g = base.copy()
         self._half_width = 0.0
-        self._H: F64 | None = None
+        self._H = None
         self._H_key = (0, 0)
         self._H_age = 0
         self._A_inv = np.eye(6)
         self._cand: NDArray[np.intp] = np.arange(2 * self.n_per_pad)
-        self._cand_ref: tuple[F64, F64, float] | None = None
+        self._cand_ref = None
         self._cand_age = 0
         self._lin_ok = False
         self._lin: tuple[F64, F64, F64, F64, F64] | None = None
@@ -527,7 +527,9 @@ class PatchModel:
         anchors are not moved: a point that would start to slip does so at the next full step, one
         step late. The per-point forces of :attr:`last` stay those of the full step.
         """
-        if not self._lin_ok or self._H is None or self.last is None or len(self.last.idx) == 0:
+        if not self._lin_ok or self._lin is None or self._H is None:
+            return None
+        if self.last is None or len(self.last.idx) == 0:
             return None
         Rg = grip_rot
         x = (obj_pos - grip_pos) @ Rg
@@ -608,7 +610,7 @@ class PatchModel:
             Sa = wa.sum()
             Sar = wa @ r
             Sarr = (r * wa[:, None]).T @ r
-            H = np.empty((6, 6))
+            H: F64 = np.empty((6, 6))
             H[:3, :3] = Sa * _I3
             sk = _skew(Sar)
             H[:3, 3:] = -sk
@@ -619,7 +621,8 @@ class PatchModel:
             A = H.copy()
             A[:3, :3] += mass * _I3
             A[3:, 3:] += inertia
-            self._H, self._H_key, self._H_age, self._A_inv = H, key, 0, np.linalg.inv(A)
+            self._H, self._H_key, self._H_age = H, key, 0
+            self._A_inv = np.asarray(np.linalg.inv(A), dtype=np.float64)
         else:
             H = self._H
             self._H_age += 1

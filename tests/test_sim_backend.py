@@ -9,7 +9,7 @@ import pytest
 from controllers import grasp_contact
 from controllers.robotiq_units import width_mm_to_position
 from twin.backend import ArmMotion, Command, GripperRequest, Observation, make_backend
-from twin.errors import BackendStateError, TwinConfigError, UnknownBackendError
+from twin.errors import TwinConfigError, UnknownBackendError
 from twin.sim.backend import _R_PAD_G, SimBackend
 from twin.sim.world import URDF_DIR
 
@@ -49,26 +49,18 @@ def _lift(be: SimBackend, obs: Observation, dz_m: float, frames: int) -> Observa
     return obs
 
 
-def test_registry_lifecycle_and_config_errors():
+def test_registry_and_config_errors():
+    """(The lifecycle is checked for every backend in test_backend_conformance.)"""
     with pytest.raises(UnknownBackendError, match=r"known: .*sim"):
         make_backend("nope")
     be = make_backend("sim")
-    with pytest.raises(BackendStateError):
-        be.read()
     with pytest.raises(TwinConfigError, match="unknown sim config key"):
         be.configure({"objekt": "cup"})
     with pytest.raises(TwinConfigError, match=r"known: .*kiwifruit"):
         be.configure({"object": "teapot"})
     with pytest.raises(TwinConfigError, match=r"mu\.schedule"):
         be.configure({"mu": {"schedule": []}})
-    be.configure({"object": "cup"})
-    with pytest.raises(BackendStateError, match="write"):
-        be.write(Command(gripper=GripperRequest(POS=10, SPE=0, FOR=0)))
-    be.activate()
-    be.write(Command(gripper=GripperRequest(POS=10, SPE=0, FOR=0)))
     be.close()
-    with pytest.raises(BackendStateError):
-        be.write(Command())
 
 
 def test_frames_follow_the_sdk_layout_at_30_hz():

@@ -45,6 +45,7 @@ __all__ = [
     "frame_forces_normals",
     "make_backend",
     "register_backend",
+    "registered_backends",
 ]
 
 #: The per-point arrays of a Tac3D frame (N x 3 float64 each) and the resultants (1 x 3).
@@ -270,6 +271,12 @@ def _load_builtin_backends() -> None:
         except ModuleNotFoundError as e:  # a backend whose module is not there yet is simply unknown
             if not (e.name and mod.startswith(e.name)):
                 raise
+
+
+def registered_backends() -> list[str]:
+    """The names :func:`make_backend` knows, the built-in backends loaded first."""
+    _load_builtin_backends()
+    return sorted(BACKENDS)
 
 
 def make_backend(name: str, **kwargs: Any) -> Backend:

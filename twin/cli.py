@@ -322,12 +322,11 @@ def _wait_for_start(dashboard: Any, estimator: str) -> str | None:
 
 
 def cmd_list(args: argparse.Namespace) -> int:
-    from twin.backend import BACKENDS, _load_builtin_backends
+    from twin.backend import registered_backends
     from twin.estimators import CONTROLLERS, ESTIMATORS, RECOMMENDED_STACK, TRUTH_CONTROLLERS
     from twin.objects import load_catalogue
     from twin.scenario import list_scenarios
 
-    _load_builtin_backends()
     est, ctl = RECOMMENDED_STACK
 
     def mark(name: str, recommended: str) -> str:
@@ -335,7 +334,7 @@ def cmd_list(args: argparse.Namespace) -> int:
             return f"{name} (evaluation only: reads ground truth)"
         return f"{name} (recommended)" if name == recommended else name
 
-    print("backends:   ", ", ".join(sorted(BACKENDS)))
+    print("backends:   ", ", ".join(registered_backends()))
     print("scenarios:  ", ", ".join(list_scenarios()))
     print("estimators: ", ", ".join(mark(n, est) for n in sorted(ESTIMATORS)))
     print("controllers:", ", ".join(mark(n, ctl) for n in sorted(CONTROLLERS)))

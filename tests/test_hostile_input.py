@@ -471,7 +471,7 @@ def test_bomb_stream_through_hil_keeps_the_loop_ticking() -> None:
 
 
 def test_a_recording_missing_its_last_byte_is_incomplete(tmp_path: Path) -> None:
-    from twin.recorder import read_recording
+    from twin.recording import read_recording
 
     path = tmp_path / "r.mcap"
     assert main(["run", "--duration", "0.3", "-q", "--record", str(path)]) == 0

@@ -18,7 +18,7 @@ import pytest
 
 from twin.backend import Command, GripperRequest, LifecycleState, make_backend
 from twin.errors import BackendStateError, TwinConfigError, TwinError
-from twin.recorder import (
+from twin.recording import (
     SCHEMAS,
     Recorder,
     RecordingError,
@@ -288,7 +288,7 @@ class _FillsUp:
 
 
 def test_disk_full_mid_run_stops_recording_and_not_the_loop(tmp_path, monkeypatch):
-    import twin.recorder as recorder_mod
+    import twin.recording.writer as recorder_mod
 
     path = tmp_path / "full.mcap"
     monkeypatch.setattr(recorder_mod, "_open_output", lambda p: _FillsUp(p, 2 << 20))
@@ -376,7 +376,7 @@ def test_recording_errors_are_twin_errors():
 
 def test_recorder_replay_and_plot_import_no_simulator():
     code = (
-        "import sys, twin.recorder, twin.replay, twin.plot\n"
+        "import sys, twin.recording, twin.replay, twin.plot\n"
         "leaked = [m for m in ('pybullet', 'viser', 'twin.sim', 'twin.runner') if m in sys.modules]\n"
         "assert not leaked, leaked\n"
     )
@@ -430,3 +430,30 @@ def test_the_arm_request_is_recorded_when_the_snapshot_carries_the_command(recor
     cmd = read_recording(path).topic("/command")[0]
     assert cmd["arm"]["kind"] == "moveL" and cmd["arm"]["target"] == list(arm.target)
     assert cmd["arm"]["speed"] == 0.05
+
+
+def test_dataclass_channels_record_exactly_their_declared_fields(recorded):
+    """Schema and message of a dataclass channel come from one declaration: every recorded message
+    carries the schema's properties and no others, and a field added to a dataclass appears in
+    both (a drift between the two cannot be written)."""
+    from dataclasses import make_dataclass
+
+    from twin.recording.schema import DATACLASS_TOPICS, DataclassTopic, dataclass_message, dataclass_schema
+
+    rec = read_recording(recorded[0])
+    common = {"tick", "time_s", "wall_s"}
+    for topic, decl in DATACLASS_TOPICS.items():
+        props = set(SCHEMAS[topic]["properties"]) - common
+        assert props == {decl.key(n) for n in decl.names()} | set(decl.extra), topic
+        for m in rec.topic(topic)[:3]:
+            assert set(m) - common == props, topic
+    Grown = make_dataclass("Grown", [("a", float), ("b", "tuple[int, int]"), ("c", "str | None", None)])
+    decl = DataclassTopic(Grown, "t.Grown", "a dataclass with one field more")
+    schema = dataclass_schema(decl)
+    assert {"a", "b", "c"} <= set(schema["properties"]) and schema["properties"]["b"]["maxItems"] == 2
+    assert set(schema["required"]) == {"tick", "time_s", "a", "b"}
+    assert dataclass_message(decl, Grown(1.0, (2, 3))) == {"a": 1.0, "b": [2, 3], "c": None}
+    assert "sim_time_s" in SCHEMAS["/ground_truth"]["required"]  # GroundTruth.time_s, kept apart
+    assert rec.topic("/ground_truth")[5]["sim_time_s"] > 0.0
+    with pytest.raises(KeyError, match="undeclared"):
+        dataclass_message(decl, Grown(1.0, (2, 3)), extra_value=1)

@@ -96,7 +96,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.record:
         import atexit
 
-        from twin.recorder import Recorder
+        from twin.recording import Recorder
 
         recorder = Recorder(args.record, metadata=_run_metadata(args, scenario, seed))
         atexit.register(recorder.close)  # a valid file even if the backend fails to start (idempotent)
@@ -247,7 +247,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     n = backend.n_ticks  # type: ignore[attr-defined]
     recorder = None
     if args.record:
-        from twin.recorder import Recorder
+        from twin.recording import Recorder
 
         meta_args = argparse.Namespace(
             scenario=scenario_arg, estimator=estimator, controller=controller, duration=None

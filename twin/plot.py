@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from twin.recorder import Recording, read_recording
+from twin.recording import Recording, read_recording
 
 __all__ = ["PHASE_COLOURS", "plot_recording"]
 
@@ -75,7 +75,7 @@ def plot_recording(path: str | Path | Recording, out_png: str | Path, *, dpi: in
     out2 = out1.with_name(f"{out1.stem}_cf{out1.suffix or '.png'}")
     ctl = rec.topic("/controller")
     if not ctl:
-        from twin.recorder import RecordingError
+        from twin.recording import RecordingError
 
         raise RecordingError(f"{rec.path}: no /controller messages to plot")
     t_ctl = np.array([m["time_s"] for m in ctl], dtype=float)

@@ -36,7 +36,7 @@ from twin.backend import (
     register_backend,
 )
 from twin.errors import TwinConfigError, brief
-from twin.recorder import Recording, decode_frame, read_recording, tactile_topic
+from twin.recording import Recording, decode_frame, read_recording, tactile_topic
 from twin.validate import key_names
 
 __all__ = ["ReplayBackend", "compare_replay", "recorded_ticks"]
@@ -87,6 +87,8 @@ def recorded_ticks(rec: Recording) -> list[dict[str, Any]]:
         truth = d.get("/ground_truth")
         if truth is not None:
             truth = {k: v for k, v in truth.items() if k not in ("tick", "time_s", "wall_s")}
+            if "sim_time_s" in truth:  # GroundTruth.time_s, renamed on the wire
+                truth["time_s"] = truth.pop("sim_time_s")
             truth = {k: _none_to_nan(v) for k, v in truth.items()}
         out.append(
             {

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import fields
 from typing import Any
 
 import numpy as np
@@ -56,6 +56,7 @@ from twin.backend import (
     BackendBase,
     Command,
     GripperState,
+    GroundTruth,
     LifecycleState,
     Observation,
     TactileFrame,
@@ -112,51 +113,6 @@ _KNOWN_KEYS = {
 #: is of this order; the controllers' defaults (the contact-area mask at 4 sigma, the field
 #: model's point_noise_n) assume the same value
 DEFAULT_SENSOR_NOISE_N = 0.0005
-
-
-@dataclass(frozen=True, slots=True)
-class GroundTruth:
-    """What the simulator knows and the sensors do not (for scoring and logging).
-
-    Attributes:
-        time_s: simulated time.
-        mu: true friction coefficient now.
-        mass_kg: true object mass now.
-        slip_mm: per pad, tangential displacement of the object relative to the pad since the grasp
-            was established (both pads in contact), in mm (0 before).
-        stick_fraction: per pad, fraction of the contact points that stick (1 without contact).
-        slip_load_fraction: per pad, share of F_n carried by the slipping points (0 without contact).
-        normal_force_n, tangential_force_n: per pad F_n = sum |f_n,i| and F_t = sum |f_t,i| (noise-free).
-        held: the object is off the table and carried by both pads.
-        dropped: it was held and then slid out or fell (latched until a new grasp).
-        min_normal_force_n: least per-pad normal force that would hold it now,
-            m |(a - g) tangential to the pads| / (2 mu), a the TCP's acceleration.
-        object_pos_m, object_lin_vel_m_s: object centre of mass pose/velocity (world).
-        patch_force_on_object_n: sum of the per-point forces on the object over the last step (world).
-        patch_force_on_pads_n: per pad, the opposite forces on the pads (world), 2 x 3.
-        slip_points_force_n: (sum of |f_t,i|, sum of |f_n,i|) over the points that truly slip, on
-            both pads, read from the last emitted (noisy) tactile frames, |f_t,i| de-biased in
-            the square as the field model does; (0, 0) while every point sticks. Their ratio is
-            what an estimator that knew which points slip would read off the measured field: the
-            evaluation's reference for the mu error on slip-ring ticks.
-    """
-
-    time_s: float
-    mu: float
-    mass_kg: float
-    slip_mm: tuple[float, float]
-    stick_fraction: tuple[float, float]
-    slip_load_fraction: tuple[float, float]
-    normal_force_n: tuple[float, float]
-    tangential_force_n: tuple[float, float]
-    held: bool
-    dropped: bool
-    min_normal_force_n: float
-    object_pos_m: tuple[float, float, float]
-    object_lin_vel_m_s: tuple[float, float, float]
-    patch_force_on_object_n: tuple[float, float, float]
-    patch_force_on_pads_n: tuple[tuple[float, float, float], tuple[float, float, float]]
-    slip_points_force_n: tuple[float, float] = (0.0, 0.0)
 
 
 def _vec3(v: Any) -> tuple[float, float, float]:

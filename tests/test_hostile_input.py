@@ -275,7 +275,7 @@ def test_output_paths_are_checked_before_the_run(tmp_path: Path, capsys: Any) ->
     ],
 )
 def test_rig_limits_have_plausibility_bounds(section: str, key: str, value: Any, needle: str) -> None:
-    from twin.real.backend import RigConfig
+    from twin.real.rig_config import RigConfig
 
     rig = yaml.safe_load(Path("configs/rig.example.yaml").read_text())
     RigConfig.parse(rig)  # the example itself is plausible
@@ -286,7 +286,7 @@ def test_rig_limits_have_plausibility_bounds(section: str, key: str, value: Any,
 
 
 def test_rig_workspace_must_lie_within_reach() -> None:
-    from twin.real.backend import RigConfig
+    from twin.real.rig_config import RigConfig
 
     rig = yaml.safe_load(Path("configs/rig.example.yaml").read_text())
     rig["limits"]["workspace"]["z_m"] = [0.0, 50.0]
@@ -295,7 +295,7 @@ def test_rig_workspace_must_lie_within_reach() -> None:
 
 
 def test_unknown_keys_of_any_type_and_number_are_named_briefly() -> None:
-    from twin.real.backend import RigConfig
+    from twin.real.rig_config import RigConfig
 
     rig = yaml.safe_load(Path("configs/rig.example.yaml").read_text())
     rig["limits"].update({1: "int key", "x" * 10_000: 1, **{f"k{i}": i for i in range(50)}})

@@ -22,9 +22,8 @@ import time
 import numpy as np
 
 from twin.backend import make_backend
-from twin.cli import backend_config
 from twin.runner import Runner
-from twin.scenario import parse_scenario
+from twin.scenario import backend_config, parse_scenario
 
 SCENARIO = {
     "name": "bench_hold",

@@ -18,10 +18,9 @@ import json
 import yaml
 
 from twin.backend import make_backend
-from twin.cli import backend_config
 from twin.objects import load_catalogue
 from twin.runner import Runner
-from twin.scenario import SCENARIO_DIR, parse_scenario
+from twin.scenario import SCENARIO_DIR, backend_config, parse_scenario
 
 
 def one(obj: str, detection: str, estimator: str, controller: str) -> dict[str, object]:

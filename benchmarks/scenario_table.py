@@ -10,9 +10,8 @@ import argparse
 import json
 
 from twin.backend import make_backend
-from twin.cli import backend_config
 from twin.runner import Runner
-from twin.scenario import load_scenario
+from twin.scenario import backend_config, load_scenario
 
 METHODS = (("paper", "paper"), ("paper", "risk_aware"), ("field", "paper"), ("field", "risk_aware"),
            ("paper", "fixed_force"))  # fmt: skip

@@ -10,10 +10,9 @@ import pytest
 from browser import browser_page, require_browser
 
 from twin.backend import make_backend
-from twin.cli import backend_config
 from twin.dashboard import PANELS, Dashboard
 from twin.runner import Runner
-from twin.scenario import parse_scenario
+from twin.scenario import backend_config, parse_scenario
 
 LONG_HOLD = {
     "name": "dashboard_hold",

@@ -42,7 +42,7 @@ def no_leaked_threads() -> Iterator[None]:
 def bounded_cli_wait(monkeypatch: pytest.MonkeyPatch) -> None:
     """``python -m twin emulators`` serves until Ctrl-C: if it fails to stop on its own, a Ctrl-C after
     ``CLI_WAIT_S`` ends it (exit 0), so the test fails instead of hanging."""
-    import twin.real.cli as real_cli
+    import twin.cli.rig as real_cli
 
     deadline = time.monotonic() + CLI_WAIT_S
 

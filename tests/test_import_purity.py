@@ -38,3 +38,38 @@ def test_controllers_source_never_names_twin():
         text = path.read_text()
         assert "import twin" not in text and "from twin" not in text, path
         assert "pybullet" not in text.replace("no pybullet", ""), path
+
+
+CORE = ("twin.backend", "twin.runner", "twin.sequencer", "twin.scenario", "twin.estimators", "twin.objects",
+        "twin.recording", "twin.backend_check")  # fmt: skip
+CORE_BLOCKER = r"""
+import importlib.abc, sys
+BLOCKED = ("viser", "pybullet", "pybullet_data", "playwright", "matplotlib", "ray", "twin.cli",
+           "twin.cliargs", "twin.dashboard", "twin.evaluate", "twin.sim", "twin.real")
+class Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if any(name == b or name.startswith(b + ".") for b in BLOCKED):
+            raise ImportError(f"the core imported {name}")
+        return None
+sys.meta_path.insert(0, Block())
+import importlib
+for m in sys.argv[1:]:
+    importlib.import_module(m)
+print("ok")
+"""
+
+
+def test_the_core_imports_without_the_cli_the_dashboard_the_tools_or_a_backend():
+    """Backend interface, runner, sequencer, scenarios, estimators, recording: no viser, plotting,
+    Ray, CLI (argparse: scipy imports it for its own tests, so the core's sources are checked) or
+    backend implementation (those import the core, never the reverse)."""
+    r = subprocess.run(
+        [sys.executable, "-c", CORE_BLOCKER, *CORE], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("ok")
+    for name in CORE:
+        path = ROOT / (name.replace(".", "/") + ".py")
+        files = [path] if path.exists() else sorted((ROOT / name.replace(".", "/")).glob("*.py"))
+        for f in files:
+            assert "import argparse" not in f.read_text(), f

@@ -9,12 +9,11 @@ import numpy as np
 import pytest
 
 from twin.backend import BackendBase, make_backend
-from twin.cli import backend_config
 from twin.errors import TwinConfigError
 from twin.estimators import CONTROLLERS, TRUTH_CONTROLLERS
 from twin.evaluation import OracleController
 from twin.runner import Runner
-from twin.scenario import load_scenario
+from twin.scenario import backend_config, load_scenario
 
 
 def test_the_oracle_is_registered_as_reading_ground_truth_and_lives_outside_controllers() -> None:

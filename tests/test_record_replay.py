@@ -40,7 +40,7 @@ EXPECTED_TOPICS = {
 
 
 def _sim(scenario, seed):
-    from twin.cli import backend_config
+    from twin.scenario import backend_config
 
     b = make_backend("sim")
     b.configure(backend_config(scenario, seed=seed, headless=True))

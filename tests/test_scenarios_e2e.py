@@ -17,9 +17,8 @@ import numpy as np
 import pytest
 
 from twin.backend import make_backend
-from twin.cli import backend_config
 from twin.runner import Runner
-from twin.scenario import load_scenario
+from twin.scenario import backend_config, load_scenario
 
 SUMMARY_KEYS = (
     "scenario", "backend", "estimator", "controller", "seed", "held", "dropped", "max_slip_mm",

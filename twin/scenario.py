@@ -57,6 +57,7 @@ __all__ = [
     "ArmMove",
     "Scenario",
     "Step",
+    "backend_config",
     "list_scenarios",
     "load_scenario",
     "parse_scenario",
@@ -291,3 +292,21 @@ def list_scenarios() -> list[str]:
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """A packaged scenario by name, or a YAML file by path."""
     return load_named(name_or_path, SCENARIO_DIR, "scenario", parse_scenario)
+
+
+def backend_config(scenario: Any, *, seed: int, headless: bool) -> dict[str, Any]:
+    """The backend configuration a scenario implies (the object and its schedules for the twin)."""
+    cfg: dict[str, Any] = {
+        "object": scenario.object,
+        "seed": seed,
+        "frame_hz": scenario.control_hz,
+        "gui": not headless,
+        "gripper_start_width_mm": scenario.gripper_width_mm,
+    }
+    if scenario.mu is not None:
+        cfg["mu"] = scenario.mu
+    if scenario.mass_kg is not None:
+        cfg["mass_kg"] = scenario.mass_kg
+    if scenario.sensor_noise_n is not None:
+        cfg["sensor_noise_n"] = scenario.sensor_noise_n
+    return cfg

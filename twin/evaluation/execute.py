@@ -29,8 +29,8 @@ FIGURE_COLUMNS = (
 
 def _run(scenario: Any, estimator: str, controller: str, seed: int) -> Any:
     from twin.backend import make_backend
-    from twin.cli import backend_config
     from twin.runner import Runner
+    from twin.scenario import backend_config
 
     backend = make_backend("sim")
     try:

@@ -271,8 +271,7 @@ def start_emulators(
     checked before the scenario is loaded."""
     tac3d_ports = check_emulator_ports(tac3d_ports, robotiq_port)
     if sim_config is None:
-        from twin.cli import backend_config
-        from twin.scenario import Scenario, load_scenario
+        from twin.scenario import Scenario, backend_config, load_scenario
 
         sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         sim_config = backend_config(sc, seed=sc.seed if seed is None else seed, headless=True)

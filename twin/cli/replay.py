@@ -1,0 +1,115 @@
+"""``python -m twin replay`` (the estimator and controller re-run on a recording) and ``plot``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from twin.cli.session import report_recording, run_metadata
+from twin.cliargs import output_file, seed
+from twin.errors import TwinError
+from twin.tabular import jsonable, write_csv
+
+__all__ = ["cmd_plot", "cmd_replay", "register_cli"]
+
+
+def register_cli(sub: Any) -> None:
+    rp = sub.add_parser("replay", help="re-run the estimator and controller on a recording (offline)")
+    rp.add_argument("recording", metavar="RUN.mcap", help="a recording made with run --record")
+    rp.add_argument("--scenario", default=None, help="override the scenario recorded in the file")
+    rp.add_argument("--estimator", default=None, help="observation model name (default: the recorded one)")
+    rp.add_argument("--controller", default=None, help="controller name (default: the recorded one)")
+    rp.add_argument("--seed", type=seed, default=None, help="random seed (default: the recorded one)")
+    rp.add_argument(
+        "--summary",
+        metavar="PATH",
+        type=output_file,
+        help="write the summary JSON (with the comparison) here",
+    )
+    rp.add_argument("--trace", metavar="CSV", type=output_file, help="write every replayed tick here")
+    rp.add_argument("--record", metavar="MCAP", type=output_file, help="record the replay too")
+    rp.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    rp.set_defaults(func=cmd_replay)
+
+    pl = sub.add_parser("plot", help="the paper's figures from a recording")
+    pl.add_argument("recording", metavar="RUN.mcap", help="a recording made with run --record")
+    pl.add_argument(
+        "--out",
+        metavar="PNG",
+        type=output_file,
+        help="figure 1 here, figure 2 beside it as <stem>_cf.png (default: RUN.png)",
+    )
+    pl.set_defaults(func=cmd_plot)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from twin.backend import make_backend
+    from twin.replay import compare_replay
+    from twin.runner import Runner
+    from twin.scenario import load_scenario
+
+    backend = make_backend("replay")
+    backend.configure({"path": args.recording})
+    rec = backend.recording  # type: ignore[attr-defined]
+    run = rec.run
+    scenario_arg = args.scenario or run.get("scenario_arg") or run.get("scenario")
+    if not scenario_arg:
+        raise TwinError(f"{args.recording}: no scenario in its metadata; pass --scenario")
+    scenario = load_scenario(scenario_arg)
+    seed = args.seed if args.seed is not None else int(run.get("seed", scenario.seed))
+    estimator = args.estimator or run.get("estimator", "paper")
+    controller = args.controller or run.get("controller", "paper")
+    n = backend.n_ticks  # type: ignore[attr-defined]
+    recorder = None
+    if args.record:
+        from twin.recording import Recorder
+
+        meta_args = argparse.Namespace(
+            scenario=scenario_arg, estimator=estimator, controller=controller, duration=None
+        )
+        recorder = Recorder(
+            args.record,
+            metadata={**run_metadata(meta_args, scenario, seed), "replay_of": str(args.recording)},
+        )
+    runner = Runner(
+        backend,
+        scenario,
+        estimator=estimator,
+        controller=controller,
+        seed=seed,
+        pacing="fast",
+        duration_s=(n - 0.5) / scenario.control_hz,  # exactly the recorded ticks
+        sinks=[recorder] if recorder is not None else [],
+    )
+    try:
+        result = runner.run()
+    finally:
+        backend.close()
+        if recorder is not None:
+            recorder.close()
+    summary = jsonable(result.summary)
+    summary["replay"] = jsonable(compare_replay(result.rows, rec))
+    recorded = rec.metadata.get("summary")
+    if recorded and "mu_hat_final" in recorded:
+        summary["replay"]["recorded_mu_hat_final"] = json.loads(recorded["mu_hat_final"])
+    if args.summary:
+        Path(args.summary).write_text(json.dumps(summary, indent=2) + "\n")
+    if args.trace:
+        write_csv(result.rows, Path(args.trace))
+    if recorder is not None:
+        report_recording(recorder, quiet=args.quiet)
+    if not args.quiet:
+        brief = {k: v for k, v in summary.items() if k not in ("events", "counters")}
+        print(json.dumps(brief, indent=2), flush=True)
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from twin.plot import plot_recording
+
+    out = Path(args.out) if args.out else Path(args.recording).with_suffix(".png")
+    for p in plot_recording(args.recording, out):
+        print(f"wrote {p}", flush=True)
+    return 0

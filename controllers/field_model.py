@@ -1,70 +1,13 @@
 """A field-aware observation model: mu from the whole tactile force field, not from F_t / F_n.
 
-The paper's model explains F_t with mu F_n (1 - cf_target): its likelihood peaks at
-mu = F_t / (F_n (1 - cf_target)) whatever the true mu is (docs/physics.md, the identifiability gap).
-This model reads the 20 x 20 field instead, per point, in force space, with two pieces of
-Coulomb's law:
-
-* **every point** satisfies |f_t,i| <= mu |f_n,i|: a censored observation, a (soft) lower
-  bound on mu from each loaded point, which penalises a mu the point's force exceeds and is
-  flat above it;
-* **a slipping point** satisfies it with equality, |f_t,i| = mu |f_n,i|: a direct measurement.
-
-Which points slip cannot be told from one frame: a stick region whose shear falls off towards
-the rim (points that entered the contact late carry less spring stretch, as on a real
-elastomer) looks like a slip ring at a low mu, and a model that guesses the stick shear from one
-frame mistakes it for one and ratchets mu down. What tells them apart is how they answer a
-change of load. The object moves as one rigid body relative to the pad, so when the load
-changes every **sticking** point's tangential force moves by the same increment; a
-**slipping** point sits at its cap and does not follow. The model keeps, per sensor, the
-tangential force field of a reference frame ``window_frames`` back, takes the common increment
-as the median over the most heavily loaded points (they stick first and longest), and scores
-each point by how far it failed to follow it (its projection on the common increment:
-1 = followed, stick; 0 = stayed, slip). Scores are smoothed over windows and only windows
-whose common increment stands clear of the noise (``min_increment_sigmas``) count. Points
-scored as slipping get the equality term, every point the bound.
-
-That cue is blind to a patch that **slides as a whole**: every point sits on its cap, none
-follows an increment, and the windows see nothing, so an object sliding out of a weak grasp (a
-lift with a low mu, a load step, a surface that wets at constant load) left the posterior at
-its optimistic prior. A sliding patch has its own signature, read on aggregates so that it
-stands out of the noise even on lightly loaded pads: (a) the field is **flat**: the rim, middle
-and core bands of points (by load) show the same |f_t| / |f_n| within their noise, on every frame
-of a short window and on the window's sums (in stick the ratio varies over the patch: it rises
-to the rim under a fresh shift and falls to it after a transient left the rim's springs
-relaxed); (b) the ratio **holds still** over the window whatever F_n does: while the patch
-slides F_t = mu F_n follows F_n, while it sticks F_t stays with the load and the ratio moves
-against F_n; and (c) something **happened**: the field went flat from a clearly varied one
-while the ratio rose (a load that grew until every point reached its cap), the grip changed
-and the ratio stayed, or the ratio fell at a steady grip (the surface wets under a patch on its
-caps). A patch that passes gets an equality term on its ratio for up to
-``slide_memory_frames`` while it stays flat and steady. A patch that stuck after a slide is
-flat too (every spring was left on its cap): when the controller then squeezes, its ratio falls
-with F_n, which ends the verdict and clears the memory, so a slide verdict cannot ratchet the
-grip; a flat, steady patch long after any event is no evidence. Where a band's ratio is too
-noisy (``slide_max_noise``) the test abstains: a light grasp on a noisy pad cannot show
-flatness, and there only the bound and the per-point cue speak.
-
-So the model identifies mu as soon as a slip ring exists and the load moves (lifting,
-pouring, shaking, any tangential disturbance) or the patch slides, and knows only the lower
-bound in full stick; the posterior above the bound is then the prior's, which is why a
-controller should act on a conservative quantile (the ``risk_aware`` controller), and why the
-quantization memory of the controller matters on stiff contacts.
-
-The bound is not applied to each frame anew: a point's true force is the same on every frame
-while the field holds still and only the noise is new, so a bound per frame would count that
-noise as fresh evidence each frame, and a point on its cap that exceeds it by 2-3 sigma
-somewhere in a few hundred frames would lift the bound above the true mu for good (the
-Neyman-Scott trap). It is applied to the per-point averages since the field last changed
-(``_bound_increment``).
-
-Noise, in force space with the sensor's own per-point noise ``point_noise_n`` (per component):
-a tangential magnitude of a vector v plus 2-D Gaussian noise is biased upward but its square is
-not (E|v + n|^2 = |v|^2 + 2 sigma^2), so the magnitudes are de-biased in the square; a residual
-mu |f_n,i| - |f_t,i| has about sigma (1 + mu^2)^(1/2). The log-likelihood is tempered by
-``tempering`` because neighbouring points of a vision-based sensor are not independent, and
-evaluated on a mu grid that the particles are interpolated on. Only sensor data enters: each
-frame's per-point normal magnitudes and tangential vectors.
+Per point, in force space with the sensor's own noise, two pieces of Coulomb's law: every loaded
+point bounds mu from below (|f_t,i| <= mu |f_n,i|, applied to per-point averages since the field
+last changed), and a point that slips measures it (|f_t,i| = mu |f_n,i|). Which points slip is
+read from how they answer a change of load (a sticking point follows the common increment, a
+slipping one stays on its cap), and a patch that slides as a whole from its flat, steady ratio
+after an event. The log-likelihood is tempered and evaluated on a mu grid. Only sensor data
+enters. The model, its cues, its noise handling and its limits are described in
+docs/field_model.md; the parameters in :class:`FieldObservationModel`.
 """
 
 from __future__ import annotations

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../twin/schemas/rig.schema.json
 # Rig config of the real backend (python -m twin rig configs/rig.example.yaml ...; launch_scripts/rig.sh).
 # Copy it, set the addresses and SNs of your rig. Unknown keys are an error naming the key.
 # Units are in the key names: m, m/s, m/s^2, N, s; poses and the workspace in the robot base frame.

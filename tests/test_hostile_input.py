@@ -271,7 +271,7 @@ def test_output_paths_are_checked_before_the_run(tmp_path: Path, capsys: Any) ->
         ("limits", "max_servo_step_m", 1.0, "limits.max_servo_step_m: must be <= 0.05"),
         ("watchdog", "stale_frame_s", 60, "watchdog.stale_frame_s: must be <= 2.0"),
         ("rtde", "frequency_hz", 10_000, "rtde.frequency_hz: must be in (0, 500]"),
-        ("gripper", "port", 70000, "gripper.port: must be a TCP port number"),
+        ("gripper", "port", 70000, "gripper.port: must be <= 65535 (a TCP port number)"),
     ],
 )
 def test_rig_limits_have_plausibility_bounds(section: str, key: str, value: Any, needle: str) -> None:
@@ -290,7 +290,8 @@ def test_rig_workspace_must_lie_within_reach() -> None:
 
     rig = yaml.safe_load(Path("configs/rig.example.yaml").read_text())
     rig["limits"]["workspace"]["z_m"] = [0.0, 50.0]
-    with pytest.raises(TwinConfigError, match=r"limits.workspace.z_m: .*within \+-1.0 m"):
+    needle = r"limits\.workspace\.z_m\[1\]: must be <= 1\.0 .*within \+-1.0 m"
+    with pytest.raises(TwinConfigError, match=needle):
         RigConfig.parse(rig)
 
 
@@ -298,11 +299,14 @@ def test_unknown_keys_of_any_type_and_number_are_named_briefly() -> None:
     from twin.real.rig_config import RigConfig
 
     rig = yaml.safe_load(Path("configs/rig.example.yaml").read_text())
-    rig["limits"].update({1: "int key", "x" * 10_000: 1, **{f"k{i}": i for i in range(50)}})
+    rig["limits"].update({"x" * 10_000: 1, **{f"k{i}": i for i in range(50)}})
     with pytest.raises(TwinConfigError) as e:
         RigConfig.parse(rig)
     msg = str(e.value)
-    assert "unknown rig config key(s)" in msg and "(+" in msg and len(msg) < 600, msg
+    assert "rig config limits.xxx" in msg and "unknown key; known: force_cap_n" in msg and len(msg) < 600, msg
+    rig["limits"] = {1: "an int key"}
+    with pytest.raises(TwinConfigError, match=r"^rig config limits: keys must be strings$"):
+        RigConfig.parse(rig)
 
 
 # -------------------------------------------------------------------------------------- the Tac3D wire

@@ -68,7 +68,8 @@ def test_speedl_is_scaled_to_the_speed_limit_and_its_time_bounded():
 
 
 def test_targets_outside_the_workspace_and_long_servo_steps_are_refused():
-    assert inside_workspace(TCP, RIG.workspace) and not inside_workspace((0.1, 0, 0.3), RIG.workspace)
+    box = RIG.limits.workspace.box
+    assert inside_workspace(TCP, box) and not inside_workspace((0.1, 0, 0.3), box)
     far = limit_arm(ArmMotion("moveL", (0.5, 0.6, 0.3, 0, 3.14, 0)), tcp_pose=TCP, rig=RIG)
     assert (
         far.refused

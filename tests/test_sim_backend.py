@@ -54,12 +54,19 @@ def test_registry_and_config_errors():
     with pytest.raises(UnknownBackendError, match=r"known: .*sim"):
         make_backend("nope")
     be = make_backend("sim")
-    with pytest.raises(TwinConfigError, match="unknown sim config key"):
+    with pytest.raises(TwinConfigError, match=r"^sim config objekt: unknown key; known: catalogue"):
         be.configure({"objekt": "cup"})
     with pytest.raises(TwinConfigError, match=r"known: .*kiwifruit"):
         be.configure({"object": "teapot"})
-    with pytest.raises(TwinConfigError, match=r"mu\.schedule"):
+    with pytest.raises(TwinConfigError, match=r"mu"):
         be.configure({"mu": {"schedule": []}})
+    # YAML's "no" is a string, not false: a typed bool refuses it (it used to read as true)
+    with pytest.raises(TwinConfigError, match=r"^sim config implicit: must be bool, got str$"):
+        be.configure({"implicit": "no"})
+    with pytest.raises(TwinConfigError, match=r"^sim config frame_hz: \(480\.0\) must not exceed physics_hz"):
+        be.configure({"frame_hz": 480})
+    with pytest.raises(TwinConfigError, match=r"^sim config pad: unknown key\(s\) 'dome'"):
+        be.configure({"pad": {"dome": 1.0}})
     be.close()
 
 

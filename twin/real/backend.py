@@ -220,8 +220,8 @@ class RealBackend(BackendBase):
             self.name,
             rig.robot_ip,
             rig.gripper_host,
-            rig.gripper_port,
-            rig.tactile_source,
+            rig.gripper.port,
+            rig.tactile.source,
             ", ".join(f"{s.sn}@{s.port}" for s in rig.sensors),
             " [dry run]" if rig.dry_run else "",
         )
@@ -238,15 +238,16 @@ class RealBackend(BackendBase):
         for port, sns in by_port.items():
             opts: dict[str, Any] = {"port": port, "sensors": sns}
             opts["bind_ip"] = (
-                rig.bind_ip
-                if rig.tactile_source == "builtin"
-                else ("" if rig.bind_ip in ("0.0.0.0", "") else rig.bind_ip)
+                rig.tactile.bind_ip
+                if rig.tactile.source == "builtin"
+                else ("" if rig.tactile.bind_ip in ("0.0.0.0", "") else rig.tactile.bind_ip)
             )
             try:
-                self._sources[port] = factory(rig.tactile_source, **opts)
+                self._sources[port] = factory(rig.tactile.source, **opts)
             except OSError as e:
                 raise RigConnectionError(
-                    f"cannot receive Tac3D frames of {', '.join(sns)} on UDP {rig.bind_ip}:{port}: {e}"
+                    f"cannot receive Tac3D frames of {', '.join(sns)} on UDP "
+                    f"{rig.tactile.bind_ip}:{port}: {e}"
                 ) from e
 
     def _source(self, i: int) -> Any:
@@ -254,7 +255,7 @@ class RealBackend(BackendBase):
 
     def _connect_gripper(self, rig: RigConfig) -> None:
         try:
-            self._gripper = RobotiqClient(rig.gripper_host, rig.gripper_port, timeout_s=rig.gripper_timeout_s)
+            self._gripper = RobotiqClient(rig.gripper_host, rig.gripper.port, timeout_s=rig.gripper.timeout_s)
         except GripperError as e:
             raise RigConnectionError(str(e)) from e
         self._gripper_ok = True
@@ -266,7 +267,7 @@ class RealBackend(BackendBase):
             except RuntimeError as e:
                 raise RigConnectionError(f"cannot connect to the arm at {rig.robot_ip}: {e}") from e
         else:
-            self._control, self._receive = ur_rtde_factory(rig.robot_ip, frequency_hz=rig.rtde_frequency_hz)
+            self._control, self._receive = ur_rtde_factory(rig.robot_ip, frequency_hz=rig.rtde.frequency_hz)
         self._arm_ok = True
 
     def _on_activate(self) -> None:
@@ -275,15 +276,15 @@ class RealBackend(BackendBase):
         # 1. every sensor sends (bounded), 2. zero them while nothing touches, 3. the gripper is active
         for i, s in enumerate(rig.sensors):
             try:
-                frame = self._source(i).wait_for_frame(s.sn, timeout_s=rig.first_frame_timeout_s)
+                frame = self._source(i).wait_for_frame(s.sn, timeout_s=rig.tactile.first_frame_timeout_s)
             except SensorTimeoutError as e:
                 raise SensorTimeoutError(
                     f"{self.name}: no Tac3D frame from {s.side} sensor SN {brief(s.sn)} on UDP port {s.port} "
-                    f"within {rig.first_frame_timeout_s} s: is its core running with -i <this host> "
+                    f"within {rig.tactile.first_frame_timeout_s} s: is its core running with -i <this host> "
                     f"-p {s.port}? ({e})"
                 ) from None
             self._frames[i] = frame
-        if rig.zero_on_start and not rig.dry_run:
+        if rig.tactile.zero_on_start and not rig.dry_run:
             for i, s in enumerate(rig.sensors):
                 before = self._frames[i]
                 self._source(i).calibrate(s.sn)
@@ -294,7 +295,7 @@ class RealBackend(BackendBase):
                 for _ in range(2):
                     try:
                         f = self._source(i).wait_for_frame(
-                            s.sn, timeout_s=rig.first_frame_timeout_s, newer_than_index=idx
+                            s.sn, timeout_s=rig.tactile.first_frame_timeout_s, newer_than_index=idx
                         )
                     except SensorTimeoutError as e:
                         raise SensorTimeoutError(
@@ -302,7 +303,7 @@ class RealBackend(BackendBase):
                         ) from None
                     idx = f.get("index")
                     self._frames[i] = f
-        elif rig.zero_on_start:
+        elif rig.tactile.zero_on_start:
             self._event("dry run: tactile zeroing ($C) skipped", level=logging.INFO)
         self._read_gripper()
         if self._gripper_state.STA != 3:
@@ -311,7 +312,7 @@ class RealBackend(BackendBase):
             else:
                 assert self._gripper is not None
                 try:
-                    self._gripper.activate(timeout_s=rig.gripper_activate_timeout_s)
+                    self._gripper.activate(timeout_s=rig.gripper.activate_timeout_s)
                 except GripperError as e:
                     raise RigConnectionError(f"{self.name}: gripper activation failed: {e}") from e
                 self._read_gripper()
@@ -379,7 +380,7 @@ class RealBackend(BackendBase):
 
     def _read_tactile(self, rig: RigConfig) -> list[bool]:
         fresh = [False, False]
-        deadline = self._clock() + rig.frame_timeout_s
+        deadline = self._clock() + rig.tactile.frame_timeout_s
         first = True
         for i, s in enumerate(rig.sensors):
             # wait (bounded) for the first sensor's next frame: the loop paces at the sensor rate; the
@@ -408,12 +409,12 @@ class RealBackend(BackendBase):
     def _watchdog(self, now: float) -> None:
         rig = self._cfg
         age = now - min(self._last_fresh_s)
-        if age > rig.stale_frame_s:
+        if age > rig.watchdog.stale_frame_s:
             if not self._hold:
                 self._hold = True
                 self.counters["watchdog_holds"] += 1
                 self._event(f"watchdog: tactile frames stale for {age:.3f} s: holding the gripper")
-            if age > rig.arm_stop_after_s and not self._arm_stopped:
+            if age > rig.watchdog.arm_stop_after_s and not self._arm_stopped:
                 self.counters["watchdog_arm_stops"] += 1
                 self._event(f"watchdog: tactile frames stale for {age:.3f} s: stopping the arm")
                 self._stop_arm("watchdog")
@@ -574,7 +575,7 @@ class RealBackend(BackendBase):
         if self._cfg.dry_run or self._control is None or not self._arm_ok:
             return
         try:
-            self._control.stopL(self._cfg.stop_acc_m_s2)
+            self._control.stopL(self._cfg.watchdog.stop_acc_m_s2)
             self.counters["safety_stops"] += 1
         except RuntimeError as e:
             self._arm_lost(f"stopL ({why}) failed: {e}")

@@ -36,11 +36,11 @@ class GripperLimited:
 
 
 def limit_gripper(pos: int, spe: int, force: int, *, last_pos: int, rig: Any) -> GripperLimited:
-    """FOR at most the force cap's register, POS within ``rig.max_gripper_step_counts`` of
+    """FOR at most the force cap's register, POS within ``rig.limits.max_gripper_step_counts`` of
     ``last_pos`` (the last position sent, or the measured one before any)."""
-    cap = force_to_register(rig.force_cap_n)
+    cap = force_to_register(rig.limits.force_cap_n)
     capped = force > cap
-    step = rig.max_gripper_step_counts
+    step = rig.limits.max_gripper_step_counts
     limited = abs(pos - last_pos) > step
     if limited:
         pos = last_pos + step if pos > last_pos else last_pos - step
@@ -70,10 +70,10 @@ def limit_arm(motion: Any, *, tcp_pose: Any, rig: Any) -> ArmLimited:
     """``motion`` (an :class:`~twin.backend.ArmMotion`) within the rig's limits, from the TCP at
     ``tcp_pose``."""
     kind, target = motion.kind, tuple(float(x) for x in motion.target)
-    acc = min(motion.acceleration, rig.max_acc_m_s2)
-    speed = min(motion.speed, rig.max_speed_m_s)
-    clamped = motion.acceleration > rig.max_acc_m_s2 or (
-        kind in ("moveL", "servoL") and motion.speed > rig.max_speed_m_s
+    acc = min(motion.acceleration, rig.limits.max_acc_m_s2)
+    speed = min(motion.speed, rig.limits.max_speed_m_s)
+    clamped = motion.acceleration > rig.limits.max_acc_m_s2 or (
+        kind in ("moveL", "servoL") and motion.speed > rig.limits.max_speed_m_s
     )
 
     def out(**kw: Any) -> ArmLimited:
@@ -83,23 +83,23 @@ def limit_arm(motion: Any, *, tcp_pose: Any, rig: Any) -> ArmLimited:
         return ArmLimited(**{**base, **kw})
 
     if kind == "stop":
-        return out(acceleration=max(acc, rig.stop_acc_m_s2))
+        return out(acceleration=max(acc, rig.watchdog.stop_acc_m_s2))
     if kind == "speedL":
-        if not inside_workspace(tcp_pose, rig.workspace):
+        if not inside_workspace(tcp_pose, rig.limits.workspace.box):
             return out(refused=f"speedL from a TCP outside the workspace {tuple(tcp_pose[:3])}")
         v = target[:3]
         n = math.sqrt(sum(x * x for x in v))
-        if n > rig.max_speed_m_s:
-            v = tuple(x * rig.max_speed_m_s / n for x in v)
+        if n > rig.limits.max_speed_m_s:
+            v = tuple(x * rig.limits.max_speed_m_s / n for x in v)
             clamped = True
-        t = motion.time if 0 < motion.time <= rig.max_speed_time_s else rig.max_speed_time_s
+        t = motion.time if 0 < motion.time <= rig.limits.max_speed_time_s else rig.limits.max_speed_time_s
         return out(target=(*v, *target[3:]), time=t, clamped=clamped)
-    if not inside_workspace(target, rig.workspace):
+    if not inside_workspace(target, rig.limits.workspace.box):
         where = tuple(round(x, 4) for x in target[:3])
-        return out(refused=f"{kind} target {where} outside the workspace {rig.workspace}")
+        return out(refused=f"{kind} target {where} outside the workspace {rig.limits.workspace.box}")
     if kind == "servoL":
         d = math.dist(target[:3], tuple(float(x) for x in tcp_pose[:3]))
-        if d > rig.max_servo_step_m:
-            return out(refused=f"servoL step of {d:.4f} m > max_servo_step_m {rig.max_servo_step_m}")
+        if d > rig.limits.max_servo_step_m:
+            return out(refused=f"servoL step of {d:.4f} m > max_servo_step_m {rig.limits.max_servo_step_m}")
         return out(time=motion.time or 0.002)
     return out()

@@ -10,43 +10,20 @@ Construct and drive::
     be.write(Command(gripper=GripperRequest(POS=200, SPE=50, FOR=0)))
     truth = be.ground_truth()          # never in the Observation
 
-Config keys (all optional):
-
-==========================  ======================================================================
-``object``                  catalogue name (default ``cup``); ``catalogue``: another YAML file
-``mu``, ``mass_kg``         number or ``{schedule: [[t_s, v], ...]}``, overriding the catalogue
-``compliance_mm_per_n``     object surface compliance per point (overrides the catalogue)
-``sensor_noise_n``          Gaussian sigma per point force component (default 0.0005 N)
-``displacement_noise_mm``   Gaussian sigma per displacement component (default 0.001 mm)
-``seed``                    seed of the injected ``numpy.random.Generator`` (default 0); or ``rng``
-``physics_hz``              physics rate (default 240 Hz)
-``frame_hz``                tactile frame clock (default 30 Hz), independent of the physics rate
-``read_advances``           ``"frame"`` (default: read() runs the physics until a new frame is out,
-                            like the real rig's loop that waits for the sensor) or ``"none"``
-                            (read() does not advance; call :meth:`SimBackend.step`)
-``object_xy_m``             object position on the table (default [0.45, 0.0]); ``object_yaw_rad``
-``tcp_start_pose``          [x, y, z, rx, ry, rz]; default: pointing down, pads level with the
-                            object's centre (a grasp pose), fingers open
-``gripper_start_width_mm``  default 85
-``table_mu``                object-table friction (default 0.5)
-``pad``                     mapping of :class:`~twin.sim.patch.PadParams` fields
-``implicit``                implicit patch/object integration (default True)
-``multirate``               between full per-point steps, one step on the last linearisation when
-                            the object is nearly at rest in the grip and no frame is due (default
-                            True; the per-point model then runs at half the physics rate)
-``update_arm_ik``           compute ArmState.q by IK on every read (default True)
-``gui``                     pybullet GUI instead of DIRECT (default False)
-==========================  ======================================================================
+Config keys (all optional): :class:`SimConfig`, one field per key with its type, bounds, unit and
+doc line; docs/twin.md lists them. A ``rng`` (a ``numpy.random.Generator``) may be passed instead
+of ``seed`` from code.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import fields
-from typing import Any
+from typing import Annotated, Any, Literal
 
+import msgspec
 import numpy as np
+from msgspec import Meta
 from numpy.typing import NDArray
 
 from controllers.robotiq_units import STROKE_MM
@@ -62,12 +39,13 @@ from twin.backend import (
     TactileFrame,
     register_backend,
 )
+from twin.config import Section, parse
 from twin.errors import BackendStateError, TwinConfigError, brief
 from twin.objects import ObjectSpec, Schedule, get_object, load_catalogue, parse_schedule
 from twin.sim.kinematics import GripperServo, TcpTrajectory, matrix_to_rotvec
 from twin.sim.patch import ObjectGeometry, PadParams, PatchModel, _sum_cross
 from twin.sim.world import GRAVITY_M_S2, TABLE_CENTRE_XY_M, TCP_OFFSET_M, SimWorld
-from twin.validate import key_names, number
+from twin.validate import key_names
 
 __all__ = ["SENSOR_SERIALS", "GroundTruth", "SimBackend"]
 
@@ -82,30 +60,6 @@ _R_PAD_G = np.array(
     ]
 )
 _SIDE_SIGN = np.array([1.0, -1.0])  # left finger at +y_G
-_KNOWN_KEYS = {
-    "object",
-    "catalogue",
-    "mu",
-    "mass_kg",
-    "compliance_mm_per_n",
-    "sensor_noise_n",
-    "displacement_noise_mm",
-    "seed",
-    "rng",
-    "physics_hz",
-    "frame_hz",
-    "read_advances",
-    "object_xy_m",
-    "object_yaw_rad",
-    "tcp_start_pose",
-    "gripper_start_width_mm",
-    "table_mu",
-    "pad",
-    "implicit",
-    "update_arm_ik",
-    "multirate",
-    "gui",
-}
 
 
 #: per-point force noise of the twin's sensors [N per component]: a vision-based sensor's
@@ -113,6 +67,87 @@ _KNOWN_KEYS = {
 #: is of this order; the controllers' defaults (the contact-area mask at 4 sigma, the field
 #: model's point_noise_n) assume the same value
 DEFAULT_SENSOR_NOISE_N = 0.0005
+
+
+class ScheduleSpec(Section, frozen=True):
+    """``{schedule: [[t_s, value], ...]}``: piecewise linear through the knots, times increasing."""
+
+    schedule: Annotated[list[tuple[float, float]], Meta(min_length=1, description="[t_s, value] knots")]
+
+
+def _doc(description: str, unit: str | None = None, **bounds: Any) -> Any:
+    return Meta(description=description, extra_json_schema={"unit": unit} if unit else None, **bounds)
+
+
+class SimConfig(Section, frozen=True):
+    """The twin's configuration (the ``sim`` backend's keys)."""
+
+    object: Annotated[str, _doc("catalogue name of the object")] = "cup"
+    catalogue: Annotated[str | None, _doc("another catalogue YAML file")] = None
+    mu: Annotated[
+        float | ScheduleSpec | None, _doc("friction: a number or a schedule (overrides the catalogue)")
+    ] = None
+    mass_kg: Annotated[float | ScheduleSpec | None, _doc("mass: a number or a schedule", "kg")] = None
+    compliance_mm_per_n: Annotated[
+        Annotated[float, Meta(ge=0)] | None,
+        _doc("object surface compliance per point (overrides the catalogue)", "mm/N"),
+    ] = None
+    sensor_noise_n: Annotated[float, _doc("Gaussian sigma per point force component", "N", ge=0)] = (
+        DEFAULT_SENSOR_NOISE_N
+    )
+    displacement_noise_mm: Annotated[float, _doc("Gaussian sigma per displacement component", "mm", ge=0)] = (
+        0.001
+    )
+    seed: Annotated[int, _doc("seed of the twin's numpy.random.Generator", ge=0)] = 0
+    physics_hz: Annotated[float, _doc("physics rate", "Hz", gt=0, le=100_000)] = 240.0
+    frame_hz: Annotated[float, _doc("tactile frame clock, independent of the physics rate", "Hz", gt=0)] = (
+        30.0
+    )
+    read_advances: Annotated[
+        Literal["frame", "none"],
+        _doc(
+            "frame: read() runs the physics until a new frame is out (as the rig's loop waits for the "
+            "sensor); none: read() does not advance (call SimBackend.step)"
+        ),
+    ] = "frame"
+    object_xy_m: Annotated[tuple[float, float], _doc("object position on the table", "m")] = TABLE_CENTRE_XY_M
+    object_yaw_rad: Annotated[float, _doc("object yaw on the table", "rad")] = 0.0
+    tcp_start_pose: Annotated[
+        tuple[float, float, float, float, float, float] | None,
+        _doc("[x, y, z, rx, ry, rz]; default: pointing down, pads level with the object's centre"),
+    ] = None
+    gripper_start_width_mm: Annotated[float, _doc("opening at start", "mm", ge=0, le=STROKE_MM)] = STROKE_MM
+    table_mu: Annotated[float, _doc("object-table friction", ge=0)] = 0.5
+    pad: Annotated[dict[str, float], _doc("PadParams fields of the tactile pads (twin.sim.patch)")] = (
+        msgspec.field(default_factory=dict)
+    )
+    implicit: Annotated[bool, _doc("implicit patch/object integration")] = True
+    multirate: Annotated[
+        bool,
+        _doc(
+            "between full per-point steps, one step on the last linearisation when the object is nearly at "
+            "rest in the grip and no frame is due (the per-point model then runs at half the physics rate)"
+        ),
+    ] = True
+    update_arm_ik: Annotated[bool, _doc("compute ArmState.q by IK on every read")] = True
+    gui: Annotated[bool, _doc("PyBullet's GUI instead of DIRECT")] = False
+
+    def __post_init__(self) -> None:
+        if self.frame_hz > self.physics_hz:
+            raise ValueError(f"frame_hz: ({self.frame_hz}) must not exceed physics_hz ({self.physics_hz})")
+        known = {f.name for f in fields(PadParams)}
+        unknown = set(self.pad) - known
+        if unknown:
+            raise ValueError(f"pad: unknown key(s) {key_names(unknown)}; known: {', '.join(sorted(known))}")
+
+
+def _config_value(v: Any) -> Any:
+    """A schedule given from code (a :class:`Schedule`) in its YAML form; anything else as it is."""
+    if isinstance(v, Schedule):
+        return {"schedule": [[t, x] for t, x in zip(v.times_s, v.values, strict=True)]}
+    if isinstance(v, np.floating | np.integer):
+        return v.item()
+    return v
 
 
 def _vec3(v: Any) -> tuple[float, float, float]:
@@ -134,25 +169,6 @@ def _measured_sums(force: F64, normals: F64, sigma: float) -> F64:
     return np.array([float(np.sqrt(ft2).sum()), float(np.abs(fn).sum())])
 
 
-def _num(
-    cfg: Mapping[str, Any], key: str, default: float, *, lo: float | None = None, strict: bool = True
-) -> float:
-    return number(cfg.get(key, default), key, minimum=lo, strict=strict)
-
-
-def _vec(cfg: Mapping[str, Any], key: str, n: int) -> tuple[float, ...] | None:
-    if key not in cfg:
-        return None
-    v = cfg[key]
-    try:
-        arr = tuple(float(x) for x in v)
-    except (TypeError, ValueError):
-        raise TwinConfigError(f"{key} must be a list of {n} numbers, got {brief(v)}") from None
-    if len(arr) != n or not all(math.isfinite(x) for x in arr):
-        raise TwinConfigError(f"{key} must be a list of {n} finite numbers, got {brief(v)}")
-    return arr
-
-
 @register_backend("sim")
 class SimBackend(BackendBase):
     """The PyBullet twin. See the module docstring for config keys."""
@@ -163,58 +179,33 @@ class SimBackend(BackendBase):
 
     # -- lifecycle hooks ----------------------------------------------------------------------------
     def _on_configure(self, config: dict[str, Any]) -> None:
-        unknown = set(config) - _KNOWN_KEYS
-        if unknown:
-            raise TwinConfigError(
-                f"unknown sim config key(s) {key_names(unknown)}; known: {', '.join(sorted(_KNOWN_KEYS))}"
-            )
-        cat = load_catalogue(config["catalogue"]) if "catalogue" in config else None
-        name = config.get("object", "cup")
-        if not isinstance(name, str):
-            raise TwinConfigError(f"object must be a catalogue name (str), got {brief(name)}")
-        spec = get_object(name, catalogue=cat, mu=config.get("mu"), mass_kg=config.get("mass_kg"))
-        compliance = _num(config, "compliance_mm_per_n", spec.compliance_mm_per_n, lo=0.0, strict=False)
-        self.physics_hz = _num(config, "physics_hz", 240.0, lo=0.0)
-        self.frame_hz = _num(config, "frame_hz", 30.0, lo=0.0)
-        if self.frame_hz > self.physics_hz:
-            raise TwinConfigError(
-                f"frame_hz ({self.frame_hz}) must not exceed physics_hz ({self.physics_hz})"
-            )
-        self.sensor_noise_n = _num(config, "sensor_noise_n", DEFAULT_SENSOR_NOISE_N, lo=0.0, strict=False)
-        self.displacement_noise_mm = _num(config, "displacement_noise_mm", 0.001, lo=0.0, strict=False)
+        raw = {k: _config_value(v) for k, v in config.items() if k != "rng"}
+        c = parse(SimConfig, raw, "sim config")
+        cat = load_catalogue(c.catalogue) if c.catalogue is not None else None
+        mu = msgspec.to_builtins(c.mu) if c.mu is not None else None
+        mass = msgspec.to_builtins(c.mass_kg) if c.mass_kg is not None else None
+        spec = get_object(c.object, catalogue=cat, mu=mu, mass_kg=mass)
+        compliance = c.compliance_mm_per_n if c.compliance_mm_per_n is not None else spec.compliance_mm_per_n
+        self.physics_hz = c.physics_hz
+        self.frame_hz = c.frame_hz
+        self.sensor_noise_n = c.sensor_noise_n
+        self.displacement_noise_mm = c.displacement_noise_mm
         if "rng" in config:
             if not isinstance(config["rng"], np.random.Generator):
                 raise TwinConfigError("rng must be a numpy.random.Generator")
             self._rng = config["rng"]
         else:
-            seed = config.get("seed", 0)
-            if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
-                raise TwinConfigError(f"seed must be an int, got {brief(seed)}")
-            self._rng = np.random.default_rng(int(seed))
-        ra = config.get("read_advances", "frame")
-        if ra not in ("frame", "none"):
-            raise TwinConfigError(f"read_advances must be one of frame, none; got {brief(ra)}")
-        self.read_advances = ra
-        pad_cfg = config.get("pad", {})
-        if not isinstance(pad_cfg, Mapping):
-            raise TwinConfigError("pad must be a mapping of PadParams fields")
-        known_pad = {f.name for f in fields(PadParams)}
-        if set(pad_cfg) - known_pad:
-            raise TwinConfigError(
-                f"unknown pad key(s) {key_names(set(pad_cfg) - known_pad)}; known: {sorted(known_pad)}"
-            )
-        self.pad = PadParams(**pad_cfg)
-        self.implicit = bool(config.get("implicit", True))
-        self.multirate = bool(config.get("multirate", True)) and self.implicit
-        self.update_arm_ik = bool(config.get("update_arm_ik", True))
-        given = _vec(config, "object_xy_m", 2)
-        xy = (given[0], given[1]) if given else TABLE_CENTRE_XY_M
-        yaw = _num(config, "object_yaw_rad", 0.0)
-        table_mu = _num(config, "table_mu", 0.5, lo=0.0, strict=False)
-        width0 = _num(config, "gripper_start_width_mm", STROKE_MM, lo=0.0, strict=False)
-        if width0 > STROKE_MM:
-            raise TwinConfigError(f"gripper_start_width_mm must be <= {STROKE_MM}, got {width0}")
-        start = _vec(config, "tcp_start_pose", 6) or (xy[0], xy[1], spec.half_extent_z_m, math.pi, 0.0, 0.0)
+            self._rng = np.random.default_rng(c.seed)
+        self.read_advances = c.read_advances
+        self.pad = PadParams(**c.pad)  # type: ignore[arg-type]  # its own fields, checked above
+        self.implicit = c.implicit
+        self.multirate = c.multirate and self.implicit
+        self.update_arm_ik = c.update_arm_ik
+        xy = c.object_xy_m
+        yaw = c.object_yaw_rad
+        table_mu = c.table_mu
+        width0 = c.gripper_start_width_mm
+        start = c.tcp_start_pose or (xy[0], xy[1], spec.half_extent_z_m, math.pi, 0.0, 0.0)
 
         if self._world is not None:
             self._world.close()
@@ -227,7 +218,7 @@ class SimBackend(BackendBase):
             object_xy_m=xy,
             object_yaw_rad=yaw,
             table_mu=table_mu,
-            gui=bool(config.get("gui", False)),
+            gui=c.gui,
         )
         self.patch = PatchModel(
             self.pad, ObjectGeometry(spec.shape, spec.size), object_compliance_mm_per_n=compliance

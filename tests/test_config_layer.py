@@ -45,6 +45,8 @@ def test_every_yaml_file_of_the_repository_parses() -> None:
     from twin.scenario import list_scenarios, load_scenario
 
     assert len(load_catalogue()) >= 6
+    cat = ROOT / "twin" / "data" / "objects.yaml"
+    assert cat.read_text().splitlines()[0] == "# yaml-language-server: $schema=../schemas/objects.schema.json"
     for name in list_scenarios():
         load_scenario(name)
     for name in list_suites():

@@ -79,10 +79,14 @@ def test_unknown_object_lists_the_known_ones_and_overrides_apply():
 def test_bad_catalogue_entries_name_the_key(tmp_path):
     p = tmp_path / "bad.yaml"
     p.write_text("objects:\n  thing:\n    shape: torus\n    mass_kg: 0.1\n    mu: 0.5\n")
-    with pytest.raises(TwinConfigError, match=r"objects\.thing\.shape must be one of"):
+    with pytest.raises(TwinConfigError, match=r"objects\.thing\.shape: must be one of sphere"):
         load_catalogue(p)
     p.write_text("objects:\n  thing:\n    shape: sphere\n    mass_kg: 0.1\n    mu: 0.5\n")
-    with pytest.raises(TwinConfigError, match=r"objects\.thing\.radius_m is required"):
+    with pytest.raises(TwinConfigError, match=r"objects\.thing radius_m: required"):
+        load_catalogue(p)
+    entry = "objects:\n  thing:\n    shape: sphere\n    radius_m: 0.1\n    mass_kg: 0.1\n    mu: 0.5\n"
+    p.write_text(entry + "    c: 2\n")
+    with pytest.raises(TwinConfigError, match=r"objects\.thing c: unknown key; known: .*radius_m"):
         load_catalogue(p)
     with pytest.raises(TwinConfigError, match="not found"):
         load_catalogue(tmp_path / "missing.yaml")

@@ -26,7 +26,7 @@ import msgspec
 
 from twin.errors import TwinConfigError, brief
 
-__all__ = ["SCHEMA_DIR", "Section", "doc_table", "json_schema", "parse", "schema_path"]
+__all__ = ["SCHEMA_DIR", "Section", "doc_table", "json_schema", "meta", "parse", "schema_path"]
 
 #: the JSON Schemas shipped with the package (one per kind of YAML file)
 SCHEMA_DIR = Path(__file__).with_name("schemas")
@@ -37,6 +37,13 @@ S = TypeVar("S", bound="Section")
 class Section(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
     """A mapping of a config file: unknown keys are refused, every field is typed and bounded.
     Subclasses restate ``frozen=True`` (``class Limits(Section, frozen=True)``) for type checkers."""
+
+
+def meta(description: str = "", unit: str | None = None, why: str | None = None, **bounds: Any) -> Any:
+    """A field's doc line, unit, the reason for its bounds, and the bounds (``ge``, ``gt``, ``le``,
+    ``lt``, ``min_length``, ...) as a msgspec ``Meta`` for ``Annotated[type, meta(...)]``."""
+    extra = {k: v for k, v in (("unit", unit), ("why", why)) if v}
+    return msgspec.Meta(description=description or None, extra_json_schema=extra or None, **bounds)
 
 
 _AT = re.compile(r"^(?P<what>.*?)(?: - at (?P<key>`key` in )?`\$(?P<path>[^`]*)`)?$", re.S)

@@ -17,17 +17,22 @@ __all__ = ["DOC_TABLES", "KINDS", "write"]
 
 
 def _kinds() -> dict[str, type]:
+    from twin.objects import Catalogue
     from twin.real.rig_config import RigConfig
     from twin.sim.backend import SimConfig
 
-    return {"rig": RigConfig, "sim": SimConfig}
+    return {"rig": RigConfig, "sim": SimConfig, "objects": Catalogue}
 
 
 #: kind -> the section class of a whole file
 KINDS = _kinds()
 ROOT = Path(__file__).resolve().parent.parent
 #: kind -> the doc page whose generated key table it owns (between the two markers)
-DOC_TABLES = {"rig": ROOT / "docs" / "rig.md", "sim": ROOT / "docs" / "twin.md"}
+DOC_TABLES = {
+    "rig": ROOT / "docs" / "rig.md",
+    "sim": ROOT / "docs" / "twin.md",
+    "objects": ROOT / "docs" / "twin.md",
+}
 
 
 def _markers(kind: str) -> tuple[str, str]:
@@ -35,9 +40,22 @@ def _markers(kind: str) -> tuple[str, str]:
     return start, f"<!-- end of {kind} config keys -->"
 
 
+def _table(kind: str) -> str:
+    if kind != "objects":
+        return doc_table(KINDS[kind])
+    from twin.objects import SHAPES, Box, Cylinder, Ellipsoid, Sphere, _Entry
+
+    shapes = {"sphere": Sphere, "cylinder": Cylinder, "box": Box, "ellipsoid": Ellipsoid}
+    common = doc_table(_Entry)
+    sizes = "\n".join(
+        f"* `shape: {name}` sizes: {', '.join(f'`{k}`' for k in SHAPES[name])}" for name in shapes
+    )
+    return f"Each entry of `objects` (name -> entry):\n\n{common}\n{sizes}\n"
+
+
 def table_block(kind: str) -> str:
     start, end = _markers(kind)
-    return f"{start}\n\n{doc_table(KINDS[kind])}\n{end}"
+    return f"{start}\n\n{_table(kind)}\n{end}"
 
 
 def doc_with_table(kind: str, text: str) -> str:

@@ -14,17 +14,23 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
+import msgspec
+from msgspec import Meta
+
+from twin.config import Section, meta, parse
 from twin.errors import TwinConfigError, brief
 
 __all__ = [
     "DEFAULT_CATALOGUE",
     "SHAPES",
+    "Catalogue",
     "ObjectSpec",
     "Schedule",
+    "ScheduleSpec",
     "get_object",
     "load_catalogue",
     "parse_schedule",
@@ -161,7 +167,6 @@ class ObjectSpec:
     compliance_mm_per_n: float = 0.0
     contact_threshold_n: float = 0.5
     description: str = ""
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def with_overrides(self, *, mu: Any = None, mass_kg: Any = None) -> ObjectSpec:
         """A copy with mu and/or mass replaced by a number or schedule (validated)."""
@@ -185,81 +190,94 @@ class ObjectSpec:
         return float(s["semi_axes_m"][2])
 
 
-def _parse_size(shape: str, raw: Mapping[str, Any], key: str) -> dict[str, Any]:
-    size: dict[str, Any] = {}
-    for name in SHAPES[shape]:
-        if name not in raw:
-            raise TwinConfigError(f"{key}.{name} is required for shape {brief(shape)}")
-        v = raw[name]
-        if name in ("half_extents_m", "semi_axes_m"):
-            if not isinstance(v, list | tuple) or len(v) != 3:
-                raise TwinConfigError(f"{key}.{name} must be a list of 3 numbers, got {brief(v)}")
-            vals = [_number(x, f"{key}.{name}[{i}]") for i, x in enumerate(v)]
-            if min(vals) <= 0:
-                raise TwinConfigError(f"{key}.{name} must be > 0, got {vals}")
-            size[name] = tuple(vals)
-        else:
-            x = _number(v, f"{key}.{name}")
-            if x <= 0:
-                raise TwinConfigError(f"{key}.{name} must be > 0, got {x}")
-            size[name] = x
-    return size
+class ScheduleSpec(Section, frozen=True):
+    """``{schedule: [[t_s, value], ...]}``: piecewise linear through the knots, times increasing."""
+
+    schedule: Annotated[list[tuple[float, float]], Meta(min_length=1, description="[t_s, value] knots")]
 
 
-def _parse_object(name: str, raw: Any) -> ObjectSpec:
+Positive = Annotated[float, Meta(gt=0)]
+Value = float | ScheduleSpec
+
+
+class _Entry(Section, frozen=True, tag_field="shape"):
+    """One catalogue object: its mass (``mass_kg``, or a container's ``empty_mass_kg`` +
+    ``fill_level`` x ``contents_full_kg``), friction and surface; the shape's sizes in the subclasses."""
+
+    mu: Annotated[Value, meta("pad-object friction: a number or a schedule")]
+    mass_kg: Annotated[Value | None, meta("mass: a number or a schedule", "kg")] = None
+    empty_mass_kg: Annotated[Positive | None, meta("a container's own mass", "kg")] = None
+    contents_full_kg: Annotated[float, meta("its contents when full", "kg", ge=0)] = 0.0
+    fill_level: Annotated[Value, meta("0-1, a number or a schedule")] = 0.0
+    compliance_mm_per_n: Annotated[
+        float, meta("surface compliance per 1 mm^2 point, in series with the pad", "mm/N", ge=0)
+    ] = 0.0
+    contact_threshold_n: Annotated[float, meta("the paper's F_n_thr for this object's weight", "N", gt=0)] = (
+        0.5
+    )
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if self.mass_kg is None and self.empty_mass_kg is None:
+            raise ValueError("mass_kg: required (or empty_mass_kg + contents_full_kg + fill_level)")
+
+
+class Sphere(_Entry, frozen=True, kw_only=True, tag="sphere"):
+    radius_m: Annotated[Positive, meta(unit="m")]
+
+
+class Cylinder(_Entry, frozen=True, kw_only=True, tag="cylinder"):
+    radius_m: Annotated[Positive, meta(unit="m")]
+    height_m: Annotated[Positive, meta(unit="m")]
+
+
+class Box(_Entry, frozen=True, kw_only=True, tag="box"):
+    half_extents_m: Annotated[tuple[Positive, Positive, Positive], meta(unit="m")]
+
+
+class Ellipsoid(_Entry, frozen=True, kw_only=True, tag="ellipsoid"):
+    semi_axes_m: Annotated[tuple[Positive, Positive, Positive], meta(unit="m")]
+
+
+class Catalogue(Section, frozen=True):
+    """An object catalogue file: ``objects``, name -> entry (``shape`` picks the entry's sizes)."""
+
+    objects: dict[str, Sphere | Cylinder | Box | Ellipsoid]
+
+
+_SHAPE_CLASSES: dict[str, type[_Entry]] = {
+    "sphere": Sphere,
+    "cylinder": Cylinder,
+    "box": Box,
+    "ellipsoid": Ellipsoid,
+}
+
+
+def _schedule(v: Any, key: str, **kw: Any) -> Schedule:
+    return parse_schedule(msgspec.to_builtins(v), key, **kw)
+
+
+def _object_spec(name: str, e: _Entry) -> ObjectSpec:
     key = f"objects.{name}"
-    if not isinstance(raw, Mapping):
-        raise TwinConfigError(f"{key} must be a mapping, got {type(raw).__name__}")
-    shape = raw.get("shape")
-    if shape not in SHAPES:
-        raise TwinConfigError(f"{key}.shape must be one of {', '.join(SHAPES)}; got {brief(shape)}")
-    size = _parse_size(shape, raw, key)
-    if "mass_kg" in raw:
-        mass = parse_schedule(raw["mass_kg"], f"{key}.mass_kg", minimum=0.0, strict_min=True)
-    elif "empty_mass_kg" in raw:
-        # a container: mass = empty + fill_level * full contents
-        empty = _number(raw["empty_mass_kg"], f"{key}.empty_mass_kg")
-        full = _number(raw.get("contents_full_kg", 0.0), f"{key}.contents_full_kg")
-        fill = parse_schedule(raw.get("fill_level", 0.0), f"{key}.fill_level", minimum=0.0)
+    shape = str(msgspec.inspect.type_info(type(e)).tag)  # type: ignore[attr-defined]
+    size = {k: getattr(e, k) for k in SHAPES[shape]}
+    if e.mass_kg is not None:
+        mass = _schedule(e.mass_kg, f"{key}.mass_kg", minimum=0.0, strict_min=True)
+    else:
+        fill = _schedule(e.fill_level, f"{key}.fill_level", minimum=0.0)
         if max(fill.values) > 1.0:
             raise TwinConfigError(f"{key}.fill_level values must be in [0, 1], got {max(fill.values)}")
-        if empty <= 0 or full < 0:
-            raise TwinConfigError(f"{key}: empty_mass_kg must be > 0 and contents_full_kg >= 0")
-        mass = Schedule(fill.times_s, tuple(empty + f * full for f in fill.values))
-    else:
-        raise TwinConfigError(f"{key} needs mass_kg (or empty_mass_kg + contents_full_kg + fill_level)")
-    if "mu" not in raw:
-        raise TwinConfigError(f"{key}.mu is required")
-    mu = parse_schedule(raw["mu"], f"{key}.mu", minimum=0.0, strict_min=True)
-    compliance = _number(raw.get("compliance_mm_per_n", 0.0), f"{key}.compliance_mm_per_n")
-    if compliance < 0:
-        raise TwinConfigError(f"{key}.compliance_mm_per_n must be >= 0, got {compliance}")
-    thr = _number(raw.get("contact_threshold_n", 0.5), f"{key}.contact_threshold_n")
-    if thr <= 0:
-        raise TwinConfigError(f"{key}.contact_threshold_n must be > 0, got {thr}")
-    known = {
-        *SHAPES[shape],
-        "shape",
-        "mass_kg",
-        "empty_mass_kg",
-        "contents_full_kg",
-        "fill_level",
-        "mu",
-        "compliance_mm_per_n",
-        "contact_threshold_n",
-        "description",
-    }
-    extra = {k: v for k, v in raw.items() if k not in known}
+        empty = float(e.empty_mass_kg or 0.0)
+        mass = Schedule(fill.times_s, tuple(empty + f * e.contents_full_kg for f in fill.values))
     return ObjectSpec(
         name=name,
         shape=shape,
         size=size,
         mass_kg=mass,
-        mu=mu,
-        compliance_mm_per_n=compliance,
-        contact_threshold_n=thr,
-        description=str(raw.get("description", "")),
-        extra=extra,
+        mu=_schedule(e.mu, f"{key}.mu", minimum=0.0, strict_min=True),
+        compliance_mm_per_n=e.compliance_mm_per_n,
+        contact_threshold_n=e.contact_threshold_n,
+        description=e.description,
     )
 
 
@@ -269,9 +287,18 @@ def load_catalogue(path: str | Path | None = None) -> dict[str, ObjectSpec]:
 
     p = Path(path) if path is not None else DEFAULT_CATALOGUE
     raw = read_yaml(p, "object catalogue")
+    where = f"object catalogue {brief(str(p), quote=False)}"
     if not isinstance(raw, Mapping) or not isinstance(raw.get("objects"), Mapping):
-        raise TwinConfigError(f"object catalogue {brief(str(p))} needs a top-level 'objects' mapping")
-    return {str(name): _parse_object(str(name), entry) for name, entry in raw["objects"].items()}
+        raise TwinConfigError(f"{where} needs a top-level 'objects' mapping")
+    parse(Catalogue, {"objects": {}, **{k: v for k, v in raw.items() if k != "objects"}}, where)
+    out = {}
+    for name, entry in raw["objects"].items():
+        key = f"{where} objects.{brief(name, quote=False)}"
+        shape = entry.get("shape") if isinstance(entry, Mapping) else None
+        if shape not in _SHAPE_CLASSES:
+            raise TwinConfigError(f"{key}.shape: must be one of {', '.join(SHAPES)}; got {brief(shape)}")
+        out[str(name)] = _object_spec(str(name), parse(_SHAPE_CLASSES[shape], entry, key))
+    return out
 
 
 def get_object(

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/objects.schema.json
 # Object catalogue of the PyBullet twin (loaded by twin.objects.load_catalogue).
 #
 # Sizes in m; mass in kg; mu is the pad-object friction coefficient; compliance_mm_per_n is the

@@ -37,9 +37,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from msgspec import Meta
-
-from twin.config import Section, parse
+from twin.config import Section, meta, parse
 from twin.errors import TwinConfigError
 from twin.real.robotiq_client import ROBOTIQ_PORT
 
@@ -68,19 +66,13 @@ TWIN_ONLY_KEYS = frozenset(
 _SIDES = ("left", "right")
 
 
-def _m(description: str = "", unit: str | None = None, why: str | None = None, **bounds: Any) -> Any:
-    """A field's bounds, doc line, unit and the reason for its bounds (msgspec ``Meta``)."""
-    extra = {k: v for k, v in (("unit", unit), ("why", why)) if v}
-    return Meta(description=description or None, extra_json_schema=extra or None, **bounds)
-
-
 def _seconds(hi: float, doc: str, why: str) -> Any:
-    return _m(doc, "s", why, gt=0, le=hi)
+    return meta(doc, "s", why, gt=0, le=hi)
 
 
 Coordinate = Annotated[
     float,
-    _m(
+    meta(
         why="each within +-1.0 m of the base: the UR5e reaches 0.85 m",
         ge=-MAX_WORKSPACE_M,
         le=MAX_WORKSPACE_M,
@@ -91,7 +83,7 @@ Interval = tuple[Coordinate, Coordinate]
 
 class Rtde(Section, frozen=True):
     frequency_hz: Annotated[
-        float, _m("RTDE rate; -1 = the controller's default, else in (0, 500] (the e-Series' rate)", "Hz")
+        float, meta("RTDE rate; -1 = the controller's default, else in (0, 500] (the e-Series' rate)", "Hz")
     ] = -1.0
 
     def __post_init__(self) -> None:
@@ -100,8 +92,8 @@ class Rtde(Section, frozen=True):
 
 
 class Gripper(Section, frozen=True):
-    host: Annotated[str | None, _m(description="the URCap server; null = robot_ip")] = None
-    port: Annotated[int, _m("the URCap socket's TCP port", why="a TCP port number", ge=1, le=65535)] = (
+    host: Annotated[str | None, meta(description="the URCap server; null = robot_ip")] = None
+    port: Annotated[int, meta("the URCap socket's TCP port", why="a TCP port number", ge=1, le=65535)] = (
         ROBOTIQ_PORT
     )
     timeout_s: Annotated[
@@ -113,9 +105,9 @@ class Gripper(Section, frozen=True):
 
 
 class SensorSpec(Section, frozen=True):
-    SN: Annotated[str, _m(min_length=1, description="the sensor's serial (quote it: '0001')")]
-    port: Annotated[int, _m(ge=0, le=65535, description="the UDP port its core sends to")]
-    side: Annotated[Literal["left", "right"], _m(description="which pad it is")]
+    SN: Annotated[str, meta(min_length=1, description="the sensor's serial (quote it: '0001')")]
+    port: Annotated[int, meta(ge=0, le=65535, description="the UDP port its core sends to")]
+    side: Annotated[Literal["left", "right"], meta(description="which pad it is")]
 
     @property
     def sn(self) -> str:
@@ -125,14 +117,16 @@ class SensorSpec(Section, frozen=True):
 class Tactile(Section, frozen=True):
     sensors: Annotated[
         tuple[SensorSpec, SensorSpec],
-        _m(description="the two sensors, one left and one right, distinct SNs"),
+        meta(description="the two sensors, one left and one right, distinct SNs"),
     ]
     source: Annotated[
-        Literal["builtin", "vendor"], _m(description="the built-in receiver or the vendor SDK (pytac3d)")
+        Literal["builtin", "vendor"], meta(description="the built-in receiver or the vendor SDK (pytac3d)")
     ] = "builtin"
-    bind_ip: Annotated[str, _m(description="where the sensor cores send (Tac3D -i <this host>)")] = "0.0.0.0"
+    bind_ip: Annotated[str, meta(description="where the sensor cores send (Tac3D -i <this host>)")] = (
+        "0.0.0.0"
+    )
     zero_on_start: Annotated[
-        bool, _m(description="$C per sensor at activate; nothing may touch the pads")
+        bool, meta(description="$C per sensor at activate; nothing may touch the pads")
     ] = True
     first_frame_timeout_s: Annotated[
         float,
@@ -158,13 +152,13 @@ class Tactile(Section, frozen=True):
 class Workspace(Section, frozen=True):
     x_m: Annotated[
         Interval,
-        _m(description="[min, max] of the TCP's x in the base frame", unit="m"),
+        meta(description="[min, max] of the TCP's x in the base frame", unit="m"),
     ] = (0.2, 0.8)
-    y_m: Annotated[Interval, _m(description="[min, max] of y", unit="m")] = (
+    y_m: Annotated[Interval, meta(description="[min, max] of y", unit="m")] = (
         -0.5,
         0.5,
     )
-    z_m: Annotated[Interval, _m(description="[min, max] of z", unit="m")] = (
+    z_m: Annotated[Interval, meta(description="[min, max] of z", unit="m")] = (
         0.0,
         0.6,
     )
@@ -183,7 +177,7 @@ class Workspace(Section, frozen=True):
 class Limits(Section, frozen=True):
     max_speed_m_s: Annotated[
         float,
-        _m(
+        meta(
             "moveL/servoL speed and speedL's linear speed are clamped to this",
             "m/s",
             "the UR5e's typical TCP speed",
@@ -193,7 +187,7 @@ class Limits(Section, frozen=True):
     ] = 0.25
     max_acc_m_s2: Annotated[
         float,
-        _m(
+        meta(
             "accelerations are clamped to this",
             "m/s^2",
             "about 4x ur_rtde's default tool acceleration of 1.2",
@@ -203,7 +197,7 @@ class Limits(Section, frozen=True):
     ] = 1.2
     force_cap_n: Annotated[
         float,
-        _m(
+        meta(
             "FOR is clamped to this force's register",
             "N",
             "the 2F-85's grip force range is 20-235 N",
@@ -212,11 +206,11 @@ class Limits(Section, frozen=True):
         ),
     ] = 40.0
     max_gripper_step_counts: Annotated[
-        int, _m("POS moves at most this many counts per tick from the last one sent", ge=1, le=255)
+        int, meta("POS moves at most this many counts per tick from the last one sent", ge=1, le=255)
     ] = 20
     max_servo_step_m: Annotated[
         float,
-        _m(
+        meta(
             "a servoL target farther than this from the TCP is refused",
             "m",
             "a servoL target is a step of one control tick",
@@ -226,7 +220,7 @@ class Limits(Section, frozen=True):
     ] = 0.01
     max_speed_time_s: Annotated[
         float,
-        _m(
+        meta(
             "speedL's time is clamped to this (0: until the next command)",
             "s",
             "a speedL command lasts one or a few control ticks",
@@ -234,7 +228,7 @@ class Limits(Section, frozen=True):
             le=5.0,
         ),
     ] = 0.5
-    workspace: Annotated[Workspace, _m("TCP targets outside this box are refused")] = Workspace()
+    workspace: Annotated[Workspace, meta("TCP targets outside this box are refused")] = Workspace()
 
 
 class Watchdog(Section, frozen=True):
@@ -253,7 +247,8 @@ class Watchdog(Section, frozen=True):
         ),
     ] = 0.5
     stop_acc_m_s2: Annotated[
-        float, _m("deceleration of every safety stop", "m/s^2", "ur_rtde's stopL deceleration", gt=0, le=10.0)
+        float,
+        meta("deceleration of every safety stop", "m/s^2", "ur_rtde's stopL deceleration", gt=0, le=10.0),
     ] = 2.0
 
     def __post_init__(self) -> None:
@@ -267,18 +262,18 @@ class Watchdog(Section, frozen=True):
 class RigConfig(Section, frozen=True):
     """The rig YAML, validated (units in the key names); :meth:`parse` reads it."""
 
-    robot_ip: Annotated[str, _m(min_length=1, description="the UR controller's address (RTDE 30004)")]
+    robot_ip: Annotated[str, meta(min_length=1, description="the UR controller's address (RTDE 30004)")]
     tactile: Tactile
     rtde: Rtde = Rtde()
     gripper: Gripper = Gripper()
     limits: Limits = Limits()
     watchdog: Watchdog = Watchdog()
     confirm_motion: Annotated[
-        bool, _m(description="must be true (or --i-understand-the-robot-will-move), unless dry_run")
+        bool, meta(description="must be true (or --i-understand-the-robot-will-move), unless dry_run")
     ] = False
-    dry_run: Annotated[bool, _m(description="connect and read, never write")] = False
-    mirror: Annotated[bool, _m(description="a display-only twin follows the rig on the dashboard")] = False
-    gui: Annotated[bool, _m(description="the mirror opens PyBullet's window")] = False
+    dry_run: Annotated[bool, meta(description="connect and read, never write")] = False
+    mirror: Annotated[bool, meta(description="a display-only twin follows the rig on the dashboard")] = False
+    gui: Annotated[bool, meta(description="the mirror opens PyBullet's window")] = False
 
     @property
     def gripper_host(self) -> str:

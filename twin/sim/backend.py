@@ -39,9 +39,9 @@ from twin.backend import (
     TactileFrame,
     register_backend,
 )
-from twin.config import Section, parse
+from twin.config import Section, meta, parse
 from twin.errors import BackendStateError, TwinConfigError, brief
-from twin.objects import ObjectSpec, Schedule, get_object, load_catalogue, parse_schedule
+from twin.objects import ObjectSpec, Schedule, ScheduleSpec, get_object, load_catalogue, parse_schedule
 from twin.sim.kinematics import GripperServo, TcpTrajectory, matrix_to_rotvec
 from twin.sim.patch import ObjectGeometry, PadParams, PatchModel, _sum_cross
 from twin.sim.world import GRAVITY_M_S2, TABLE_CENTRE_XY_M, TCP_OFFSET_M, SimWorld
@@ -69,68 +69,58 @@ _SIDE_SIGN = np.array([1.0, -1.0])  # left finger at +y_G
 DEFAULT_SENSOR_NOISE_N = 0.0005
 
 
-class ScheduleSpec(Section, frozen=True):
-    """``{schedule: [[t_s, value], ...]}``: piecewise linear through the knots, times increasing."""
-
-    schedule: Annotated[list[tuple[float, float]], Meta(min_length=1, description="[t_s, value] knots")]
-
-
-def _doc(description: str, unit: str | None = None, **bounds: Any) -> Any:
-    return Meta(description=description, extra_json_schema={"unit": unit} if unit else None, **bounds)
-
-
 class SimConfig(Section, frozen=True):
     """The twin's configuration (the ``sim`` backend's keys)."""
 
-    object: Annotated[str, _doc("catalogue name of the object")] = "cup"
-    catalogue: Annotated[str | None, _doc("another catalogue YAML file")] = None
+    object: Annotated[str, meta("catalogue name of the object")] = "cup"
+    catalogue: Annotated[str | None, meta("another catalogue YAML file")] = None
     mu: Annotated[
-        float | ScheduleSpec | None, _doc("friction: a number or a schedule (overrides the catalogue)")
+        float | ScheduleSpec | None, meta("friction: a number or a schedule (overrides the catalogue)")
     ] = None
-    mass_kg: Annotated[float | ScheduleSpec | None, _doc("mass: a number or a schedule", "kg")] = None
+    mass_kg: Annotated[float | ScheduleSpec | None, meta("mass: a number or a schedule", "kg")] = None
     compliance_mm_per_n: Annotated[
         Annotated[float, Meta(ge=0)] | None,
-        _doc("object surface compliance per point (overrides the catalogue)", "mm/N"),
+        meta("object surface compliance per point (overrides the catalogue)", "mm/N"),
     ] = None
-    sensor_noise_n: Annotated[float, _doc("Gaussian sigma per point force component", "N", ge=0)] = (
+    sensor_noise_n: Annotated[float, meta("Gaussian sigma per point force component", "N", ge=0)] = (
         DEFAULT_SENSOR_NOISE_N
     )
-    displacement_noise_mm: Annotated[float, _doc("Gaussian sigma per displacement component", "mm", ge=0)] = (
+    displacement_noise_mm: Annotated[float, meta("Gaussian sigma per displacement component", "mm", ge=0)] = (
         0.001
     )
-    seed: Annotated[int, _doc("seed of the twin's numpy.random.Generator", ge=0)] = 0
-    physics_hz: Annotated[float, _doc("physics rate", "Hz", gt=0, le=100_000)] = 240.0
-    frame_hz: Annotated[float, _doc("tactile frame clock, independent of the physics rate", "Hz", gt=0)] = (
+    seed: Annotated[int, meta("seed of the twin's numpy.random.Generator", ge=0)] = 0
+    physics_hz: Annotated[float, meta("physics rate", "Hz", gt=0, le=100_000)] = 240.0
+    frame_hz: Annotated[float, meta("tactile frame clock, independent of the physics rate", "Hz", gt=0)] = (
         30.0
     )
     read_advances: Annotated[
         Literal["frame", "none"],
-        _doc(
+        meta(
             "frame: read() runs the physics until a new frame is out (as the rig's loop waits for the "
             "sensor); none: read() does not advance (call SimBackend.step)"
         ),
     ] = "frame"
-    object_xy_m: Annotated[tuple[float, float], _doc("object position on the table", "m")] = TABLE_CENTRE_XY_M
-    object_yaw_rad: Annotated[float, _doc("object yaw on the table", "rad")] = 0.0
+    object_xy_m: Annotated[tuple[float, float], meta("object position on the table", "m")] = TABLE_CENTRE_XY_M
+    object_yaw_rad: Annotated[float, meta("object yaw on the table", "rad")] = 0.0
     tcp_start_pose: Annotated[
         tuple[float, float, float, float, float, float] | None,
-        _doc("[x, y, z, rx, ry, rz]; default: pointing down, pads level with the object's centre"),
+        meta("[x, y, z, rx, ry, rz]; default: pointing down, pads level with the object's centre"),
     ] = None
-    gripper_start_width_mm: Annotated[float, _doc("opening at start", "mm", ge=0, le=STROKE_MM)] = STROKE_MM
-    table_mu: Annotated[float, _doc("object-table friction", ge=0)] = 0.5
-    pad: Annotated[dict[str, float], _doc("PadParams fields of the tactile pads (twin.sim.patch)")] = (
+    gripper_start_width_mm: Annotated[float, meta("opening at start", "mm", ge=0, le=STROKE_MM)] = STROKE_MM
+    table_mu: Annotated[float, meta("object-table friction", ge=0)] = 0.5
+    pad: Annotated[dict[str, float], meta("PadParams fields of the tactile pads (twin.sim.patch)")] = (
         msgspec.field(default_factory=dict)
     )
-    implicit: Annotated[bool, _doc("implicit patch/object integration")] = True
+    implicit: Annotated[bool, meta("implicit patch/object integration")] = True
     multirate: Annotated[
         bool,
-        _doc(
+        meta(
             "between full per-point steps, one step on the last linearisation when the object is nearly at "
             "rest in the grip and no frame is due (the per-point model then runs at half the physics rate)"
         ),
     ] = True
-    update_arm_ik: Annotated[bool, _doc("compute ArmState.q by IK on every read")] = True
-    gui: Annotated[bool, _doc("PyBullet's GUI instead of DIRECT")] = False
+    update_arm_ik: Annotated[bool, meta("compute ArmState.q by IK on every read")] = True
+    gui: Annotated[bool, meta("PyBullet's GUI instead of DIRECT")] = False
 
     def __post_init__(self) -> None:
         if self.frame_hz > self.physics_hz:

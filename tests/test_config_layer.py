@@ -49,6 +49,8 @@ def test_every_yaml_file_of_the_repository_parses() -> None:
     assert cat.read_text().splitlines()[0] == "# yaml-language-server: $schema=../schemas/objects.schema.json"
     for name in list_scenarios():
         load_scenario(name)
+        first = (ROOT / "twin" / "scenarios" / f"{name}.yaml").read_text().splitlines()[0]
+        assert first == "# yaml-language-server: $schema=../schemas/scenario.schema.json", name
     for name in list_suites():
         load_suite(name)
     from twin.real.rig_config import RigConfig

@@ -181,7 +181,7 @@ def test_scenario_sizes_are_bounded(tmp_path: Path, capsys: Any) -> None:
     raw["steps"][step]["arm"]["repeat"] = 1_000_000_000
     p = tmp_path / "repeat.yaml"
     p.write_text(yaml.safe_dump(raw))
-    one_line_error(capsys, ["run", "--scenario", str(p), "-q"], f"steps[{step}].arm.repeat must be an int in")
+    one_line_error(capsys, ["run", "--scenario", str(p), "-q"], f"steps[{step}].arm.repeat: must be <= 10000")
     one_line_error(
         capsys,
         ["run", "--scenario", str(_scenario_with(tmp_path, estimator__n_particles=100_000_000)), "-q"],
@@ -190,7 +190,7 @@ def test_scenario_sizes_are_bounded(tmp_path: Path, capsys: Any) -> None:
     one_line_error(
         capsys,
         ["run", "--scenario", str(_scenario_with(tmp_path, duration_s=1e12)), "-q"],
-        "duration_s must be <= 86400",
+        "duration_s: must be <= 86400",
     )
     one_line_error(
         capsys,

@@ -75,14 +75,14 @@ def _bad(path, value):
 @pytest.mark.parametrize(
     ("path", "value", "match"),
     [
-        (("colour",), "red", "unknown key.*'colour'"),
-        (("object",), "teapot", "object must be one of"),
-        (("name",), KeyError, "name is required"),
+        (("colour",), "red", "colour: unknown key; known: control_hz"),
+        (("object",), "teapot", "object: must be one of balloon"),
+        (("name",), KeyError, "name: required"),
         (("mu",), -0.2, "mu values must be > 0"),
         (("mu",), {"schedule": [[1.0, 0.5], [0.5, 0.4]]}, "increase strictly"),
-        (("mass_kg",), "heavy", "mass_kg must be a number"),
-        (("duration_s",), 0, "duration_s must be > 0"),
-        (("seed",), -1, "seed must be an int"),
+        (("mass_kg",), "heavy", "mass_kg: must be float"),
+        (("duration_s",), 0, "duration_s: must be > 0"),
+        (("seed",), -1, "seed: must be >= 0"),
         (("grasp",), {"cf_taget": 0.3}, "grasp: unknown key.*'cf_taget'"),
         (("grasp",), {"cf_target": 1.5}, "grasp: cf_target must be in"),
         (("estimator",), {"n_particles": 1}, "estimator: n_particles"),
@@ -90,18 +90,18 @@ def _bad(path, value):
         (("fixed_force",), {"force_set_n": -1}, "fixed_force: force_set_n"),
         (("estimator",), {"paper": {"sigma_o": 0}}, "estimator.paper: sigma_o"),
         (("estimator",), {"field": {"noise": 1}}, "estimator.field: .*noise"),
-        (("risk",), {"mu_quantile": 1.0}, r"risk.mu_quantile must be in \[0, 1\)"),
-        (("risk",), {"quantile": 0.1}, "risk: unknown key"),
-        (("steps", 0, "phase"), "grab", r"steps\[0\].phase must be one of"),
-        (("steps", 3, "until"), "forever", r"steps\[3\].until must be one of"),
+        (("risk",), {"mu_quantile": 1.0}, r"risk\.mu_quantile: must be < 1"),
+        (("risk",), {"quantile": 0.1}, "risk.quantile: unknown key; known: mu_quantile"),
+        (("steps", 0, "phase"), "grab", r"steps\[0\]\.phase: must be one of .*reach.*; got 'grab'"),
+        (("steps", 3, "until"), "forever", r"steps\[3\]\.until: must be one of"),
         (("steps", 3, "duration_s"), KeyError, r"steps\[3\].duration_s is required"),
         (("steps", 2, "arm"), {"moves": [{"to": [0, 0]}]}, r"steps\[2\].arm.moves\[0\].to"),
-        (("steps", 2, "arm"), {"moves": [{"to": [0, 0, 1], "speed": 0}]}, r"moves\[0\].speed must be > 0"),
-        (("steps", 2, "arm"), {"moves": [], "repeat": 1}, r"steps\[2\].arm.moves must be a non-empty"),
-        (("steps", 2, "arm"), {"moves": [{"to": [0, 0, 1]}], "repeat": 0}, r"repeat must be an int"),
-        (("steps", 2, "jump"), 1, r"steps\[2\]: unknown key.*'jump'"),
-        (("steps",), [], "steps is required"),
-        (("start",), {"width": 3}, "start: unknown key"),
+        (("steps", 2, "arm"), {"moves": [{"to": [0, 0, 1], "speed": 0}]}, r"moves\[0\]\.speed: must be > 0"),
+        (("steps", 2, "arm"), {"moves": [], "repeat": 1}, r"steps\[2\]\.arm\.moves: must be a non-empty"),
+        (("steps", 2, "arm"), {"moves": [{"to": [0, 0, 1]}], "repeat": 0}, r"repeat: must be >= 1"),
+        (("steps", 2, "jump"), 1, r"steps\[2\]\.jump: unknown key"),
+        (("steps",), [], "steps: must be a non-empty list"),
+        (("start",), {"width": 3}, "start.width: unknown key"),
     ],
 )
 def test_malformed_scenarios_name_the_key(path, value, match):
@@ -112,7 +112,7 @@ def test_malformed_scenarios_name_the_key(path, value, match):
 def test_first_step_must_be_reach():
     raw = copy.deepcopy(BASE)
     raw["steps"] = raw["steps"][1:]
-    with pytest.raises(TwinConfigError, match=r"steps\[0\].phase must be reach"):
+    with pytest.raises(TwinConfigError, match=r"steps\[0\]\.phase: must be reach"):
         parse_scenario(raw)
 
 

@@ -90,6 +90,19 @@ def _field_doc(cls: type, path: str) -> dict[str, Any]:
     return extras
 
 
+def _literal_values(cls: type, path: str) -> list[str]:
+    parent, _, name = path.rpartition(".")
+    section = _struct_at(cls, parent) if parent else cls
+    if section is None:
+        return []
+    info: Any = msgspec.inspect.type_info(section)
+    t: Any = next((f.type for f in info.fields if f.encode_name == name), None)
+    while isinstance(t, msgspec.inspect.Metadata):
+        t = t.type
+    options = t.types if isinstance(t, msgspec.inspect.UnionType) else (t,)
+    return [str(v) for o in options if isinstance(o, msgspec.inspect.LiteralType) for v in o.values]
+
+
 def _message(cls: type, e: msgspec.ValidationError, where: str) -> str:
     m = _AT.match(str(e))
     what = m.group("what") if m else str(e)
@@ -109,6 +122,11 @@ def _message(cls: type, e: msgspec.ValidationError, where: str) -> str:
     field_name, sep, rest = what.partition(": ")
     if sep and re.fullmatch(r"\w+", field_name):  # a section's own check names its field
         path, what = f"{path}.{field_name}" if path else field_name, rest
+    if what.startswith("Invalid enum value"):
+        allowed = _literal_values(cls, path)
+        got = what.removeprefix("Invalid enum value").strip()
+        what = f"must be one of {', '.join(allowed)}; got {got}" if allowed else what
+    what = re.sub(r"^Expected `array` of length >= 1$", "must be a non-empty list", what)
     b = _BOUND.match(what)
     if b:
         what = f"must be {b.group('op')} {b.group('bound')}"

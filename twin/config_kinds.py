@@ -19,9 +19,10 @@ __all__ = ["DOC_TABLES", "KINDS", "write"]
 def _kinds() -> dict[str, type]:
     from twin.objects import Catalogue
     from twin.real.rig_config import RigConfig
+    from twin.scenario import ScenarioFile
     from twin.sim.backend import SimConfig
 
-    return {"rig": RigConfig, "sim": SimConfig, "objects": Catalogue}
+    return {"rig": RigConfig, "sim": SimConfig, "objects": Catalogue, "scenario": ScenarioFile}
 
 
 #: kind -> the section class of a whole file
@@ -32,6 +33,7 @@ DOC_TABLES = {
     "rig": ROOT / "docs" / "rig.md",
     "sim": ROOT / "docs" / "twin.md",
     "objects": ROOT / "docs" / "twin.md",
+    "scenario": ROOT / "docs" / "usage.md",
 }
 
 

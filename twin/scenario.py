@@ -1,36 +1,18 @@
 """Scenarios: a YAML file that says what object is grasped, how its friction and mass change, how
 the arm moves, and which phase the grasp is in when. Anyone can write one without code.
 
-Schema (every key is checked; an unknown key or a bad value is a :class:`TwinConfigError` that
-names it)::
+Every key is declared once in :class:`ScenarioFile` and its sections (type, bounds, unit, doc
+line); docs/usage.md lists them and ``twin/schemas/scenario.schema.json`` is their JSON Schema. A
+file looks like::
 
-    name: cup_watering                 # required, str
-    description: ...                   # optional, str
-    object: cup                        # required: a name from twin/data/objects.yaml
-    mu: 0.8                            # optional: number or {schedule: [[t_s, mu], ...]}
-    mass_kg: {schedule: [[0, 0.05], [5, 0.05], [8, 0.16]]}   # optional, same forms
-    sensor_noise_n: 0.002              # optional: tactile noise per point component [N]
-    duration_s: 30                     # optional: hard stop of the run [s] (default 60)
-    control_hz: 30                     # optional: control rate [Hz] (default 30)
-    seed: 0                            # optional: default seed (the CLI's --seed wins)
-    start:                             # optional
-      gripper_width_mm: 80             #   opening at the start
-    grasp: {cf_target: 0.25, ...}      # optional: any GraspConfig field
-    estimator:                         # optional: FilterConfig fields, and per observation model
-      n_particles: 1000                #   its own parameters:
-      paper: {sigma_o: 0.05}
-      field: {point_noise_n: 0.0005}
-    fixed_force: {force_set_n: 3.0}    # optional: FixedForceConfig fields (the baseline)
-    risk: {mu_quantile: 0.1}           # optional: the risk-aware controller's posterior quantile
-    steps:                             # required, non-empty list, run in order
-      - phase: reach                   # reach | load | lift | hold | replace | unload | release
-        until: contact                 # contact | load_done | arm_done | duration | unloaded
-        timeout_s: 5                   # optional: give up waiting (recorded as an event)
-        duration_s: 8                  # for until: duration
-        arm:                           # optional: arm moves started when the step begins
-          moves:                       #   moveL targets as offsets [dx, dy, dz] in m from the
-            - {to: [0, 0, 0.10], speed: 0.1, acceleration: 0.5}   # scenario's start pose
-          repeat: 1                    #   run the list this many times
+    name: cup_watering
+    object: cup                        # a name from twin/data/objects.yaml
+    mu: {schedule: [[0, 0.8], [5, 0.8], [8, 0.5]]}      # a number or a schedule
+    grasp: {cf_target: 0.25}           # GraspConfig fields
+    steps:                             # run in order; the first is reach
+      - {phase: reach}
+      - {phase: lift, arm: {moves: [{to: [0, 0, 0.10], speed: 0.1, acceleration: 0.5}]}}
+      - {phase: hold, until: duration, duration_s: 8}
 
 Each step's ``until`` has a default: reach -> contact, load -> load_done, unload -> unloaded,
 a step with arm moves -> arm_done, otherwise duration. ``phase`` is requested from the controller
@@ -41,14 +23,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
+
+import msgspec
+from msgspec import Meta
 
 from controllers import ControllerError, FilterConfig, GraspConfig, Phase
 from controllers.baseline import FixedForceConfig
+from twin.config import Section, meta, parse
 from twin.errors import TwinConfigError, brief
-from twin.objects import Schedule, load_catalogue, parse_schedule
-from twin.validate import MAX_DURATION_S, check_keys, integer, mapping, number
-from twin.validate import seed as validate_seed
+from twin.objects import Schedule, ScheduleSpec, load_catalogue, parse_schedule
+from twin.validate import MAX_DURATION_S, MAX_SEED, check_keys, mapping
 from twin.yamlfiles import list_named, load_named
 
 __all__ = [
@@ -159,127 +144,135 @@ def _parse_estimator(raw: Any) -> dict[str, Any]:
     return params
 
 
-def _parse_risk(raw: Any) -> dict[str, Any]:
-    m = mapping(raw, "risk")
-    check_keys(m, "risk", {"mu_quantile"})
-    if "mu_quantile" in m:
-        q = number(m["mu_quantile"], "risk.mu_quantile", minimum=0.0)
-        if not q < 1.0:
-            raise TwinConfigError(f"risk.mu_quantile must be in [0, 1), got {brief(q)}")
-    return dict(m)
+class MoveSpec(Section, frozen=True):
+    to: Annotated[tuple[float, float, float], meta("offset [dx, dy, dz] from the start pose", "m")]
+    speed: Annotated[float, meta("moveL speed", "m/s", gt=0)] = 0.1
+    acceleration: Annotated[float, meta("moveL acceleration", "m/s^2", gt=0)] = 0.5
 
 
-def _parse_moves(raw: Any, key: str) -> tuple[ArmMove, ...]:
-    m = mapping(raw, key)
-    check_keys(m, key, {"moves", "repeat"})
-    moves_raw = m.get("moves")
-    if not isinstance(moves_raw, list) or not moves_raw:
-        raise TwinConfigError(
-            f"{key}.moves must be a non-empty list of {{to: [dx, dy, dz], speed, acceleration}}"
-        )
-    repeat = integer(m.get("repeat", 1), f"{key}.repeat", minimum=1, maximum=MAX_ARM_MOVES)
-    if len(moves_raw) * repeat > MAX_ARM_MOVES:
-        raise TwinConfigError(
-            f"{key}: {len(moves_raw)} moves x repeat {repeat} is more than {MAX_ARM_MOVES} moves in one step"
-        )
-    moves = []
-    for i, mv in enumerate(moves_raw):
-        k = f"{key}.moves[{i}]"
-        mm = mapping(mv, k)
-        check_keys(mm, k, {"to", "speed", "acceleration"})
-        to = mm.get("to")
-        if not isinstance(to, list | tuple) or len(to) != 3:
-            raise TwinConfigError(f"{k}.to must be [dx, dy, dz] in m, got {brief(to)}")
-        off = tuple(number(x, f"{k}.to[{j}]") for j, x in enumerate(to))
-        moves.append(
-            ArmMove(
-                (off[0], off[1], off[2]),
-                number(mm.get("speed", 0.1), f"{k}.speed", minimum=0.0, strict=True),
-                number(mm.get("acceleration", 0.5), f"{k}.acceleration", minimum=0.0, strict=True),
+class ArmSpec(Section, frozen=True):
+    moves: Annotated[
+        list[MoveSpec], meta("moveL targets, run in order", min_length=1, max_length=MAX_ARM_MOVES)
+    ]
+    repeat: Annotated[int, meta("run the list this many times", ge=1, le=MAX_ARM_MOVES)] = 1
+
+    def __post_init__(self) -> None:
+        if len(self.moves) * self.repeat > MAX_ARM_MOVES:
+            raise ValueError(
+                f"repeat: {len(self.moves)} moves x repeat {self.repeat} is more than {MAX_ARM_MOVES} moves "
+                "in one step"
             )
-        )
-    return tuple(moves) * repeat
 
 
-def _parse_step(raw: Any, i: int) -> Step:
+class StepSpec(Section, frozen=True):
+    phase: Annotated[
+        Literal["reach", "load", "lift", "hold", "replace", "unload", "release"],
+        meta("the phase requested from the controller when the step begins"),
+    ]
+    until: Annotated[
+        Literal["contact", "load_done", "arm_done", "duration", "unloaded"] | None,
+        meta(
+            "when the step ends; default: reach contact, load load_done, unload unloaded, a step with "
+            "arm moves arm_done, otherwise duration"
+        ),
+    ] = None
+    duration_s: Annotated[float | None, meta("for until: duration", "s")] = None
+    timeout_s: Annotated[Annotated[float, Meta(gt=0)] | None, meta("give up waiting (an event)", "s")] = None
+    arm: Annotated[ArmSpec | None, meta("arm moves started when the step begins")] = None
+
+    def __post_init__(self) -> None:
+        if self.duration_s is not None and self.duration_s < 0:
+            raise ValueError(f"duration_s: must be >= 0, got {self.duration_s}")
+
+
+class StartSpec(Section, frozen=True):
+    gripper_width_mm: Annotated[float, meta("opening at the start", "mm", ge=0)] = 80.0
+
+
+class RiskSpec(Section, frozen=True):
+    mu_quantile: Annotated[
+        float, meta("the risk-aware controller's posterior quantile of mu", ge=0, lt=1)
+    ] = DEFAULT_MU_QUANTILE
+
+
+class ScenarioFile(Section, frozen=True):
+    """A scenario YAML file (see the module docstring)."""
+
+    name: Annotated[str, meta("the scenario's name", min_length=1)]
+    object: Annotated[str, meta("a name from the object catalogue")]
+    steps: Annotated[list[StepSpec], meta("run in order; the first is reach", min_length=1)]
+    description: str = ""
+    mu: Annotated[float | ScheduleSpec | None, meta("friction: a number or a schedule")] = None
+    mass_kg: Annotated[float | ScheduleSpec | None, meta("mass: a number or a schedule", "kg")] = None
+    sensor_noise_n: Annotated[
+        Annotated[float, Meta(ge=0)] | None, meta("tactile noise per point component", "N")
+    ] = None
+    duration_s: Annotated[float, meta("hard stop of the run", "s", gt=0, le=MAX_DURATION_S)] = 60.0
+    control_hz: Annotated[float, meta("control rate", "Hz", gt=0, le=MAX_CONTROL_HZ)] = 30.0
+    seed: Annotated[int, meta("default seed (the CLI's --seed wins)", ge=0, le=MAX_SEED)] = 0
+    start: StartSpec = StartSpec()
+    grasp: Annotated[dict[str, Any], meta("GraspConfig fields (controllers.grasp)")] = msgspec.field(
+        default_factory=dict
+    )
+    estimator: Annotated[
+        dict[str, Any], meta("FilterConfig fields, and per observation model (paper, field) its own")
+    ] = msgspec.field(default_factory=dict)
+    fixed_force: Annotated[dict[str, Any], meta("FixedForceConfig fields (the baseline)")] = msgspec.field(
+        default_factory=dict
+    )
+    risk: RiskSpec = RiskSpec()
+
+
+def _step(spec: StepSpec, i: int) -> Step:
     key = f"steps[{i}]"
-    m = mapping(raw, key)
-    check_keys(m, key, {"phase", "until", "duration_s", "timeout_s", "arm"})
-    try:
-        phase = Phase(m.get("phase"))
-    except ValueError:
-        raise TwinConfigError(
-            f"{key}.phase must be one of {', '.join(p.value for p in Phase)}; got {brief(m.get('phase'))}"
-        ) from None
-    moves = _parse_moves(m["arm"], f"{key}.arm") if "arm" in m else ()
+    phase = Phase(spec.phase)
+    moves: tuple[ArmMove, ...] = ()
+    if spec.arm is not None:
+        moves = tuple(ArmMove(m.to, m.speed, m.acceleration) for m in spec.arm.moves) * spec.arm.repeat
     default_until = {Phase.REACH: "contact", Phase.LOAD: "load_done", Phase.UNLOAD: "unloaded"}.get(
         phase, "arm_done" if moves else "duration"
     )
-    until = m.get("until", default_until)
-    if until not in UNTIL:
-        raise TwinConfigError(f"{key}.until must be one of {', '.join(UNTIL)}; got {brief(until)}")
-    duration = m.get("duration_s")
-    if duration is not None:
-        duration = number(duration, f"{key}.duration_s", minimum=0.0)
-    if until == "duration" and duration is None:
+    until = spec.until or default_until
+    if until == "duration" and spec.duration_s is None:
         raise TwinConfigError(f"{key}.duration_s is required with until: duration")
     if until == "arm_done" and not moves:
         raise TwinConfigError(f"{key}: until: arm_done needs arm moves")
-    timeout = m.get("timeout_s")
-    if timeout is not None:
-        timeout = number(timeout, f"{key}.timeout_s", minimum=0.0, strict=True)
-    return Step(phase, until, duration, timeout, moves)
-
-
-_TOP_KEYS = {
-    "name", "description", "object", "mu", "mass_kg", "sensor_noise_n", "duration_s", "control_hz",
-    "seed", "start", "grasp", "estimator", "fixed_force", "risk", "steps",
-}  # fmt: skip
+    return Step(phase, until, spec.duration_s, spec.timeout_s, moves)
 
 
 def parse_scenario(raw: Any, *, source: str = "") -> Scenario:
     """Validate a scenario mapping (as loaded from YAML)."""
-    m = mapping(raw, "scenario")
-    check_keys(m, "", _TOP_KEYS)
-    name = m.get("name")
-    if not isinstance(name, str) or not name:
-        raise TwinConfigError("name is required and must be a non-empty string")
-    obj = m.get("object")
+    f = parse(ScenarioFile, raw, "scenario")
     catalogue = load_catalogue()
-    if obj not in catalogue:
-        raise TwinConfigError(f"object must be one of {', '.join(sorted(catalogue))}; got {brief(obj)}")
-    steps_raw = m.get("steps")
-    if not isinstance(steps_raw, list) or not steps_raw:
-        raise TwinConfigError("steps is required and must be a non-empty list")
-    steps = tuple(_parse_step(s, i) for i, s in enumerate(steps_raw))
+    if f.object not in catalogue:
+        raise TwinConfigError(
+            f"scenario object: must be one of {', '.join(sorted(catalogue))}; got {brief(f.object)}"
+        )
+    steps = tuple(_step(spec, i) for i, spec in enumerate(f.steps))
     if steps[0].phase is not Phase.REACH:
-        raise TwinConfigError(f"steps[0].phase must be reach, got {brief(steps[0].phase.value)}")
-    start = mapping(m.get("start", {}), "start")
-    check_keys(start, "start", {"gripper_width_mm"})
-    seed = validate_seed(m.get("seed", 0))
-    noise = m.get("sensor_noise_n")
+        raise TwinConfigError(f"scenario steps[0].phase: must be reach, got {brief(steps[0].phase.value)}")
+
+    def sched(v: Any, key: str) -> Schedule | None:
+        if v is None:
+            return None
+        return parse_schedule(msgspec.to_builtins(v), key, minimum=0.0, strict_min=True)
+
     return Scenario(
-        name=name,
-        object=str(obj),
+        name=f.name,
+        object=f.object,
         steps=steps,
-        description=str(m.get("description", "")),
-        mu=parse_schedule(m["mu"], "mu", minimum=0.0, strict_min=True) if "mu" in m else None,
-        mass_kg=parse_schedule(m["mass_kg"], "mass_kg", minimum=0.0, strict_min=True)
-        if "mass_kg" in m
-        else None,
-        sensor_noise_n=None if noise is None else number(noise, "sensor_noise_n", minimum=0.0),
-        duration_s=number(
-            m.get("duration_s", 60.0), "duration_s", minimum=0.0, strict=True, maximum=MAX_DURATION_S
-        ),
-        control_hz=number(
-            m.get("control_hz", 30.0), "control_hz", minimum=0.0, strict=True, maximum=MAX_CONTROL_HZ
-        ),
-        seed=seed,
-        gripper_width_mm=number(start.get("gripper_width_mm", 80.0), "start.gripper_width_mm", minimum=0.0),
-        grasp=_dataclass_params(m.get("grasp", {}), "grasp", GraspConfig),
-        estimator=_parse_estimator(m.get("estimator", {})),
-        fixed_force=_dataclass_params(m.get("fixed_force", {}), "fixed_force", FixedForceConfig),
-        risk=_parse_risk(m.get("risk", {})),
+        description=f.description,
+        mu=sched(f.mu, "mu"),
+        mass_kg=sched(f.mass_kg, "mass_kg"),
+        sensor_noise_n=f.sensor_noise_n,
+        duration_s=f.duration_s,
+        control_hz=f.control_hz,
+        seed=f.seed,
+        gripper_width_mm=f.start.gripper_width_mm,
+        grasp=_dataclass_params(f.grasp, "grasp", GraspConfig),
+        estimator=_parse_estimator(f.estimator),
+        fixed_force=_dataclass_params(f.fixed_force, "fixed_force", FixedForceConfig),
+        risk=msgspec.to_builtins(f.risk),
         source=source,
     )
 

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/scenario.schema.json
 # The paper's first experiment: a plastic cup with a wet surface, held while water is poured in
 # (about 5 s to 8 s), through all seven phases; transported and returned.
 name: cup_watering

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/scenario.schema.json
 # Pick and place of the catalogue's balloon: lift 8 cm, carry 10 cm sideways, put down, release.
 name: pick_balloon
 description: Pick-and-place of the balloon with its catalogue friction and mass.

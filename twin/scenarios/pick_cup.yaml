@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/scenario.schema.json
 # Pick and place of the catalogue's cup: lift 8 cm, carry 10 cm sideways, put down, release.
 name: pick_cup
 description: Pick-and-place of the cup with its catalogue friction and mass.

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/scenario.schema.json
 # Pick and place of the catalogue's kiwifruit: lift 8 cm, carry 10 cm sideways, put down, release.
 name: pick_kiwifruit
 description: Pick-and-place of the kiwifruit with its catalogue friction and mass.

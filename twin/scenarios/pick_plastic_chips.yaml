@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/scenario.schema.json
 # Pick and place of the catalogue's plastic_chips: lift 8 cm, carry 10 cm sideways, put down, release.
 name: pick_plastic_chips
 description: Pick-and-place of the plastic_chips with its catalogue friction and mass.

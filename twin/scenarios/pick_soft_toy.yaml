@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/scenario.schema.json
 # Pick and place of the catalogue's soft_toy: lift 8 cm, carry 10 cm sideways, put down, release.
 name: pick_soft_toy
 description: Pick-and-place of the soft_toy with its catalogue friction and mass.

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/scenario.schema.json
 # Pick and place of the catalogue's sponge_wipe: lift 8 cm, carry 10 cm sideways, put down, release.
 name: pick_sponge_wipe
 description: Pick-and-place of the sponge_wipe with its catalogue friction and mass.

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/scenario.schema.json
 # The paper's second experiment: a soft toy held while the arm accelerates and decelerates
 # repeatedly. The moves are ur_rtde moveL calls with speed 3.0 m/s and acceleration 3.0 m/s^2,
 # as the paper gives them; over 0.3 m strokes the trapezoid never reaches its 3.0 m/s cap and

@@ -12,7 +12,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
-from dataclasses import replace
+
+from msgspec.structs import replace
 
 from twin.evaluate import run_suite
 from twin.evaluation import load_suite

@@ -53,6 +53,8 @@ def test_every_yaml_file_of_the_repository_parses() -> None:
         assert first == "# yaml-language-server: $schema=../schemas/scenario.schema.json", name
     for name in list_suites():
         load_suite(name)
+        first = (ROOT / "twin" / "suites" / f"{name}.yaml").read_text().splitlines()[0]
+        assert first == "# yaml-language-server: $schema=../schemas/suite.schema.json", name
     from twin.real.rig_config import RigConfig
 
     rigs = sorted((ROOT / "configs").glob("*.yaml"))

@@ -10,6 +10,7 @@ import math
 from dataclasses import replace
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -35,24 +36,27 @@ BASE = {"name": "t", "trials": 4}
 @pytest.mark.parametrize(
     ("raw", "needle"),
     [
-        ({"trials": 3}, "name is required"),
-        ({"name": "x"}, "trials is required"),
-        ({**BASE, "trails": 3}, "unknown key(s) 'trails'"),
-        ({**BASE, "mu": [1.2, 0.2]}, "mu must have low <= high"),
-        ({**BASE, "mu": [0.2]}, "mu must be [low, high]"),
-        ({**BASE, "wet": {"probability": 1.5}}, "wet.probability must be in [0, 1]"),
-        ({**BASE, "wet": {"factr": [0.5, 0.8]}}, "wet: unknown key(s) 'factr'"),
-        ({**BASE, "wet": {"factor": [0.5, 1.3]}}, "wet.factor must be <= 1.0"),
-        ({**BASE, "mass_step": {"increase": "lots"}}, "mass_step.increase must be a finite number"),
-        ({**BASE, "shake": {"repeat": [0, 2]}}, "shake.repeat must be an int in 1..1000"),
-        ({**BASE, "methods": [{"estimator": "magic"}]}, "methods[0].estimator must be one of"),
-        ({**BASE, "methods": [{"controller": "pid"}]}, "methods[0].controller must be one of"),
-        ({**BASE, "methods": [{"estimator": "paper", "contrller": "paper"}]}, "methods[0]: unknown key(s)"),
+        ({"trials": 3}, "suite name: required"),
+        ({"name": "x"}, "suite trials: required"),
+        ({**BASE, "trails": 3}, "suite trails: unknown key; known: base"),
+        ({**BASE, "mu": [1.2, 0.2]}, "suite mu: must have low <= high"),
+        ({**BASE, "mu": [0.2]}, "suite mu: must be a list of length >= 2"),
+        ({**BASE, "wet": {"probability": 1.5}}, "suite wet.probability: must be <= 1.0"),
+        ({**BASE, "wet": {"factr": [0.5, 0.8]}}, "suite wet.factr: unknown key; known: factor"),
+        ({**BASE, "wet": {"factor": [0.5, 1.3]}}, "suite wet.factor[1]: must be <= 1.0"),
+        ({**BASE, "mass_step": {"increase": "lots"}}, "suite mass_step.increase: must be float"),
+        ({**BASE, "shake": {"repeat": [0, 2]}}, "suite shake.repeat[0]: must be >= 1"),
+        ({**BASE, "methods": [{"estimator": "magic"}]}, "methods[0].estimator: must be one of field, paper"),
+        ({**BASE, "methods": [{"controller": "pid"}]}, "methods[0].controller: must be one of catch"),
+        (
+            {**BASE, "methods": [{"estimator": "paper", "contrller": "paper"}]},
+            "methods[0].contrller: unknown key; known: controller, estimator",
+        ),
         ({**BASE, "methods": [{}, {}]}, "may appear once"),
         ({**BASE, "objects": ["teapot"]}, "objects: 'teapot' is not in the catalogue"),
         ({**BASE, "base": ["no_such_scenario"]}, "base: unknown scenario 'no_such_scenario'"),
-        ({**BASE, "trials": 0}, "trials must be an int in 1..100000"),
-        ({**BASE, "seed": -1}, "seed must be an int in 0..4294967295"),
+        ({**BASE, "trials": 0}, "suite trials: must be >= 1"),
+        ({**BASE, "seed": -1}, "suite seed: must be >= 0"),
         ({**BASE, "event_time_s": [30, 31]}, "event_time_s: the events must end before duration_s"),
     ],
 )
@@ -79,9 +83,9 @@ def test_trials_are_deterministic_and_paired() -> None:
     a, b = generate_trials(s), generate_trials(s)
     assert a == b
     assert len({t.seed for t in a}) == len(a)  # each trial its own seed
-    assert generate_trials(replace(s, seed=s.seed + 1)) != a
+    assert generate_trials(msgspec.structs.replace(s, seed=s.seed + 1)) != a
     # a probability change does not reshuffle the other draws
-    c = generate_trials(replace(s, wet_probability=0.0))
+    c = generate_trials(msgspec.structs.replace(s, wet=msgspec.structs.replace(s.wet, probability=0.0)))
     assert [(t.seed, t.mu, t.object, t.mass_step) for t in c] == [
         (t.seed, t.mu, t.object, t.mass_step) for t in a
     ]
@@ -297,7 +301,7 @@ def test_cli_bad_suite_is_an_error(capsys: pytest.CaptureFixture[str]) -> None:
 
 def test_tiny_suite_on_a_local_ray_instance(tmp_path: Path) -> None:
     pytest.importorskip("ray", reason="ray not installed (optional extra: pip install -e '.[ray]')")
-    suite = replace(parse_suite({**TINY, "figures": []}), methods=DEFAULT_METHODS[:1])
+    suite = msgspec.structs.replace(parse_suite({**TINY, "figures": []}), methods=DEFAULT_METHODS[:1])
     try:
         res = run_suite(suite, out=tmp_path, workers=2, ray_address="local", figures=False, progress=False)
     except Exception as e:  # pragma: no cover - machine-specific

@@ -58,15 +58,15 @@ def test_stress_suite_is_a_harsher_held_out_distribution(oracle_registered: None
     assert max(t.mass_step_increase for t in steps) > max(
         t.mass_step_increase for t in std_trials if t.mass_step
     )
-    assert st.mass_step_ramp_s < std.mass_step_ramp_s
-    assert len(shakes) / len(trials) > std.shake_probability
+    assert st.mass_step.ramp_s < std.mass_step.ramp_s
+    assert len(shakes) / len(trials) > std.shake.probability
     # its trials build valid scenarios
     for t in trials[:6]:
         build_scenario(t, suite_name="stress")
 
 
 def test_held_out_key_is_checked() -> None:
-    with pytest.raises(TwinConfigError, match="held_out must be true or false"):
+    with pytest.raises(TwinConfigError, match="suite held_out: must be bool, got str"):
         parse_suite({"name": "x", "trials": 1, "held_out": "yes"})
     s = parse_suite({"name": "x", "trials": 1, "seed": 9, "held_out": True, "figures": []})
     assert s.held_out and s.tuning_seed is None

@@ -58,8 +58,10 @@ def _struct_at(cls: type, path: str) -> type | None:
         while isinstance(t, msgspec.inspect.Metadata):
             t = t.type
         if part.isdigit():
-            if isinstance(t, msgspec.inspect.TupleType | msgspec.inspect.ListType):
-                t = t.item_types[int(part)] if isinstance(t, msgspec.inspect.TupleType) else t.item_type
+            if isinstance(t, msgspec.inspect.TupleType):
+                t = t.item_types[int(part)]
+            elif hasattr(t, "item_type"):  # a list or a tuple of any length
+                t = t.item_type
             continue
         if not isinstance(t, msgspec.inspect.StructType):
             return None
@@ -127,6 +129,7 @@ def _message(cls: type, e: msgspec.ValidationError, where: str) -> str:
         got = what.removeprefix("Invalid enum value").strip()
         what = f"must be one of {', '.join(allowed)}; got {got}" if allowed else what
     what = re.sub(r"^Expected `array` of length >= 1$", "must be a non-empty list", what)
+    what = re.sub(r"^Expected `array` of length ([<>]=) (\d+)$", r"must be a list of length \1 \2", what)
     b = _BOUND.match(what)
     if b:
         what = f"must be {b.group('op')} {b.group('bound')}"
@@ -174,7 +177,7 @@ def _kind(t: Any) -> str:
         return " or ".join(_kind(x) for x in t.types)
     if isinstance(t, msgspec.inspect.TupleType):
         return f"[{', '.join(_kind(x) for x in t.item_types)}]"
-    if isinstance(t, msgspec.inspect.ListType):
+    if isinstance(t, msgspec.inspect.ListType | msgspec.inspect.VarTupleType):
         return f"list of {_kind(t.item_type)}"
     if isinstance(t, msgspec.inspect.StructType):
         return "{" + ", ".join(f.encode_name for f in t.fields) + "}"

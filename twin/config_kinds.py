@@ -17,12 +17,19 @@ __all__ = ["DOC_TABLES", "KINDS", "write"]
 
 
 def _kinds() -> dict[str, type]:
+    from twin.evaluation.suite import Suite
     from twin.objects import Catalogue
     from twin.real.rig_config import RigConfig
     from twin.scenario import ScenarioFile
     from twin.sim.backend import SimConfig
 
-    return {"rig": RigConfig, "sim": SimConfig, "objects": Catalogue, "scenario": ScenarioFile}
+    return {
+        "rig": RigConfig,
+        "sim": SimConfig,
+        "objects": Catalogue,
+        "scenario": ScenarioFile,
+        "suite": Suite,
+    }
 
 
 #: kind -> the section class of a whole file
@@ -34,6 +41,7 @@ DOC_TABLES = {
     "sim": ROOT / "docs" / "twin.md",
     "objects": ROOT / "docs" / "twin.md",
     "scenario": ROOT / "docs" / "usage.md",
+    "suite": ROOT / "docs" / "evaluation.md",
 }
 
 

@@ -24,9 +24,11 @@ import os
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
+
+from msgspec.structs import replace
 
 from twin.cliargs import int_in, output_dir, seed
 from twin.errors import TwinError

@@ -1,43 +1,18 @@
 """Evaluation suites: a YAML file that says which methods run on how many randomized trials, and
 over which ranges the trials are drawn.
 
-Schema (every key is checked; an unknown key or a bad value is a :class:`TwinConfigError` that
-names it)::
+Every key is declared once in :class:`Suite` and its sections (type, bounds, unit, doc line);
+docs/evaluation.md lists them and ``twin/schemas/suite.schema.json`` is their JSON Schema. For
+example::
 
-    name: standard                     # required, str
-    description: ...                   # optional, str
-    seed: 0                            # master seed (default 0): the trials follow from it alone
-    held_out: false                    # true: nothing is tuned on this suite (no tuning seed)
-    trials: 40                         # required, int >= 1
-    methods:                           # optional (default: the five below)
-      - {estimator: paper, controller: paper}
-      - {estimator: field, controller: paper}
-      - {estimator: field, controller: risk_aware}
-      - {estimator: paper, controller: fixed_force}
-      - {estimator: paper, controller: oracle}   # the ground-truth reference (evaluation only)
-    base: [pick_cup]                   # base scenario(s), names or YAML paths; one drawn per trial
-    objects: [cup, kiwifruit]          # optional: catalogue objects drawn per trial (default: the base's)
+    name: standard
+    seed: 2026                         # master seed: the trials follow from it alone
+    trials: 40
+    methods: [{estimator: field, controller: catch}, {estimator: paper, controller: oracle}]
     mu: [0.2, 1.2]                     # initial mu, uniform
-    wet:                               # dry -> wet: mu falls to mu * factor over ramp_s during the hold
-      probability: 0.3
-      factor: [0.5, 0.8]
-      ramp_s: [2.0, 3.0]
-    mass_factor: [0.8, 1.5]            # x the object's catalogue mass
-    mass_step:                         # the load step: + increase x mass over ramp_s during the hold
-      probability: 0.5
-      increase: [0.5, 1.5]
-      ramp_s: 0.1
-    event_time_s: [6.5, 7.5]           # onset of the wet ramp and of the load step (run time [s])
-    hold_s: 9.0                        # length of the static hold step that holds the events [s]
-    shake:                             # after the static hold: back-and-forth moveL along x
-      probability: 0.3
-      amplitude_m: [0.1, 0.3]
-      speed: [0.5, 3.0]                # moveL speed [m/s]
-      acceleration: [1.0, 3.0]         # moveL acceleration [m/s^2]
-      repeat: [1, 3]                   # ints, inclusive
-    sensor_noise_n: [0.0, 0.004]       # tactile noise per point component [N]; number or range
-    duration_s: 20                     # hard stop of each run [s]
-    figures: [cup_watering, shake]     # scenarios run unchanged for the paper's figure (default)
+    wet: {probability: 0.4, factor: [0.5, 0.8], ramp_s: [2.0, 3.0]}
+    mass_step: {probability: 0.5, increase: [0.5, 1.5], ramp_s: 0.1}
+    shake: {probability: 0.3, amplitude_m: [0.1, 0.3], speed: [0.5, 3.0], repeat: [1, 3]}
 
 A range is ``[low, high]`` with low <= high (a single number means that value). Each trial is a
 :class:`~twin.scenario.Scenario` built from its base scenario's YAML mapping, with the object,
@@ -69,14 +44,16 @@ import copy
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
+import msgspec
 import numpy as np
+from msgspec import Meta
 
+from twin.config import Section, meta, parse
 from twin.errors import TwinConfigError, brief
 from twin.scenario import SCENARIO_DIR, Scenario, parse_scenario
-from twin.validate import MAX_DURATION_S, check_keys, integer, mapping, number
-from twin.validate import seed as validate_seed
+from twin.validate import MAX_DURATION_S, MAX_SEED
 from twin.yamlfiles import list_named, load_named, read_mapping, resolve_named
 
 __all__ = [
@@ -98,10 +75,11 @@ SUITE_DIR = Path(__file__).resolve().parent.parent / "suites"
 MAX_TRIALS = 100_000
 
 
-@dataclass(frozen=True, slots=True)
-class Method:
-    estimator: str
-    controller: str
+class Method(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """One estimator/controller pair of a suite (``{estimator, controller}`` in the YAML)."""
+
+    estimator: str = "paper"
+    controller: str = "paper"
 
     @property
     def label(self) -> str:
@@ -124,35 +102,127 @@ Range = tuple[float, float]
 DEFAULT_BASE = ("pick_cup",)
 
 
-@dataclass(frozen=True, slots=True)
-class Suite:
-    name: str
-    trials: int
+def names(v: str | tuple[str, ...]) -> tuple[str, ...]:
+    """A declared name list: one name is a list of one."""
+    return (v,) if isinstance(v, str) else tuple(v)
+
+
+def pair(r: Any) -> tuple[Any, Any]:
+    """A declared range as (low, high): a number is (it, it)."""
+    return (r, r) if isinstance(r, int | float) else (r[0], r[1])
+
+
+# a range is [low, high] (low <= high) or one number (that value); bounds per kind of range
+_Pos = Annotated[float, Meta(ge=1e-3)]
+_NonNeg = Annotated[float, Meta(ge=0)]
+_Frac = Annotated[float, Meta(ge=1e-3, le=1.0)]
+_Amp = Annotated[float, Meta(ge=1e-3, le=0.5)]
+_Reps = Annotated[int, Meta(ge=1, le=1000)]
+# (a union of a constrained number with a fixed-length tuple trips msgspec 0.23's decoder: the
+# pair is a list of two)
+_TWO = Meta(min_length=2, max_length=2)
+PosRange = _Pos | Annotated[list[_Pos], _TWO]
+NonNegRange = _NonNeg | Annotated[list[_NonNeg], _TWO]
+FracRange = _Frac | Annotated[list[_Frac], _TWO]
+AmpRange = _Amp | Annotated[list[_Amp], _TWO]
+RepsRange = _Reps | Annotated[list[_Reps], _TWO]
+Probability = Annotated[float, meta("drawn per trial with this probability", ge=0, le=1)]
+
+
+def _pair_default(lo: float, hi: float) -> Any:
+    """The default of a range field: [lo, hi] (a fresh list per instance)."""
+    return msgspec.field(default_factory=lambda: [lo, hi])
+
+
+def _ranges(section: Any, *keys: str) -> None:
+    """Check low <= high for each named range of ``section`` (read them with :func:`pair`)."""
+    for name in keys:
+        v = getattr(section, name)
+        if v is None:
+            continue
+        lo, hi = pair(v)
+        if lo > hi:
+            raise ValueError(f"{name}: must have low <= high, got [{lo}, {hi}]")
+
+
+class WetSpec(Section, frozen=True):
+    """Dry to wet: mu falls to mu x factor over ramp_s during the hold."""
+
+    probability: Probability = 0.3
+    factor: Annotated[FracRange, meta("mu's final share")] = _pair_default(0.5, 0.8)
+    ramp_s: Annotated[PosRange, meta("length of the ramp", "s")] = _pair_default(2.0, 3.0)
+
+    def __post_init__(self) -> None:
+        _ranges(self, "factor", "ramp_s")
+
+
+class MassStepSpec(Section, frozen=True):
+    """The load step: + increase x mass over ramp_s during the hold."""
+
+    probability: Probability = 0.5
+    increase: Annotated[NonNegRange, meta("the mass's relative increase")] = _pair_default(0.5, 1.5)
+    ramp_s: Annotated[float, meta("length of the step", "s", gt=0)] = 0.1
+
+    def __post_init__(self) -> None:
+        _ranges(self, "increase")
+
+
+class ShakeSpec(Section, frozen=True):
+    """After the static hold: back-and-forth moveL along x."""
+
+    probability: Probability = 0.3
+    amplitude_m: Annotated[AmpRange, meta("stroke", "m")] = _pair_default(0.1, 0.3)
+    speed: Annotated[PosRange, meta("moveL speed", "m/s")] = _pair_default(0.5, 3.0)
+    acceleration: Annotated[PosRange, meta("moveL acceleration", "m/s^2")] = _pair_default(1.0, 3.0)
+    repeat: Annotated[RepsRange, meta("strokes back and forth, ints, inclusive")] = _pair_default(1, 3)
+
+    def __post_init__(self) -> None:
+        _ranges(self, "amplitude_m", "speed", "acceleration", "repeat")
+
+
+class Suite(Section, frozen=True):
+    """An evaluation suite (see the module docstring); ranges read as (low, high)."""
+
+    name: Annotated[str, meta("the suite's name", min_length=1)]
+    trials: Annotated[int, meta("randomized trials", ge=1, le=MAX_TRIALS)]
     description: str = ""
-    seed: int = 0
-    held_out: bool = False
-    methods: tuple[Method, ...] = DEFAULT_METHODS
-    base: tuple[str, ...] = DEFAULT_BASE
-    objects: tuple[str, ...] = ()
-    mu: Range = (0.2, 1.2)
-    wet_probability: float = 0.3
-    wet_factor: Range = (0.5, 0.8)
-    wet_ramp_s: Range = (2.0, 3.0)
-    mass_factor: Range = (1.0, 1.0)
-    mass_step_probability: float = 0.5
-    mass_step_increase: Range = (0.5, 1.5)
-    mass_step_ramp_s: float = 0.1
-    event_time_s: Range = (6.5, 7.5)
-    hold_s: float = 9.0
-    shake_probability: float = 0.3
-    shake_amplitude_m: Range = (0.1, 0.3)
-    shake_speed: Range = (0.5, 3.0)
-    shake_acceleration: Range = (1.0, 3.0)
-    shake_repeat: tuple[int, int] = (1, 3)
-    sensor_noise_n: Range | None = None
-    duration_s: float = 20.0
-    figures: tuple[str, ...] = ("cup_watering", "shake")
-    source: str = ""
+    seed: Annotated[int, meta("master seed: the trials follow from it alone", ge=0, le=MAX_SEED)] = 0
+    held_out: Annotated[bool, meta("nothing is tuned on this suite (it has no tuning seed)")] = False
+    methods: Annotated[tuple[Method, ...], meta("{estimator, controller} pairs", min_length=1)] = (
+        DEFAULT_METHODS
+    )
+    base: Annotated[str | tuple[str, ...], meta("base scenario(s), names or YAML paths")] = DEFAULT_BASE
+    objects: Annotated[
+        str | tuple[str, ...], meta("catalogue objects drawn per trial (default: the base's)")
+    ] = ()
+    mu: Annotated[PosRange, meta("initial mu, uniform")] = _pair_default(0.2, 1.2)
+    wet: WetSpec = WetSpec()
+    mass_factor: Annotated[PosRange, meta("x the object's catalogue mass")] = _pair_default(1.0, 1.0)
+    mass_step: MassStepSpec = MassStepSpec()
+    event_time_s: Annotated[NonNegRange, meta("onset of the wet ramp and of the load step", "s")] = (
+        _pair_default(6.5, 7.5)
+    )
+    hold_s: Annotated[float, meta("length of the static hold step that holds the events", "s", gt=0)] = 9.0
+    shake: ShakeSpec = ShakeSpec()
+    sensor_noise_n: Annotated[NonNegRange | None, meta("tactile noise per point component", "N")] = None
+    duration_s: Annotated[float, meta("hard stop of each run", "s", gt=0, le=MAX_DURATION_S)] = 20.0
+    figures: Annotated[tuple[str, ...], meta("scenarios run unchanged for the paper's figure")] = (
+        "cup_watering",
+        "shake",
+    )
+    source: Annotated[str, meta("where the suite was read from (set by the loader)")] = ""
+
+    def __post_init__(self) -> None:
+        _ranges(self, "mu", "mass_factor", "event_time_s", "sensor_noise_n")
+        if not names(self.base) or not all(names(self.base)):
+            raise ValueError("base: a name or a non-empty list of names")
+        if len(set(self.methods)) != len(self.methods):
+            raise ValueError("methods: each {estimator, controller} pair may appear once")
+        if (
+            pair(self.event_time_s)[1] + max(pair(self.wet.ramp_s)[1], self.mass_step.ramp_s)
+            > self.duration_s
+        ):
+            raise ValueError("event_time_s: the events must end before duration_s")
 
     @property
     def tuning_seed(self) -> int | None:
@@ -204,37 +274,6 @@ class Trial:
 
 
 # -- parsing -------------------------------------------------------------------------------------------
-def _range(v: Any, key: str, *, minimum: float | None = None, maximum: float | None = None) -> Range:
-    if isinstance(v, list | tuple):
-        if len(v) != 2:
-            raise TwinConfigError(f"{key} must be [low, high] or a number, got {brief(v)}")
-        lo, hi = number(v[0], f"{key}[0]"), number(v[1], f"{key}[1]")
-    else:
-        lo = hi = number(v, key)
-    if lo > hi:
-        raise TwinConfigError(f"{key} must have low <= high, got [{lo}, {hi}]")
-    if minimum is not None and lo < minimum:
-        raise TwinConfigError(f"{key} must be >= {minimum}, got {lo}")
-    if maximum is not None and hi > maximum:
-        raise TwinConfigError(f"{key} must be <= {maximum}, got {hi}")
-    return (lo, hi)
-
-
-def _probability(v: Any, key: str) -> float:
-    p = number(v, key, minimum=0.0)
-    if p > 1.0:
-        raise TwinConfigError(f"{key} must be in [0, 1], got {brief(p)}")
-    return p
-
-
-def _names(v: Any, key: str) -> tuple[str, ...]:
-    if isinstance(v, str):
-        v = [v]
-    if not isinstance(v, list) or not v or not all(isinstance(x, str) and x for x in v):
-        raise TwinConfigError(f"{key} must be a name or a non-empty list of names, got {brief(v)}")
-    return tuple(v)
-
-
 def _base_raw(name: str) -> tuple[dict[str, Any], str]:
     """The YAML mapping of a base scenario (a packaged name or a path) and where it came from."""
     try:
@@ -244,142 +283,43 @@ def _base_raw(name: str) -> tuple[dict[str, Any], str]:
         raise TwinConfigError(f"base: {e}") from None
 
 
-_TOP_KEYS = {
-    "name", "description", "seed", "held_out", "trials", "methods", "base", "objects", "mu", "wet",
-    "mass_factor", "mass_step", "event_time_s", "hold_s", "shake", "sensor_noise_n", "duration_s", "figures",
-}  # fmt: skip
-
-
-def _known_estimator(name: Any) -> bool:
-    from twin.estimators import ESTIMATORS
-
-    return isinstance(name, str) and name in ESTIMATORS
-
-
 def parse_suite(raw: Any, *, source: str = "") -> Suite:
-    """Validate a suite mapping (as loaded from YAML)."""
+    """Validate a suite mapping (as loaded from YAML): its declaration, then what it names (the
+    methods, the base scenarios, the objects, the figures) against the registries."""
     from twin.estimators import CONTROLLERS, ESTIMATORS
     from twin.objects import load_catalogue
 
-    m = mapping(raw, "suite")
-    check_keys(m, "", _TOP_KEYS)
-    name = m.get("name")
-    if not isinstance(name, str) or not name:
-        raise TwinConfigError("name is required and must be a non-empty string")
-    if "trials" not in m:
-        raise TwinConfigError(f"trials is required: an int in 1..{MAX_TRIALS}")
-    trials = integer(m["trials"], "trials", minimum=1, maximum=MAX_TRIALS)
-    seed = validate_seed(m.get("seed", 0))
-    kw: dict[str, Any] = {"name": name, "trials": trials, "seed": seed, "source": source}
-    kw["description"] = str(m.get("description", ""))
-    if "held_out" in m:
-        if not isinstance(m["held_out"], bool):
-            raise TwinConfigError(f"held_out must be true or false, got {brief(m['held_out'])}")
-        kw["held_out"] = m["held_out"]
-    if "methods" in m:
-        ms = m["methods"]
-        if not isinstance(ms, list) or not ms:
-            raise TwinConfigError("methods must be a non-empty list of {estimator, controller}")
-        methods = []
-        for i, x in enumerate(ms):
-            k = f"methods[{i}]"
-            mm = mapping(x, k)
-            check_keys(mm, k, {"estimator", "controller"})
-            est, ctl = mm.get("estimator", "paper"), mm.get("controller", "paper")
-            if not _known_estimator(est):
-                raise TwinConfigError(
-                    f"{k}.estimator must be one of {', '.join(sorted(ESTIMATORS))}; got {brief(est)}"
-                )
-            if ctl not in CONTROLLERS:
-                raise TwinConfigError(
-                    f"{k}.controller must be one of {', '.join(sorted(CONTROLLERS))}; got {brief(ctl)}"
-                )
-            methods.append(Method(str(est), str(ctl)))
-        if len(set(methods)) != len(methods):
-            raise TwinConfigError("methods: each {estimator, controller} pair may appear once")
-        kw["methods"] = tuple(methods)
-    if "base" in m:
-        kw["base"] = _names(m["base"], "base")
-    for b in kw.get("base", DEFAULT_BASE):
+    suite = parse(Suite, raw, "suite")
+    if source:
+        suite = msgspec.structs.replace(suite, source=source)
+    for i, m in enumerate(suite.methods):
+        if m.estimator not in ESTIMATORS:
+            raise TwinConfigError(
+                f"suite methods[{i}].estimator: must be one of {', '.join(sorted(ESTIMATORS))}; "
+                f"got {brief(m.estimator)}"
+            )
+        if m.controller not in CONTROLLERS:
+            raise TwinConfigError(
+                f"suite methods[{i}].controller: must be one of {', '.join(sorted(CONTROLLERS))}; "
+                f"got {brief(m.controller)}"
+            )
+    for b in names(suite.base):
         braw, bsrc = _base_raw(b)
         try:
             parse_scenario(braw, source=bsrc)
         except TwinConfigError as e:
-            raise TwinConfigError(f"base {brief(b)}: {e}") from None
-        phases = [s.get("phase") for s in braw.get("steps", []) if isinstance(s, dict)]
+            raise TwinConfigError(f"suite base {brief(b)}: {e}") from None
+        phases = [st.get("phase") for st in braw.get("steps", []) if isinstance(st, dict)]
         if "lift" not in phases:
-            raise TwinConfigError(f"base {brief(b)}: needs a lift step (the trial's hold follows it)")
-    if "objects" in m:
-        objs = _names(m["objects"], "objects")
-        cat = load_catalogue()
-        for o in objs:
-            if o not in cat:
-                raise TwinConfigError(
-                    f"objects: {brief(o)} is not in the catalogue; known: {', '.join(sorted(cat))}"
-                )
-        kw["objects"] = objs
-    if "mu" in m:
-        kw["mu"] = _range(m["mu"], "mu", minimum=1e-3)
-    if "wet" in m:
-        w = mapping(m["wet"], "wet")
-        check_keys(w, "wet", {"probability", "factor", "ramp_s"})
-        if "probability" in w:
-            kw["wet_probability"] = _probability(w["probability"], "wet.probability")
-        if "factor" in w:
-            kw["wet_factor"] = _range(w["factor"], "wet.factor", minimum=1e-3, maximum=1.0)
-        if "ramp_s" in w:
-            kw["wet_ramp_s"] = _range(w["ramp_s"], "wet.ramp_s", minimum=1e-3)
-    if "mass_factor" in m:
-        kw["mass_factor"] = _range(m["mass_factor"], "mass_factor", minimum=1e-3)
-    if "mass_step" in m:
-        s = mapping(m["mass_step"], "mass_step")
-        check_keys(s, "mass_step", {"probability", "increase", "ramp_s"})
-        if "probability" in s:
-            kw["mass_step_probability"] = _probability(s["probability"], "mass_step.probability")
-        if "increase" in s:
-            kw["mass_step_increase"] = _range(s["increase"], "mass_step.increase", minimum=0.0)
-        if "ramp_s" in s:
-            kw["mass_step_ramp_s"] = number(s["ramp_s"], "mass_step.ramp_s", minimum=0.0, strict=True)
-    if "event_time_s" in m:
-        kw["event_time_s"] = _range(m["event_time_s"], "event_time_s", minimum=0.0)
-    if "hold_s" in m:
-        kw["hold_s"] = number(m["hold_s"], "hold_s", minimum=0.0, strict=True)
-    if "shake" in m:
-        s = mapping(m["shake"], "shake")
-        check_keys(s, "shake", {"probability", "amplitude_m", "speed", "acceleration", "repeat"})
-        if "probability" in s:
-            kw["shake_probability"] = _probability(s["probability"], "shake.probability")
-        if "amplitude_m" in s:
-            kw["shake_amplitude_m"] = _range(s["amplitude_m"], "shake.amplitude_m", minimum=1e-3, maximum=0.5)
-        if "speed" in s:
-            kw["shake_speed"] = _range(s["speed"], "shake.speed", minimum=1e-3)
-        if "acceleration" in s:
-            kw["shake_acceleration"] = _range(s["acceleration"], "shake.acceleration", minimum=1e-3)
-        if "repeat" in s:
-            r = s["repeat"]
-            rr = r if isinstance(r, list) else [r, r]
-            ints = all(isinstance(x, int) and not isinstance(x, bool) and 1 <= x <= 1000 for x in rr)
-            if len(rr) != 2 or not ints:
-                raise TwinConfigError(
-                    f"shake.repeat must be an int in 1..1000 or [low, high] of such ints, got {brief(r)}"
-                )
-            if rr[0] > rr[1]:
-                raise TwinConfigError(f"shake.repeat must have low <= high, got {brief(r)}")
-            kw["shake_repeat"] = (rr[0], rr[1])
-    if "sensor_noise_n" in m:
-        kw["sensor_noise_n"] = _range(m["sensor_noise_n"], "sensor_noise_n", minimum=0.0)
-    if "duration_s" in m:
-        kw["duration_s"] = number(
-            m["duration_s"], "duration_s", minimum=0.0, strict=True, maximum=MAX_DURATION_S
-        )
-    if "figures" in m:
-        figs = m["figures"]
-        kw["figures"] = () if figs in ([], None) else _names(figs, "figures")
-        for f in kw["figures"]:
-            _base_raw(f)
-    suite = Suite(**kw)
-    if suite.event_time_s[1] + max(suite.wet_ramp_s[1], suite.mass_step_ramp_s) > suite.duration_s:
-        raise TwinConfigError("event_time_s: the events must end before duration_s")
+            raise TwinConfigError(f"suite base {brief(b)}: needs a lift step (the trial's hold follows it)")
+    cat = load_catalogue()
+    for o in names(suite.objects):
+        if o not in cat:
+            raise TwinConfigError(
+                f"suite objects: {brief(o)} is not in the catalogue; known: {', '.join(sorted(cat))}"
+            )
+    for f in suite.figures:
+        _base_raw(f)
     return suite
 
 
@@ -393,8 +333,9 @@ def load_suite(name_or_path: str | Path) -> Suite:
 
 
 # -- trials ---------------------------------------------------------------------------------------------
-def _u(rng: np.random.Generator, r: Range) -> float:
-    return float(rng.uniform(r[0], r[1])) if r[1] > r[0] else float(r[0])
+def _u(rng: np.random.Generator, r: Any) -> float:
+    lo, hi = pair(r)
+    return float(rng.uniform(lo, hi)) if hi > lo else float(lo)
 
 
 def generate_trials(suite: Suite) -> list[Trial]:
@@ -402,29 +343,31 @@ def generate_trials(suite: Suite) -> list[Trial]:
     from twin.objects import get_object
 
     rng = np.random.default_rng(suite.seed)
+    bases, objects = names(suite.base), names(suite.objects)
     trials = []
     for i in range(suite.trials):
         # fixed draw order: every value is drawn whether or not it is used
         seed = int(rng.integers(0, 2**31 - 1))
-        base = suite.base[int(rng.integers(len(suite.base)))]
-        obj_pick = int(rng.integers(max(1, len(suite.objects))))
+        base = bases[int(rng.integers(len(bases)))]
+        obj_pick = int(rng.integers(max(1, len(objects))))
         mu = _u(rng, suite.mu)
         mass_factor = _u(rng, suite.mass_factor)
-        wet = bool(rng.random() < suite.wet_probability)
+        wet = bool(rng.random() < suite.wet.probability)
         wet_onset = _u(rng, suite.event_time_s)
-        wet_ramp = _u(rng, suite.wet_ramp_s)
-        wet_factor = _u(rng, suite.wet_factor)
-        step = bool(rng.random() < suite.mass_step_probability)
+        wet_ramp = _u(rng, suite.wet.ramp_s)
+        wet_factor = _u(rng, suite.wet.factor)
+        step = bool(rng.random() < suite.mass_step.probability)
         step_onset = _u(rng, suite.event_time_s)
-        step_inc = _u(rng, suite.mass_step_increase)
-        shake = bool(rng.random() < suite.shake_probability)
-        amp = _u(rng, suite.shake_amplitude_m)
-        speed = _u(rng, suite.shake_speed)
-        acc = _u(rng, suite.shake_acceleration)
-        rep = int(rng.integers(suite.shake_repeat[0], suite.shake_repeat[1] + 1))
+        step_inc = _u(rng, suite.mass_step.increase)
+        shake = bool(rng.random() < suite.shake.probability)
+        amp = _u(rng, suite.shake.amplitude_m)
+        speed = _u(rng, suite.shake.speed)
+        acc = _u(rng, suite.shake.acceleration)
+        reps = pair(suite.shake.repeat)
+        rep = int(rng.integers(reps[0], reps[1] + 1))
         noise = _u(rng, suite.sensor_noise_n) if suite.sensor_noise_n is not None else None
-        if suite.objects:
-            obj = suite.objects[obj_pick]
+        if objects:
+            obj = objects[obj_pick]
         else:
             obj = str(_base_raw(base)[0]["object"])
         mass0 = get_object(obj).mass_kg(0.0) * mass_factor
@@ -442,7 +385,7 @@ def generate_trials(suite: Suite) -> list[Trial]:
                 wet_factor=round(wet_factor, 4) if wet else None,
                 mass_step=step,
                 mass_step_onset_s=round(step_onset, 3) if step else None,
-                mass_step_ramp_s=suite.mass_step_ramp_s if step else None,
+                mass_step_ramp_s=suite.mass_step.ramp_s if step else None,
                 mass_step_increase=round(step_inc, 4) if step else None,
                 shake=shake,
                 shake_amplitude_m=round(amp, 4) if shake else None,

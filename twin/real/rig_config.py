@@ -37,6 +37,8 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
+import msgspec
+
 from twin.config import Section, meta, parse
 from twin.errors import TwinConfigError
 from twin.real.robotiq_client import ROBOTIQ_PORT
@@ -146,7 +148,7 @@ class Tactile(Section, frozen=True):
         if {a.side, b.side} != set(_SIDES) or a.SN == b.SN:
             raise ValueError("sensors: one left and one right sensor, distinct SNs")
         if a.side != "left":  # the backend's sensor order: left first
-            object.__setattr__(self, "sensors", (b, a))
+            msgspec.structs.force_setattr(self, "sensors", (b, a))
 
 
 class Workspace(Section, frozen=True):

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/suite.schema.json
 # CI suite: 6 short randomized trials, the default methods with the oracle (about 30 s on 2 workers).
 name: smoke
 description: Six short randomized trials (dry and wet, load steps, a shake, noise) for CI.

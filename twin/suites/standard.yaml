@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/suite.schema.json
 # The main comparison (docs/results.md): 40 randomized trials over every catalogue object, the default methods
 # and the two ground-truth references (the catch controller fed the true mu, and the oracle),
 # paired: every method runs the same 40 trials. Its seed is the tuning seed: report held-out

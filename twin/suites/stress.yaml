@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/suite.schema.json
 # A harsher distribution than standard's, held out: nothing is tuned on it. The same objects,
 # mu and noise ranges as standard, with faster and deeper wetting, larger and faster load steps
 # and shakes in about half of the trials; its own seed.

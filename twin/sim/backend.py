@@ -224,7 +224,8 @@ class SimBackend(BackendBase):
         self._next_frame_step = 0
         self._frame_index = -1
         self._frames: tuple[TactileFrame, ...] = ()
-        self._slip_points_force_n = (0.0, 0.0)
+        self._slip_masks: tuple[NDArray[np.bool_], ...] = ()
+        self._slip_sums: tuple[float, float] | None = None
         self._delivered_index = -1
         self._q = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
         self._grip_force_n = 0.0
@@ -332,7 +333,7 @@ class SimBackend(BackendBase):
             object_lin_vel_m_s=_vec3(st.lin_vel),
             patch_force_on_object_n=_vec3(f_obj),
             patch_force_on_pads_n=(_vec3(f_pads[0]), _vec3(f_pads[1])),
-            slip_points_force_n=self._slip_points_force_n,
+            slip_points_force_n=self._slip_points_force_n(),
         )
 
     # -- physics ------------------------------------------------------------------------------------
@@ -480,19 +481,28 @@ class SimBackend(BackendBase):
         return self.patch.pad_normal_tangential_n()
 
     # -- sensors --------------------------------------------------------------------------------------
+    def _slip_points_force_n(self) -> tuple[float, float]:
+        """GroundTruth.slip_points_force_n of the last emitted frames (computed when asked)."""
+        if self._slip_sums is None:
+            sums = np.zeros(2)
+            for frame, mask in zip(self._frames, self._slip_masks, strict=False):
+                force, normals = frame["3D_Forces"][mask], frame["3D_Normals"][mask]
+                sums += _measured_sums(force, normals, self.sensor_noise_n)
+            self._slip_sums = (float(sums[0]), float(sums[1]))
+        return self._slip_sums
+
     def _emit_frame(self) -> None:
         self._frame_index += 1
         self._next_frame_step = round((self._frame_index + 1) * self._frame_period * self.physics_hz)
         arrays = self.patch.sensor_arrays()
         frames = []
         rng = self._rng
-        slipping = self.patch.slipping_points()
-        sums = np.zeros(2)
+        self._slip_masks = self.patch.slipping_points()  # the truth the reference reads, at this frame
+        self._slip_sums = None
         for k in range(2):
             force, disp, normals = arrays[k]
             if self.sensor_noise_n > 0:
                 force = force + rng.normal(0.0, self.sensor_noise_n, size=force.shape)
-            sums += _measured_sums(force[slipping[k]], normals[slipping[k]], self.sensor_noise_n)
             if self.displacement_noise_mm > 0:
                 disp = disp + rng.normal(0.0, self.displacement_noise_mm, size=disp.shape)
             positions = self.patch.ref_mm + disp
@@ -512,7 +522,6 @@ class SimBackend(BackendBase):
                 }
             )
         self._frames = tuple(frames)
-        self._slip_points_force_n = (float(sums[0]), float(sums[1]))
 
     # -- arm and gripper ------------------------------------------------------------------------------
     def _arm_request(self, a: ArmMotion) -> None:

@@ -293,7 +293,7 @@ def test_gripper_unreachable_is_a_clear_error(builtin_rig: Rig) -> None:
     b = builtin_rig.backend()
     with pytest.raises(RigConnectionError, match="Robotiq"):
         b.configure(builtin_rig.config(gripper={"port": free_ports(1, kind=socket.SOCK_STREAM)[0]}))
-    assert b._sources == {}  # nothing left open: the receivers it had bound were closed
+    assert b._tactile is not None and b._tactile.sources == {}  # the receivers it had bound were closed
 
 
 @pytest.mark.skipif(importlib.util.find_spec("rtde_control") is None, reason="ur_rtde not installed")

@@ -19,10 +19,8 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from typing import Any
-
-import numpy as np
 
 from controllers.robotiq_units import position_to_width_mm
 from twin.backend import (
@@ -33,15 +31,14 @@ from twin.backend import (
     GripperState,
     LifecycleState,
     Observation,
-    TactileFrame,
     register_backend,
 )
-from twin.errors import SensorTimeoutError, TwinConfigError, TwinError, brief
+from twin.errors import TwinConfigError, TwinError
 from twin.real.errors import GripperError, RigConnectionError
 from twin.real.limits import limit_arm, limit_gripper
 from twin.real.rig_config import RigConfig
 from twin.real.robotiq_client import FAULT_CODES, RobotiqClient
-from twin.real.tac3d_protocol import TAC3D_REQUIRED_FIELDS
+from twin.real.tactile_channel import TactileChannel
 
 __all__ = ["HilRealBackend", "RealBackend", "ur_rtde_factory"]
 
@@ -88,13 +85,6 @@ _SAFETY_MODE_NAMES = {
 }  # fmt: skip
 
 
-def _finite_frame(frame: Mapping[str, Any]) -> bool:
-    try:
-        return all(np.isfinite(np.asarray(frame[k], dtype=np.float64)).all() for k in TAC3D_REQUIRED_FIELDS)
-    except (KeyError, TypeError, ValueError):
-        return False
-
-
 class RealBackend(BackendBase):
     """The real rig. ``arm_factory(robot_ip) -> (control, receive)`` defaults to ur_rtde;
     ``source_factory(kind, **options)`` to :func:`~twin.real.tac3d_receiver.make_tac3d_source`;
@@ -115,7 +105,7 @@ class RealBackend(BackendBase):
         self._confirm_override = bool(confirm_motion)
         self._clock = clock
         self.rig: RigConfig | None = None
-        self._sources: dict[int, Any] = {}
+        self._tactile: TactileChannel | None = None
         self._gripper: RobotiqClient | None = None
         self._control: Any = None
         self._receive: Any = None
@@ -160,9 +150,7 @@ class RealBackend(BackendBase):
         )
         self.events: list[tuple[float, str]] = []
         self._t0 = self._clock()
-        self._last_index: list[int | None] = [None, None]
         self._last_fresh_s: list[float] = [self._t0, self._t0]
-        self._frames: list[TactileFrame | None] = [None, None]
         self._gripper_state = GripperState(
             POS=0, PRE=0, OBJ=0, STA=0, FLT=0, width_mm=position_to_width_mm(0)
         )
@@ -208,8 +196,16 @@ class RealBackend(BackendBase):
         self._disconnect_all()
         self.rig = rig
         self._reset_state()
+        self._tactile = TactileChannel(
+            rig,
+            counters=self.counters,
+            event=self._event,
+            clock=self._clock,
+            source_factory=self._source_factory,
+            name=self.name,
+        )
         try:
-            self._connect_tactile(rig)
+            self._tactile.connect()
             self._connect_gripper(rig)
             self._connect_arm(rig)
         except BaseException:
@@ -226,32 +222,11 @@ class RealBackend(BackendBase):
             " [dry run]" if rig.dry_run else "",
         )
 
-    def _connect_tactile(self, rig: RigConfig) -> None:
-        factory = self._source_factory
-        if factory is None:
-            from twin.real.tac3d_receiver import make_tac3d_source
-
-            factory = make_tac3d_source
-        by_port: dict[int, list[str]] = {}
-        for s in rig.sensors:
-            by_port.setdefault(s.port, []).append(s.sn)
-        for port, sns in by_port.items():
-            opts: dict[str, Any] = {"port": port, "sensors": sns}
-            opts["bind_ip"] = (
-                rig.tactile.bind_ip
-                if rig.tactile.source == "builtin"
-                else ("" if rig.tactile.bind_ip in ("0.0.0.0", "") else rig.tactile.bind_ip)
-            )
-            try:
-                self._sources[port] = factory(rig.tactile.source, **opts)
-            except OSError as e:
-                raise RigConnectionError(
-                    f"cannot receive Tac3D frames of {', '.join(sns)} on UDP "
-                    f"{rig.tactile.bind_ip}:{port}: {e}"
-                ) from e
-
-    def _source(self, i: int) -> Any:
-        return self._sources[self._cfg.sensors[i].port]
+    @property
+    def _sensors(self) -> TactileChannel:
+        if self._tactile is None:
+            raise TwinError(f"{self.name}: not configured")
+        return self._tactile
 
     def _connect_gripper(self, rig: RigConfig) -> None:
         try:
@@ -274,36 +249,8 @@ class RealBackend(BackendBase):
         rig = self._cfg
         self._t0 = self._clock()
         # 1. every sensor sends (bounded), 2. zero them while nothing touches, 3. the gripper is active
-        for i, s in enumerate(rig.sensors):
-            try:
-                frame = self._source(i).wait_for_frame(s.sn, timeout_s=rig.tactile.first_frame_timeout_s)
-            except SensorTimeoutError as e:
-                raise SensorTimeoutError(
-                    f"{self.name}: no Tac3D frame from {s.side} sensor SN {brief(s.sn)} on UDP port {s.port} "
-                    f"within {rig.tactile.first_frame_timeout_s} s: is its core running with -i <this host> "
-                    f"-p {s.port}? ({e})"
-                ) from None
-            self._frames[i] = frame
-        if rig.tactile.zero_on_start and not rig.dry_run:
-            for i, s in enumerate(rig.sensors):
-                before = self._frames[i]
-                self._source(i).calibrate(s.sn)
-                self.counters["tactile_zeroed"] += 1
-                self._event(f"tactile_zeroed:{s.sn}", level=logging.INFO)
-                # the next frames are zeroed; skip the one possibly in flight
-                idx = before.get("index") if before is not None else None
-                for _ in range(2):
-                    try:
-                        f = self._source(i).wait_for_frame(
-                            s.sn, timeout_s=rig.tactile.first_frame_timeout_s, newer_than_index=idx
-                        )
-                    except SensorTimeoutError as e:
-                        raise SensorTimeoutError(
-                            f"{self.name}: sensor {brief(s.sn)} (port {s.port}) stopped sending after $C: {e}"
-                        ) from None
-                    idx = f.get("index")
-                    self._frames[i] = f
-        elif rig.tactile.zero_on_start:
+        self._sensors.start(zero=rig.tactile.zero_on_start and not rig.dry_run)
+        if rig.tactile.zero_on_start and rig.dry_run:
             self._event("dry run: tactile zeroing ($C) skipped", level=logging.INFO)
         self._read_gripper()
         if self._gripper_state.STA != 3:
@@ -338,12 +285,8 @@ class RealBackend(BackendBase):
         self._disconnect_all()
 
     def _disconnect_all(self) -> None:
-        for src in self._sources.values():
-            try:
-                src.close()
-            except Exception:
-                logger.exception("%s: closing a Tac3D source failed", self.name)
-        self._sources = {}
+        if self._tactile is not None:
+            self._tactile.close()
         if self._gripper is not None:
             self._gripper.close()
             self._gripper = None
@@ -358,9 +301,8 @@ class RealBackend(BackendBase):
 
     # -- read ----------------------------------------------------------------------------------------
     def _on_read(self) -> Observation:
-        rig = self._cfg
         self.counters["reads"] += 1
-        fresh = self._read_tactile(rig)
+        fresh = self._sensors.read()
         now = self._clock()
         for i, f in enumerate(fresh):
             if f:
@@ -369,7 +311,7 @@ class RealBackend(BackendBase):
             self._watchdog(now)
         self._read_gripper()
         self._read_arm()
-        frames = tuple(f if f is not None else {} for f in self._frames)
+        frames = tuple(f if f is not None else {} for f in self._sensors.frames)
         return Observation(
             time_s=now - self._t0,
             tactile=frames,
@@ -377,34 +319,6 @@ class RealBackend(BackendBase):
             arm=self._arm_state,
             tactile_fresh=tuple(fresh),
         )
-
-    def _read_tactile(self, rig: RigConfig) -> list[bool]:
-        fresh = [False, False]
-        deadline = self._clock() + rig.tactile.frame_timeout_s
-        first = True
-        for i, s in enumerate(rig.sensors):
-            # wait (bounded) for the first sensor's next frame: the loop paces at the sensor rate; the
-            # other sensor's frame of the same instant follows within a few ms
-            left = deadline - self._clock() if first else min(0.02, max(0.0, deadline - self._clock()))
-            try:
-                frame = self._source(i).wait_for_frame(
-                    s.sn, timeout_s=max(left, 0.0), newer_than_index=self._last_index[i]
-                )
-            except SensorTimeoutError:
-                self.counters["tactile_read_timeouts"] += 1
-                continue
-            finally:
-                first = False
-            if not _finite_frame(frame):  # the vendor SDK passes NaN through; the built-in rejects it
-                self.counters["tactile_invalid_frames"] += 1
-                self._last_index[i] = frame.get("index")
-                self._event(f"tactile_invalid_frame:{s.sn}:index {frame.get('index')}")
-                continue
-            self._frames[i] = frame
-            self._last_index[i] = frame.get("index")
-            self.counters["tactile_frames"] += 1
-            fresh[i] = True
-        return fresh
 
     def _watchdog(self, now: float) -> None:
         rig = self._cfg
@@ -679,30 +593,8 @@ class RealBackend(BackendBase):
             "tactile": {},
         }
         rejected = 0
-        if rig is not None:
-            for i, s in enumerate(rig.sensors):
-                src = self._sources.get(s.port)
-                entry: dict[str, Any] = {"side": s.side, "port": s.port}
-                if src is not None:
-                    age = src.frame_age_s(s.sn)
-                    entry["frame_age_s"] = None if math.isinf(age) else age
-                    entry["last_index"] = self._last_index[i]
-                    if hasattr(src, "counters"):
-                        c = src.counters()
-                        entry["receiver"] = {k: getattr(c, k) for k in c.__dataclass_fields__}
-                        entry["rejected"] = c.rejected
-                    elif hasattr(src, "ignored_frames"):
-                        entry["rejected"] = int(getattr(src, "rejected", src.ignored_frames))
-                        entry["receiving"] = bool(getattr(src, "receiving", True))
-                        if hasattr(src, "screened"):
-                            entry["screened"] = dict(src.screened)
-                out["tactile"][s.sn] = entry
-            # two sensors on one port share a receiver: count its rejections once
-            seen: set[int] = set()
-            for s in rig.sensors:
-                if s.port not in seen:
-                    seen.add(s.port)
-                    rejected += int(out["tactile"][s.sn].get("rejected", 0))
+        if self._tactile is not None:
+            out["tactile"], rejected = self._tactile.health()
         out["tactile_rejected"] = rejected
         out["events"] = [f"{t:.3f} {e}" for t, e in self.events[-50:]]
         return out

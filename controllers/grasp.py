@@ -51,6 +51,10 @@ the gentlest position that held. With the catch reflex on it also does not open 
 half the present grip and too little for the present load.
 
 What happened is reported in :attr:`ControllerOutput.events` so that it can be recorded.
+
+One module for the controller: the phases, the law, the quantization memory and the catch reflex act
+on the same per-grasp state on every tick, and splitting them would spread one tick's logic over
+files.
 """
 
 from __future__ import annotations

@@ -34,6 +34,9 @@ The checks sit in front of viser's own request handler (``process_request`` of
 ``websockets.asyncio.server.serve``, which viser uses and offers no hook for):
 :func:`_start_viser` wraps ``serve`` while its own :class:`viser.ViserServer` starts, and fails
 at construction if a viser or websockets upgrade moved that call.
+
+One module for the page: the viser scene, its controls and the connection checks share the server
+object and its lock; the redraw thread and the loop meet only in the ring buffers.
 """
 
 from __future__ import annotations

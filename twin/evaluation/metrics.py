@@ -52,6 +52,9 @@ Per trial, beside the runner's summary:
   last moved by more than ``REFERENCE_MU_STEP``. No estimator reading the field can expect to do
   better than a reader told the slip set and when the surface changed; where this reference
   misses by more than a target, the target is out of reach of the sensor, not of the estimator.
+
+One module for every evaluation metric: they read the same rows with the same conventions (the
+clock, the holding phases, what counts as carried), and the summary fields are declared beside them.
 """
 
 from __future__ import annotations

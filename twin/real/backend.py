@@ -12,6 +12,10 @@ it sets are applied by the pure functions of :mod:`twin.real.limits`.
 
 On a real rig there is no ground truth: ``RealBackend`` has no ``ground_truth``; the HIL's
 :class:`HilRealBackend` ("hil") adds it from the emulated twin.
+
+The tactile channel and the limits live in their own modules; the arm, the gripper and the watchdog
+stay here because they share one safety state (the watchdog holds the gripper and stops the arm, a
+gripper fault stops the arm, a halted arm keeps the grip).
 """
 
 from __future__ import annotations

@@ -28,6 +28,10 @@ connection over the cap takes the slot of the connection idle longest if that on
 idle or hostile clients cannot exhaust the server, and a client that reconnects (its old connection stale,
 e.g. after a timeout on its side) is served again within ``evict_idle_s`` rather than ``idle_timeout_s``.
 :meth:`RobotiqSocketServer.health` counts all of it.
+
+One module for the whole URCap server (its socket handling, the protocol and the gripper model it
+drives): a request's reply depends on all three, and the tests drive them through the socket
+together.
 """
 
 from __future__ import annotations

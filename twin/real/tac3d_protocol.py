@@ -18,6 +18,10 @@ and what this module does:
 receive thread, counts duplicates towards completion and only purges partial frames every 2000
 datagrams): it never raises on network input, drops partial frames after ``partial_timeout_s`` and counts
 every rejection by reason in :class:`Tac3DCounters`.
+
+One module for the Tac3D wire format, both directions (the encoder the emulator sends with, the
+reassembler and screen the receivers use): the two are tested against each other and against the
+vendor's layout.
 """
 
 from __future__ import annotations

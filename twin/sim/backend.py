@@ -13,6 +13,9 @@ Construct and drive::
 Config keys (all optional): :class:`SimConfig`, one field per key with its type, bounds, unit and
 doc line; docs/twin.md lists them. A ``rng`` (a ``numpy.random.Generator``) may be passed instead
 of ``seed`` from code.
+
+One module for the twin backend and its config: the config's keys are read by the configure, step
+and read paths of the same class.
 """
 
 from __future__ import annotations

@@ -16,6 +16,9 @@ linearised end-of-step forces, and their sum is the wrench to apply to the objec
 Their opposite acts on the pads. Everything is in SI units (m, N, s) and world coordinates;
 :meth:`PatchModel.sensor_arrays` converts to the Tac3D frame conventions (mm, N, z out of the
 elastomer, pressing gives negative z forces).
+
+One module for the patch model: its linearly implicit step couples every point of both pads with the
+object, so the per-point forces, the stick/slip state and the step are one piece.
 """
 
 from __future__ import annotations

@@ -17,6 +17,7 @@ __all__ = [
     "PhaseError",
     "UnknownNameError",
     "brief",
+    "require",
 ]
 
 _REPR = reprlib.Repr()
@@ -72,3 +73,9 @@ class UnknownNameError(ControllerError, KeyError):
 
 class PhaseError(ControllerError):
     """A phase transition was requested that the grasp phase machine does not allow."""
+
+
+def require(ok: bool, config: Any, key: str, what: str) -> None:
+    """A config check: raise :class:`ConfigError` ``"<key> must be <what>, got <value>"`` unless ``ok``."""
+    if not ok:
+        raise ConfigError(f"{key} must be {what}, got {brief(getattr(config, key))}")

@@ -21,7 +21,7 @@ from scipy.special import log_ndtr
 from scipy.stats import chi2
 
 from controllers.contact import GraspContact, SensorContact
-from controllers.errors import ConfigError, brief
+from controllers.errors import require
 
 __all__ = ["FieldObservationModel"]
 
@@ -116,56 +116,58 @@ class FieldObservationModel:
     _state: dict[int, _SensorState] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
-        def need(ok: bool, key: str, what: str) -> None:
-            if not ok:
-                raise ConfigError(f"{key} must be {what}, got {brief(getattr(self, key))}")
-
-        need(self.point_noise_n > 0.0, "point_noise_n", "> 0")
-        need(self.min_load_sigmas >= 0.0, "min_load_sigmas", ">= 0")
-        need(
+        require(self.point_noise_n > 0.0, self, "point_noise_n", "> 0")
+        require(self.min_load_sigmas >= 0.0, self, "min_load_sigmas", ">= 0")
+        require(
             isinstance(self.window_frames, int) and 1 <= self.window_frames <= MAX_WINDOW_FRAMES,
+            self,
             "window_frames",
             f"an int in 1..{MAX_WINDOW_FRAMES}",
         )
-        need(self.min_increment_sigmas >= 0.0, "min_increment_sigmas", ">= 0")
-        need(0.0 < self.stick_fraction <= 1.0, "stick_fraction", "in (0, 1]")
-        need(0.0 <= self.score_memory < 1.0, "score_memory", "in [0, 1)")
-        need(0.0 < self.slip_score < 1.0, "slip_score", "in (0, 1)")
-        need(0.0 < self.tempering <= 1.0, "tempering", "in (0, 1]")
-        need(
+        require(self.min_increment_sigmas >= 0.0, self, "min_increment_sigmas", ">= 0")
+        require(0.0 < self.stick_fraction <= 1.0, self, "stick_fraction", "in (0, 1]")
+        require(0.0 <= self.score_memory < 1.0, self, "score_memory", "in [0, 1)")
+        require(0.0 < self.slip_score < 1.0, self, "slip_score", "in (0, 1)")
+        require(0.0 < self.tempering <= 1.0, self, "tempering", "in (0, 1]")
+        require(
             isinstance(self.grid_points, int) and 8 <= self.grid_points <= MAX_GRID_POINTS,
+            self,
             "grid_points",
             f"an int in 8..{MAX_GRID_POINTS}",
         )
-        need(self.bound_margin_sigmas >= 0.0, "bound_margin_sigmas", ">= 0")
-        need(0.0 <= self.ring_ratio_fraction <= 1.0, "ring_ratio_fraction", "in [0, 1]")
-        need(0.0 <= self.bound_pull <= 1.0, "bound_pull", "in [0, 1]")
-        need(self.slide_weight >= 0.0, "slide_weight", ">= 0")
-        need(
+        require(self.bound_margin_sigmas >= 0.0, self, "bound_margin_sigmas", ">= 0")
+        require(0.0 <= self.ring_ratio_fraction <= 1.0, self, "ring_ratio_fraction", "in [0, 1]")
+        require(0.0 <= self.bound_pull <= 1.0, self, "bound_pull", "in [0, 1]")
+        require(self.slide_weight >= 0.0, self, "slide_weight", ">= 0")
+        require(
             isinstance(self.slide_groups, int) and 2 <= self.slide_groups <= 64,
+            self,
             "slide_groups",
             "an int in 2..64",
         )
-        need(self.slide_tolerance >= 0.0, "slide_tolerance", ">= 0")
-        need(
+        require(self.slide_tolerance >= 0.0, self, "slide_tolerance", ">= 0")
+        require(
             isinstance(self.slide_window_frames, int) and 1 <= self.slide_window_frames <= MAX_WINDOW_FRAMES,
+            self,
             "slide_window_frames",
             f"an int in 1..{MAX_WINDOW_FRAMES}",
         )
-        need(self.slide_force_change > 0.0, "slide_force_change", "> 0")
-        need(self.slide_min_ratio >= 0.0, "slide_min_ratio", ">= 0")
-        need(self.slide_max_noise > 0.0, "slide_max_noise", "> 0")
-        need(
+        require(self.slide_force_change > 0.0, self, "slide_force_change", "> 0")
+        require(self.slide_min_ratio >= 0.0, self, "slide_min_ratio", ">= 0")
+        require(self.slide_max_noise > 0.0, self, "slide_max_noise", "> 0")
+        require(
             isinstance(self.slide_memory_frames, int) and 0 <= self.slide_memory_frames <= MAX_WINDOW_FRAMES,
+            self,
             "slide_memory_frames",
             f"an int in 0..{MAX_WINDOW_FRAMES}",
         )
-        need(
+        require(
             isinstance(self.bound_window_frames, int) and 1 <= self.bound_window_frames <= MAX_WINDOW_FRAMES,
+            self,
             "bound_window_frames",
             f"an int in 1..{MAX_WINDOW_FRAMES}",
         )
-        need(0.0 < self.bound_change_p < 1.0, "bound_change_p", "in (0, 1)")
+        require(0.0 < self.bound_change_p < 1.0, self, "bound_change_p", "in (0, 1)")
         self._change_limits: dict[int, float] = {}
         self._flat_limit = float(chi2.ppf(0.99, self.slide_groups - 1))
         self._varied_limit = float(chi2.ppf(0.9999, self.slide_groups - 1))

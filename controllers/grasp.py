@@ -67,7 +67,7 @@ from typing import Any
 import numpy as np
 
 from controllers.contact import DEFAULT_CONTACT_THRESHOLD_N, GraspContact
-from controllers.errors import ConfigError, PhaseError, brief
+from controllers.errors import PhaseError, brief, require
 from controllers.robotiq_units import (
     FORCE_RANGE_N,
     MM_PER_COUNT,
@@ -149,73 +149,90 @@ class GraspConfig:
     catch_stiffness_n_per_mm: float = 2.0
 
     def __post_init__(self) -> None:
-        def need(cond: bool, key: str, what: str) -> None:
-            if not cond:
-                raise ConfigError(f"{key} must be {what}, got {brief(getattr(self, key))}")
-
-        need(0.0 < self.cf_target < 1.0, "cf_target", "in (0, 1)")
-        need(
+        require(0.0 < self.cf_target < 1.0, self, "cf_target", "in (0, 1)")
+        require(
             0.0 <= self.delta_cf < min(self.cf_target, 1.0 - self.cf_target),
+            self,
             "delta_cf",
             "in [0, min(cf_target, 1 - cf_target))",
         )
-        need(self.kp_mm > 0.0, "kp_mm", "> 0")
-        need(self.contact_threshold_n > 0.0, "contact_threshold_n", "> 0")
-        need(self.max_step_mm > 0.0, "max_step_mm", "> 0")
-        need(0.0 < self.reach_step_mm <= self.max_step_mm, "reach_step_mm", "in (0, max_step_mm]")
-        need(0.0 < self.unload_step_mm <= self.max_step_mm, "unload_step_mm", "in (0, max_step_mm]")
-        need(self.max_lead_mm >= self.max_step_mm, "max_lead_mm", ">= max_step_mm")
-        need(0.0 < self.max_open_step_mm <= self.max_step_mm, "max_open_step_mm", "in (0, max_step_mm]")
-        need(
-            isinstance(self.min_load_ticks, int) and self.min_load_ticks >= 1, "min_load_ticks", "an int >= 1"
+        require(self.kp_mm > 0.0, self, "kp_mm", "> 0")
+        require(self.contact_threshold_n > 0.0, self, "contact_threshold_n", "> 0")
+        require(self.max_step_mm > 0.0, self, "max_step_mm", "> 0")
+        require(0.0 < self.reach_step_mm <= self.max_step_mm, self, "reach_step_mm", "in (0, max_step_mm]")
+        require(0.0 < self.unload_step_mm <= self.max_step_mm, self, "unload_step_mm", "in (0, max_step_mm]")
+        require(self.max_lead_mm >= self.max_step_mm, self, "max_lead_mm", ">= max_step_mm")
+        require(
+            0.0 < self.max_open_step_mm <= self.max_step_mm, self, "max_open_step_mm", "in (0, max_step_mm]"
         )
-        need(
+        require(
+            isinstance(self.min_load_ticks, int) and self.min_load_ticks >= 1,
+            self,
+            "min_load_ticks",
+            "an int >= 1",
+        )
+        require(
             0.0 <= self.min_width_mm < self.max_width_mm <= STROKE_MM,
+            self,
             "max_width_mm",
             f"in (min_width_mm, {STROKE_MM}]",
         )
-        need(
+        require(
             self.min_width_mm <= self.release_width_mm <= self.max_width_mm,
+            self,
             "release_width_mm",
             "in [min_width_mm, max_width_mm]",
         )
-        need(self.force_cap_n > self.contact_threshold_n, "force_cap_n", "> contact_threshold_n")
-        need(self.speed_mm_s > 0.0, "speed_mm_s", "> 0")
-        need(isinstance(self.loose_ticks, int) and self.loose_ticks >= 1, "loose_ticks", "an int >= 1")
-        need(
+        require(self.force_cap_n > self.contact_threshold_n, self, "force_cap_n", "> contact_threshold_n")
+        require(self.speed_mm_s > 0.0, self, "speed_mm_s", "> 0")
+        require(
+            isinstance(self.loose_ticks, int) and self.loose_ticks >= 1, self, "loose_ticks", "an int >= 1"
+        )
+        require(
             self.contact_detection in CONTACT_DETECTION,
+            self,
             "contact_detection",
             f"one of {', '.join(CONTACT_DETECTION)}",
         )
-        need(
+        require(
             isinstance(self.field_contact_points, int) and self.field_contact_points >= 1,
+            self,
             "field_contact_points",
             "an int >= 1",
         )
-        need(
+        require(
             isinstance(self.loose_memory_ticks, int) and self.loose_memory_ticks >= 0,
+            self,
             "loose_memory_ticks",
             "an int >= 0",
         )
-        need(0.0 <= self.catch_step_mm <= STROKE_MM, "catch_step_mm", f"in [0, {STROKE_MM}] (0: no catch)")
-        need(
+        require(
+            0.0 <= self.catch_step_mm <= STROKE_MM,
+            self,
+            "catch_step_mm",
+            f"in [0, {STROKE_MM}] (0: no catch)",
+        )
+        require(
             0.0 <= self.catch_cf < self.cf_target - self.delta_cf,
+            self,
             "catch_cf",
             "in [0, the band's lower edge)",
         )
-        need(0.0 <= self.catch_gain <= 10.0, "catch_gain", "in [0, 10]")
-        need(self.catch_rise > 0.0, "catch_rise", "> 0")
-        need(
+        require(0.0 <= self.catch_gain <= 10.0, self, "catch_gain", "in [0, 10]")
+        require(self.catch_rise > 0.0, self, "catch_rise", "> 0")
+        require(
             isinstance(self.catch_hold_ticks, int) and self.catch_hold_ticks >= 0,
+            self,
             "catch_hold_ticks",
             "an int >= 0",
         )
-        need(
+        require(
             SPEED_RANGE_MM_S[0] <= self.catch_speed_mm_s <= SPEED_RANGE_MM_S[1],
+            self,
             "catch_speed_mm_s",
             f"in [{SPEED_RANGE_MM_S[0]}, {SPEED_RANGE_MM_S[1]}] (the 2F-85's speed range)",
         )
-        need(self.catch_stiffness_n_per_mm > 0.0, "catch_stiffness_n_per_mm", "> 0")
+        require(self.catch_stiffness_n_per_mm > 0.0, self, "catch_stiffness_n_per_mm", "> 0")
 
     def replace(self, **changes: Any) -> GraspConfig:
         """A copy with some fields changed (validated again)."""

@@ -7,12 +7,12 @@ read from how they answer a change of load (a sticking point follows the common 
 slipping one stays on its cap), and a patch that slides as a whole from its flat, steady ratio
 after an event. The log-likelihood is tempered and evaluated on a mu grid. Only sensor data
 enters. The model, its cues, its noise handling and its limits are described in
-docs/field_model.md; the parameters in :class:`FieldObservationModel`.
+docs/field_model.md; the parameters in :class:`FieldModelConfig`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -23,7 +23,7 @@ from scipy.stats import chi2
 from controllers.contact import GraspContact, SensorContact
 from controllers.errors import require
 
-__all__ = ["FieldObservationModel"]
+__all__ = ["FieldModelConfig", "FieldObservationModel"]
 
 _LOG2 = float(np.log(2.0))
 _NEVER = 1 << 30  # a frame count that stands for "not since the contact began"
@@ -57,9 +57,10 @@ class _SensorState:
     bound_prev: tuple[NDArray[np.float64], NDArray[np.float64], int] | None = None
 
 
-@dataclass
-class FieldObservationModel:
-    """Per-point Coulomb model of the whole field with a dynamic slip cue (module docstring).
+@dataclass(frozen=True, slots=True)
+class FieldModelConfig:
+    """The field-aware model's parameters (frozen; the model's state lives in
+    :class:`FieldObservationModel`).
 
     Attributes:
         point_noise_n: the sensor's force noise per point and component [N].
@@ -112,8 +113,6 @@ class FieldObservationModel:
     slide_max_noise: float = 0.3
     bound_window_frames: int = 30
     bound_change_p: float = 0.001
-    name: str = "field"
-    _state: dict[int, _SensorState] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         require(self.point_noise_n > 0.0, self, "point_noise_n", "> 0")
@@ -168,9 +167,50 @@ class FieldObservationModel:
             f"an int in 1..{MAX_WINDOW_FRAMES}",
         )
         require(0.0 < self.bound_change_p < 1.0, self, "bound_change_p", "in (0, 1)")
-        self._change_limits: dict[int, float] = {}
-        self._flat_limit = float(chi2.ppf(0.99, self.slide_groups - 1))
-        self._varied_limit = float(chi2.ppf(0.9999, self.slide_groups - 1))
+
+
+_PARAMETERS = frozenset(f.name for f in fields(FieldModelConfig))
+
+
+class FieldObservationModel:
+    """Per-point Coulomb model of the whole field with a dynamic slip cue (module docstring).
+
+    ``FieldObservationModel(config)`` or ``FieldObservationModel(**parameters)`` (over the
+    defaults of :class:`FieldModelConfig`). The parameters read as attributes of the model and
+    are read-only there; assign :attr:`config` to change them (the history is kept). The
+    per-sensor history since the contact began is the model's only state.
+    """
+
+    name = "field"
+
+    def __init__(self, config: FieldModelConfig | None = None, **parameters: Any) -> None:
+        base = config if config is not None else FieldModelConfig()
+        self.config = replace(base, **parameters) if parameters else base
+        self._state: dict[int, _SensorState] = {}
+
+    @property
+    def config(self) -> FieldModelConfig:
+        return self._config
+
+    @config.setter
+    def config(self, config: FieldModelConfig) -> None:
+        object.__setattr__(self, "_config", config)
+        for name in _PARAMETERS:  # plain attributes, for the per-frame code's speed
+            object.__setattr__(self, name, getattr(config, name))
+        object.__setattr__(self, "_change_limits", {})
+        object.__setattr__(self, "_flat_limit", float(chi2.ppf(0.99, config.slide_groups - 1)))
+        object.__setattr__(self, "_varied_limit", float(chi2.ppf(0.9999, config.slide_groups - 1)))
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in _PARAMETERS:
+            raise AttributeError(f"{name} is a parameter of the frozen config: assign model.config instead")
+        object.__setattr__(self, name, value)
+
+    def __getattr__(self, name: str) -> Any:  # the parameters, for type checkers (set by the config setter)
+        raise AttributeError(name)
+
+    def __repr__(self) -> str:
+        return f"FieldObservationModel({self._config!r})"
 
     # -- the slip cue ------------------------------------------------------------------------
     def _loaded(self, s: SensorContact) -> NDArray[np.bool_]:

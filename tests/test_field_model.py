@@ -229,3 +229,20 @@ def test_slide_parameters_are_validated():
     ]:
         with pytest.raises(ValueError, match=key):
             FieldObservationModel(**{key: bad})
+
+
+def test_the_parameters_are_a_frozen_config_apart_from_the_state():
+    import dataclasses
+
+    from controllers.field_model import FieldModelConfig
+
+    cfg = FieldModelConfig(point_noise_n=0.002)
+    m = FieldObservationModel(cfg)
+    assert m.config is cfg and m.point_noise_n == 0.002
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.point_noise_n = 0.1  # type: ignore[misc]
+    with pytest.raises(AttributeError, match=r"assign model\.config"):
+        m.point_noise_n = 0.1
+    assert FieldObservationModel(cfg, tempering=0.5).config == dataclasses.replace(cfg, tempering=0.5)
+    m.config = dataclasses.replace(cfg, point_noise_n=0.004)  # e.g. the noise measured at start-up
+    assert m.point_noise_n == 0.004 and m.config.point_noise_n == 0.004

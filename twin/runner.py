@@ -20,7 +20,7 @@ import math
 import queue
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, is_dataclass
+from dataclasses import asdict, dataclass, field, is_dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -220,7 +220,8 @@ class Runner:
         reads_truth = self.controller_name in TRUTH_CONTROLLERS
         if self.point_noise_n is not None and hasattr(stack.filter.model, "point_noise_n"):
             if "point_noise_n" not in sc.model_params(estimator_name):  # the scenario's value wins
-                stack.filter.model.point_noise_n = self.point_noise_n
+                model = stack.filter.model
+                model.config = replace(model.config, point_noise_n=self.point_noise_n)  # type: ignore[attr-defined]
         seq = Sequencer(sc, stack.controller)
         rows: list[dict[str, Any]] = []
         all_events: list[tuple[float, str]] = []

@@ -21,15 +21,12 @@ gripper fault stops the arm, a halted arm keeps the grip).
 from __future__ import annotations
 
 import logging
-import math
 import time
 from collections.abc import Callable
 from typing import Any
 
 from controllers.robotiq_units import position_to_width_mm
 from twin.backend import (
-    ArmMotion,
-    ArmState,
     BackendBase,
     Command,
     GripperState,
@@ -38,8 +35,9 @@ from twin.backend import (
     register_backend,
 )
 from twin.errors import TwinConfigError, TwinError
+from twin.real.arm_channel import ArmChannel, ArmFactory, ur_rtde_factory
 from twin.real.errors import GripperError, RigConnectionError
-from twin.real.limits import limit_arm, limit_gripper
+from twin.real.limits import limit_gripper
 from twin.real.rig_config import RigConfig
 from twin.real.robotiq_client import FAULT_CODES, RobotiqClient
 from twin.real.tactile_channel import TactileChannel
@@ -48,45 +46,9 @@ __all__ = ["HilRealBackend", "RealBackend", "ur_rtde_factory"]
 
 logger = logging.getLogger(__name__)
 
-ArmFactory = Callable[[str], tuple[Any, Any]]
 SourceFactory = Callable[..., Any]
 
-def ur_rtde_factory(robot_ip: str, *, frequency_hz: float = -1.0) -> tuple[Any, Any]:
-    """ur_rtde's control and receive interfaces for ``robot_ip`` (imported here, lazily)."""
-    try:
-        import rtde_control
-        import rtde_receive
-    except ImportError as e:
-        raise RigConnectionError(
-            f"ur_rtde is not installed ({e}); install the hardware extra: "
-            "pip install 'gentle-grasp[hardware]'"
-        ) from e
-    try:
-        receive = rtde_receive.RTDEReceiveInterface(robot_ip, frequency_hz)
-        control = rtde_control.RTDEControlInterface(robot_ip, frequency_hz)
-    except RuntimeError as e:
-        raise RigConnectionError(
-            f"cannot connect to the UR controller at {robot_ip} over RTDE (port 30004): {e}; is the arm on, "
-            "in Remote Control mode, and the IP right?"
-        ) from e
-    return control, receive
-
-
-# --------------------------------------------------------------------------------------------- config
-
-
 # -------------------------------------------------------------------------------------------- backend
-
-_ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-#: ur_rtde ``getRobotMode()`` of a powered arm running its program
-_ROBOT_MODE_RUNNING = 7
-#: ``getSafetyMode()`` values the arm may move in (1 normal, 2 reduced), and the names of the others
-_SAFETY_MODES_OK = (1, 2)
-_SAFETY_MODE_NAMES = {
-    3: "protective stop", 4: "recovery", 5: "safeguard stop", 6: "system emergency stop",
-    7: "robot emergency stop", 8: "violation", 9: "fault", 10: "validate joint id",
-    11: "undefined safety mode", 12: "automatic mode safeguard stop", 13: "three-position enabling stop",
-}  # fmt: skip
 
 
 class RealBackend(BackendBase):
@@ -111,8 +73,7 @@ class RealBackend(BackendBase):
         self.rig: RigConfig | None = None
         self._tactile: TactileChannel | None = None
         self._gripper: RobotiqClient | None = None
-        self._control: Any = None
-        self._receive: Any = None
+        self._arm: ArmChannel | None = None
         self.dry_run_commands: list[Command] = []  #: what write() would have sent, in dry-run mode
         self._reset_state()
 
@@ -158,23 +119,13 @@ class RealBackend(BackendBase):
         self._gripper_state = GripperState(
             POS=0, PRE=0, OBJ=0, STA=0, FLT=0, width_mm=position_to_width_mm(0)
         )
-        self._arm_state = ArmState(_ZERO6, _ZERO6, _ZERO6, 0.0)
         self._last_sent: tuple[int, int, int] | None = None
         self._last_pos: int | None = None
         self._hold = False
-        self._arm_stopped = False
-        # the robot controller itself halted the arm (protective stop, e-stop, not running):
-        # latched until the next activate, since the scenario's motion is void after it
-        self._arm_halted: str | None = None
-        self._arm_safety_mode: int | None = None
-        self._arm_robot_mode: int | None = None
         self._fault = 0
         self._gripper_ok = False
         self._gripper_retry_s = 0.0
         self._gripper_backoff_s = 0.1
-        self._arm_ok = False
-        self._arm_retry_s = 0.0
-        self._arm_backoff_s = 0.1
         self.dry_run_commands = []
 
     def _event(self, what: str, *, level: int = logging.WARNING) -> None:
@@ -211,7 +162,14 @@ class RealBackend(BackendBase):
         try:
             self._tactile.connect()
             self._connect_gripper(rig)
-            self._connect_arm(rig)
+            self._arm = ArmChannel(
+                rig,
+                counters=self.counters,
+                event=self._event,
+                clock=self._clock,
+                arm_factory=self._arm_factory,
+            )
+            self._arm.connect()
         except BaseException:
             self._disconnect_all()
             raise
@@ -227,6 +185,12 @@ class RealBackend(BackendBase):
         )
 
     @property
+    def _arm_channel(self) -> ArmChannel:
+        if self._arm is None:
+            raise TwinError(f"{self.name}: not configured")
+        return self._arm
+
+    @property
     def _sensors(self) -> TactileChannel:
         if self._tactile is None:
             raise TwinError(f"{self.name}: not configured")
@@ -238,16 +202,6 @@ class RealBackend(BackendBase):
         except GripperError as e:
             raise RigConnectionError(str(e)) from e
         self._gripper_ok = True
-
-    def _connect_arm(self, rig: RigConfig) -> None:
-        if self._arm_factory is not None:
-            try:
-                self._control, self._receive = self._arm_factory(rig.robot_ip)
-            except RuntimeError as e:
-                raise RigConnectionError(f"cannot connect to the arm at {rig.robot_ip}: {e}") from e
-        else:
-            self._control, self._receive = ur_rtde_factory(rig.robot_ip, frequency_hz=rig.rtde.frequency_hz)
-        self._arm_ok = True
 
     def _on_activate(self) -> None:
         rig = self._cfg
@@ -269,21 +223,22 @@ class RealBackend(BackendBase):
                 self._read_gripper()
         self._last_pos = self._gripper_state.POS
         self._last_sent = None
-        self._arm_halted = None
-        self._read_arm()
-        if self._arm_halted is not None and not rig.dry_run:
+        arm = self._arm_channel
+        arm.halted = None
+        arm.read()
+        if arm.halted is not None and not rig.dry_run:
             raise RigConnectionError(
-                f"{self.name}: the arm is not ready to move: {self._arm_halted}; clear it on the teach "
+                f"{self.name}: the arm is not ready to move: {arm.halted}; clear it on the teach "
                 "pendant (or the dashboard server) and activate again"
             )
         now = self._clock()
         self._last_fresh_s = [now, now]
-        self._hold = self._arm_stopped = False
+        self._hold = arm.stopped = False
 
     def _on_deactivate(self) -> None:
         if self._cfg.dry_run:
             return
-        self._stop_arm("deactivate")
+        self._arm_channel.stop("deactivate")
 
     def _on_close(self) -> None:
         self._disconnect_all()
@@ -294,14 +249,9 @@ class RealBackend(BackendBase):
         if self._gripper is not None:
             self._gripper.close()
             self._gripper = None
-        for iface in (self._control, self._receive):
-            if iface is not None and hasattr(iface, "disconnect"):
-                try:
-                    iface.disconnect()
-                except Exception:
-                    logger.exception("%s: disconnecting the arm failed", self.name)
-        self._control = self._receive = None
-        self._gripper_ok = self._arm_ok = False
+        if self._arm is not None:
+            self._arm.close()
+        self._gripper_ok = False
 
     # -- read ----------------------------------------------------------------------------------------
     def _on_read(self) -> Observation:
@@ -314,13 +264,13 @@ class RealBackend(BackendBase):
         if self.state is LifecycleState.ACTIVE:
             self._watchdog(now)
         self._read_gripper()
-        self._read_arm()
+        self._arm_channel.read()
         frames = tuple(f if f is not None else {} for f in self._sensors.frames)
         return Observation(
             time_s=now - self._t0,
             tactile=frames,
             gripper=self._gripper_state,
-            arm=self._arm_state,
+            arm=self._arm_channel.arm_state,
             tactile_fresh=tuple(fresh),
         )
 
@@ -332,13 +282,13 @@ class RealBackend(BackendBase):
                 self._hold = True
                 self.counters["watchdog_holds"] += 1
                 self._event(f"watchdog: tactile frames stale for {age:.3f} s: holding the gripper")
-            if age > rig.watchdog.arm_stop_after_s and not self._arm_stopped:
+            if age > rig.watchdog.arm_stop_after_s and not self._arm_channel.stopped:
                 self.counters["watchdog_arm_stops"] += 1
                 self._event(f"watchdog: tactile frames stale for {age:.3f} s: stopping the arm")
-                self._stop_arm("watchdog")
+                self._arm_channel.stop("watchdog")
         elif self._hold and not self._fault:
             self._hold = False
-            self._arm_stopped = False
+            self._arm_channel.stopped = False
             self.counters["watchdog_resumes"] += 1
             self._event("watchdog: tactile frames back: resuming", level=logging.INFO)
 
@@ -378,11 +328,11 @@ class RealBackend(BackendBase):
                 )
                 self._hold = True
                 if self.state is LifecycleState.ACTIVE:
-                    self._stop_arm("gripper fault")
+                    self._arm_channel.stop("gripper fault")
             else:
                 self._event("gripper fault cleared", level=logging.INFO)
                 self._hold = False
-                self._arm_stopped = False
+                self._arm_channel.stopped = False
             self._fault = st.FLT
 
     def _gripper_lost(self, e: Exception) -> None:
@@ -390,113 +340,13 @@ class RealBackend(BackendBase):
             self.counters["gripper_disconnects"] += 1
             self._event(f"gripper connection lost ({e}); reconnecting; arm stopped")
             if self.state is LifecycleState.ACTIVE:
-                self._stop_arm("gripper lost")
+                self._arm_channel.stop("gripper lost")
         else:
             self.counters["gripper_errors"] += 1
         self._gripper_ok = False
         self._gripper_retry_s = self._clock() + self._gripper_backoff_s
         if self._gripper is not None:
             self._gripper.close()
-
-    def _read_arm(self) -> None:
-        if self._receive is None:
-            return
-        self._check_arm_link()
-        if not self._arm_ok:
-            return
-        try:
-            pose = tuple(float(x) for x in self._receive.getActualTCPPose())
-            speed = tuple(float(x) for x in self._receive.getActualTCPSpeed())
-            q = tuple(float(x) for x in self._receive.getActualQ())
-            stamp = float(self._receive.getTimestamp())
-        except RuntimeError as e:
-            self._arm_lost(f"receive failed: {e}")
-            return
-        if len(pose) == 6 and len(speed) == 6 and all(map(math.isfinite, pose + speed)):
-            self._arm_state = ArmState(pose, speed, q if len(q) == 6 else _ZERO6, stamp)
-        else:
-            self.counters["arm_errors"] += 1
-        self._check_arm_modes()
-
-    def _check_arm_modes(self) -> None:
-        """Latch a halt of the arm by the robot controller (safety mode other than normal or
-        reduced, or a robot mode other than running): arm writes are refused until the next
-        activate, the gripper keeps regulating its grip (an object is not let go mid-air), and
-        an event records it."""
-        r = self._receive
-        try:
-            safety = int(r.getSafetyMode()) if hasattr(r, "getSafetyMode") else None
-            robot = int(r.getRobotMode()) if hasattr(r, "getRobotMode") else None
-        except (RuntimeError, TypeError, ValueError):
-            self.counters["arm_errors"] += 1
-            return
-        self._arm_safety_mode, self._arm_robot_mode = safety, robot
-        why = None
-        if safety is not None and safety not in _SAFETY_MODES_OK:
-            why = f"safety mode {safety} ({_SAFETY_MODE_NAMES.get(safety, 'unknown')})"
-        elif robot is not None and robot != _ROBOT_MODE_RUNNING:
-            why = f"robot mode {robot} (not running)"
-        if why is not None and self._arm_halted is None:
-            self._arm_halted = why
-            self.counters["arm_safety_halts"] += 1
-            self._event(
-                f"arm: halted by the robot controller, {why}: arm writes refused until the next "
-                "activate; the gripper keeps its grip",
-                level=logging.ERROR,
-            )
-
-    def _check_arm_link(self) -> None:
-        c = self._control
-        if c is None:
-            return
-        try:
-            connected = bool(c.isConnected())
-        except RuntimeError:
-            connected = False
-        if connected and not self._arm_ok:
-            self._arm_ok = True
-        elif not connected and self._arm_ok:
-            self._arm_lost("control interface disconnected")
-        if not self._arm_ok and self._clock() >= self._arm_retry_s:
-            if not hasattr(c, "reconnect"):
-                return
-            try:
-                ok = bool(c.reconnect())
-                if (
-                    ok
-                    and self._receive is not None
-                    and hasattr(self._receive, "isConnected")
-                    and not self._receive.isConnected()
-                    and hasattr(self._receive, "reconnect")
-                ):
-                    ok = bool(self._receive.reconnect())
-            except RuntimeError:
-                ok = False
-            if ok:
-                self._arm_ok = True
-                self._arm_backoff_s = 0.1
-                self.counters["arm_reconnects"] += 1
-                self._event("arm: reconnected", level=logging.INFO)
-            else:
-                self._arm_backoff_s = min(2.0, self._arm_backoff_s * 2)
-                self._arm_retry_s = self._clock() + self._arm_backoff_s
-
-    def _arm_lost(self, why: str) -> None:
-        if self._arm_ok:
-            self.counters["arm_disconnects"] += 1
-            self._event(f"arm: {why}; arm writes stop until it reconnects")
-        self._arm_ok = False
-        self._arm_retry_s = self._clock() + self._arm_backoff_s
-
-    def _stop_arm(self, why: str) -> None:
-        self._arm_stopped = True
-        if self._cfg.dry_run or self._control is None or not self._arm_ok:
-            return
-        try:
-            self._control.stopL(self._cfg.watchdog.stop_acc_m_s2)
-            self.counters["safety_stops"] += 1
-        except RuntimeError as e:
-            self._arm_lost(f"stopL ({why}) failed: {e}")
 
     # -- write ---------------------------------------------------------------------------------------
     def _on_write(self, command: Command) -> None:
@@ -510,7 +360,7 @@ class RealBackend(BackendBase):
         if command.gripper is not None:
             self._write_gripper(rig, command.gripper.POS, command.gripper.SPE, command.gripper.FOR)
         if command.arm is not None:
-            self._write_arm(rig, command.arm)
+            self._arm_channel.write(command.arm)
 
     def _write_gripper(self, rig: RigConfig, pos: int, spe: int, force: int) -> None:
         if self._hold:
@@ -537,47 +387,6 @@ class RealBackend(BackendBase):
         self._last_pos = req[0]
         self.counters["gripper_moves"] += 1
 
-    def _refuse_arm(self, why: str) -> None:
-        self.counters["arm_refused"] += 1
-        self._event(f"arm command refused: {why}")
-
-    def _write_arm(self, rig: RigConfig, a: ArmMotion) -> None:
-        if not self._arm_ok or self._control is None:
-            self.counters["arm_writes_dropped"] += 1
-            return
-        if self._arm_halted is not None and a.kind != "stop":
-            self._refuse_arm(f"{a.kind} after the robot controller halted the arm ({self._arm_halted})")
-            return
-        if self._arm_stopped and a.kind != "stop":
-            self._refuse_arm(f"{a.kind} while a safety stop holds the arm")
-            return
-        lim = limit_arm(a, tcp_pose=self._arm_state.tcp_pose, rig=rig)
-        if lim.refused is not None:
-            self._refuse_arm(lim.refused)
-            return
-        ok = True
-        try:
-            if a.kind == "stop":
-                self._control.stopL(lim.acceleration)
-            elif a.kind == "speedL":
-                ok = self._control.speedL(list(lim.target), lim.acceleration, lim.time)
-            elif a.kind == "moveL":
-                ok = self._control.moveL(list(lim.target), lim.speed, lim.acceleration, True)
-            else:
-                ok = self._control.servoL(
-                    list(lim.target), lim.speed, lim.acceleration, lim.time, a.lookahead_time, a.gain
-                )
-        except RuntimeError as e:
-            self._arm_lost(f"{a.kind} failed: {e}")
-            return
-        if ok is False:  # ur_rtde: the controller did not take the command
-            self.counters["arm_motion_rejected"] += 1
-            self._event(f"arm: the robot controller rejected {a.kind}")
-            self._check_arm_modes()
-            return
-        self.counters["arm_commands"] += 1
-        self.counters["arm_clamped"] += int(lim.clamped)
-
     # -- health --------------------------------------------------------------------------------------
     def health(self) -> dict[str, Any]:
         """Connection flags, watchdog state, the backend's counters and each receiver's counters."""
@@ -586,12 +395,12 @@ class RealBackend(BackendBase):
             "state": self.state.value,
             "dry_run": bool(rig and rig.dry_run),
             "gripper_connected": self._gripper_ok,
-            "arm_connected": self._arm_ok,
+            "arm_connected": bool(self._arm and self._arm.ok),
             "holding": self._hold,
-            "arm_stopped": self._arm_stopped,
-            "arm_halted": self._arm_halted,
-            "arm_safety_mode": self._arm_safety_mode,
-            "arm_robot_mode": self._arm_robot_mode,
+            "arm_stopped": bool(self._arm and self._arm.stopped),
+            "arm_halted": self._arm.halted if self._arm else None,
+            "arm_safety_mode": self._arm.safety_mode if self._arm else None,
+            "arm_robot_mode": self._arm.robot_mode if self._arm else None,
             "gripper_fault": self._fault,
             "counters": dict(self.counters),
             "tactile": {},

@@ -1,0 +1,257 @@
+"""The rig's arm channel: the UR5e through ur_rtde (``RTDEControlInterface`` and
+``RTDEReceiveInterface``, imported lazily in :func:`ur_rtde_factory`), or any
+``arm_factory(robot_ip) -> (control, receive)`` with the same method names.
+
+:class:`ArmChannel` reads the TCP pose, speed and joints every tick, latches a halt by the robot
+controller (a safety mode other than normal or reduced, a robot mode other than running) until
+the next activation, reconnects with backoff, and writes motions within the rig's limits
+(:mod:`twin.real.limits`). ``stop()`` is the safety stop the backend's watchdog and the gripper's
+faults call; ``stopped`` holds until the backend clears it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from typing import Any
+
+from twin.backend import ArmMotion, ArmState
+from twin.real.errors import RigConnectionError
+from twin.real.limits import limit_arm
+from twin.real.rig_config import RigConfig
+
+__all__ = ["ArmChannel", "ArmFactory", "ur_rtde_factory"]
+
+logger = logging.getLogger(__name__)
+
+ArmFactory = Callable[[str], tuple[Any, Any]]
+
+_ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+#: ur_rtde ``getRobotMode()`` of a powered arm running its program
+_ROBOT_MODE_RUNNING = 7
+#: ``getSafetyMode()`` values the arm may move in (1 normal, 2 reduced), and the names of the others
+_SAFETY_MODES_OK = (1, 2)
+_SAFETY_MODE_NAMES = {
+    3: "protective stop", 4: "recovery", 5: "safeguard stop", 6: "system emergency stop",
+    7: "robot emergency stop", 8: "violation", 9: "fault", 10: "validate joint id",
+    11: "undefined safety mode", 12: "automatic mode safeguard stop", 13: "three-position enabling stop",
+}  # fmt: skip
+
+
+def ur_rtde_factory(robot_ip: str, *, frequency_hz: float = -1.0) -> tuple[Any, Any]:
+    """ur_rtde's control and receive interfaces for ``robot_ip`` (imported here, lazily)."""
+    try:
+        import rtde_control
+        import rtde_receive
+    except ImportError as e:
+        raise RigConnectionError(
+            f"ur_rtde is not installed ({e}); install the hardware extra: "
+            "pip install 'gentle-grasp[hardware]'"
+        ) from e
+    try:
+        receive = rtde_receive.RTDEReceiveInterface(robot_ip, frequency_hz)
+        control = rtde_control.RTDEControlInterface(robot_ip, frequency_hz)
+    except RuntimeError as e:
+        raise RigConnectionError(
+            f"cannot connect to the UR controller at {robot_ip} over RTDE (port 30004): {e}; is the arm on, "
+            "in Remote Control mode, and the IP right?"
+        ) from e
+    return control, receive
+
+
+# --------------------------------------------------------------------------------------------- config
+
+
+class ArmChannel:
+    """The arm of ``rig`` (see the module docstring); ``counters`` and ``event`` are the backend's."""
+
+    def __init__(
+        self,
+        rig: RigConfig,
+        *,
+        counters: dict[str, int],
+        event: Callable[..., None],
+        clock: Callable[[], float],
+        arm_factory: ArmFactory | None = None,
+    ) -> None:
+        self.rig = rig
+        self.counters = counters
+        self._event = event
+        self._clock = clock
+        self._factory = arm_factory
+        self.control: Any = None
+        self.receive: Any = None
+        self.ok = False
+        self._retry_s = 0.0
+        self._backoff_s = 0.1
+        self.arm_state = ArmState(_ZERO6, _ZERO6, _ZERO6, 0.0)
+        self.stopped = False  # a safety stop holds the arm (the watchdog, a gripper fault)
+        # the robot controller itself halted the arm (protective stop, e-stop, not running):
+        # latched until the next activate, since the scenario's motion is void after it
+        self.halted: str | None = None
+        self.safety_mode: int | None = None
+        self.robot_mode: int | None = None
+
+    def connect(self) -> None:
+        rig = self.rig
+        if self._factory is not None:
+            try:
+                self.control, self.receive = self._factory(rig.robot_ip)
+            except RuntimeError as e:
+                raise RigConnectionError(f"cannot connect to the arm at {rig.robot_ip}: {e}") from e
+        else:
+            self.control, self.receive = ur_rtde_factory(rig.robot_ip, frequency_hz=rig.rtde.frequency_hz)
+        self.ok = True
+
+    def read(self) -> None:
+        if self.receive is None:
+            return
+        self._check_link()
+        if not self.ok:
+            return
+        try:
+            pose = tuple(float(x) for x in self.receive.getActualTCPPose())
+            speed = tuple(float(x) for x in self.receive.getActualTCPSpeed())
+            q = tuple(float(x) for x in self.receive.getActualQ())
+            stamp = float(self.receive.getTimestamp())
+        except RuntimeError as e:
+            self.lost(f"receive failed: {e}")
+            return
+        if len(pose) == 6 and len(speed) == 6 and all(map(math.isfinite, pose + speed)):
+            self.arm_state = ArmState(pose, speed, q if len(q) == 6 else _ZERO6, stamp)
+        else:
+            self.counters["arm_errors"] += 1
+        self.check_modes()
+
+    def check_modes(self) -> None:
+        """Latch a halt of the arm by the robot controller (safety mode other than normal or
+        reduced, or a robot mode other than running): arm writes are refused until the next
+        activate, the gripper keeps regulating its grip (an object is not let go mid-air), and
+        an event records it."""
+        r = self.receive
+        try:
+            safety = int(r.getSafetyMode()) if hasattr(r, "getSafetyMode") else None
+            robot = int(r.getRobotMode()) if hasattr(r, "getRobotMode") else None
+        except (RuntimeError, TypeError, ValueError):
+            self.counters["arm_errors"] += 1
+            return
+        self.safety_mode, self.robot_mode = safety, robot
+        why = None
+        if safety is not None and safety not in _SAFETY_MODES_OK:
+            why = f"safety mode {safety} ({_SAFETY_MODE_NAMES.get(safety, 'unknown')})"
+        elif robot is not None and robot != _ROBOT_MODE_RUNNING:
+            why = f"robot mode {robot} (not running)"
+        if why is not None and self.halted is None:
+            self.halted = why
+            self.counters["arm_safety_halts"] += 1
+            self._event(
+                f"arm: halted by the robot controller, {why}: arm writes refused until the next "
+                "activate; the gripper keeps its grip",
+                level=logging.ERROR,
+            )
+
+    def _check_link(self) -> None:
+        c = self.control
+        if c is None:
+            return
+        try:
+            connected = bool(c.isConnected())
+        except RuntimeError:
+            connected = False
+        if connected and not self.ok:
+            self.ok = True
+        elif not connected and self.ok:
+            self.lost("control interface disconnected")
+        if not self.ok and self._clock() >= self._retry_s:
+            if not hasattr(c, "reconnect"):
+                return
+            try:
+                ok = bool(c.reconnect())
+                if (
+                    ok
+                    and self.receive is not None
+                    and hasattr(self.receive, "isConnected")
+                    and not self.receive.isConnected()
+                    and hasattr(self.receive, "reconnect")
+                ):
+                    ok = bool(self.receive.reconnect())
+            except RuntimeError:
+                ok = False
+            if ok:
+                self.ok = True
+                self._backoff_s = 0.1
+                self.counters["arm_reconnects"] += 1
+                self._event("arm: reconnected", level=logging.INFO)
+            else:
+                self._backoff_s = min(2.0, self._backoff_s * 2)
+                self._retry_s = self._clock() + self._backoff_s
+
+    def lost(self, why: str) -> None:
+        if self.ok:
+            self.counters["arm_disconnects"] += 1
+            self._event(f"arm: {why}; arm writes stop until it reconnects")
+        self.ok = False
+        self._retry_s = self._clock() + self._backoff_s
+
+    def stop(self, why: str) -> None:
+        self.stopped = True
+        if self.rig.dry_run or self.control is None or not self.ok:
+            return
+        try:
+            self.control.stopL(self.rig.watchdog.stop_acc_m_s2)
+            self.counters["safety_stops"] += 1
+        except RuntimeError as e:
+            self.lost(f"stopL ({why}) failed: {e}")
+
+    def _refuse(self, why: str) -> None:
+        self.counters["arm_refused"] += 1
+        self._event(f"arm command refused: {why}")
+
+    def write(self, a: ArmMotion) -> None:
+        rig = self.rig
+        if not self.ok or self.control is None:
+            self.counters["arm_writes_dropped"] += 1
+            return
+        if self.halted is not None and a.kind != "stop":
+            self._refuse(f"{a.kind} after the robot controller halted the arm ({self.halted})")
+            return
+        if self.stopped and a.kind != "stop":
+            self._refuse(f"{a.kind} while a safety stop holds the arm")
+            return
+        lim = limit_arm(a, tcp_pose=self.arm_state.tcp_pose, rig=rig)
+        if lim.refused is not None:
+            self._refuse(lim.refused)
+            return
+        ok = True
+        try:
+            if a.kind == "stop":
+                self.control.stopL(lim.acceleration)
+            elif a.kind == "speedL":
+                ok = self.control.speedL(list(lim.target), lim.acceleration, lim.time)
+            elif a.kind == "moveL":
+                ok = self.control.moveL(list(lim.target), lim.speed, lim.acceleration, True)
+            else:
+                ok = self.control.servoL(
+                    list(lim.target), lim.speed, lim.acceleration, lim.time, a.lookahead_time, a.gain
+                )
+        except RuntimeError as e:
+            self.lost(f"{a.kind} failed: {e}")
+            return
+        if ok is False:  # ur_rtde: the controller did not take the command
+            self.counters["arm_motion_rejected"] += 1
+            self._event(f"arm: the robot controller rejected {a.kind}")
+            self.check_modes()
+            return
+        self.counters["arm_commands"] += 1
+        self.counters["arm_clamped"] += int(lim.clamped)
+
+    def close(self) -> None:
+        for iface in (self.control, self.receive):
+            if iface is not None and hasattr(iface, "disconnect"):
+                try:
+                    iface.disconnect()
+                except Exception:
+                    logger.exception("disconnecting the arm failed")
+        self.control = self.receive = None
+        self.ok = False

@@ -13,9 +13,12 @@ it sets are applied by the pure functions of :mod:`twin.real.limits`.
 On a real rig there is no ground truth: ``RealBackend`` has no ``ground_truth``; the HIL's
 :class:`HilRealBackend` ("hil") adds it from the emulated twin.
 
-The tactile channel and the limits live in their own modules; the arm, the gripper and the watchdog
-stay here because they share one safety state (the watchdog holds the gripper and stops the arm, a
-gripper fault stops the arm, a halted arm keeps the grip).
+By device: the rig config (:mod:`twin.real.rig_config`), the limits (:mod:`twin.real.limits`, pure
+functions), the tactile, arm and gripper channels (:mod:`~twin.real.tactile_channel`,
+:mod:`~twin.real.arm_channel`, :mod:`~twin.real.gripper_channel`). ``RealBackend`` composes them
+and keeps what ties them together: the lifecycle, the watchdog on stale tactile frames (it holds
+the gripper and stops the arm) and the reactions to a gripper fault or a lost gripper (the arm
+stops).
 """
 
 from __future__ import annotations
@@ -25,21 +28,18 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from controllers.robotiq_units import position_to_width_mm
 from twin.backend import (
     BackendBase,
     Command,
-    GripperState,
     LifecycleState,
     Observation,
     register_backend,
 )
 from twin.errors import TwinConfigError, TwinError
 from twin.real.arm_channel import ArmChannel, ArmFactory, ur_rtde_factory
-from twin.real.errors import GripperError, RigConnectionError
-from twin.real.limits import limit_gripper
+from twin.real.errors import RigConnectionError
+from twin.real.gripper_channel import GripperChannel
 from twin.real.rig_config import RigConfig
-from twin.real.robotiq_client import FAULT_CODES, RobotiqClient
 from twin.real.tactile_channel import TactileChannel
 
 __all__ = ["HilRealBackend", "RealBackend", "ur_rtde_factory"]
@@ -72,7 +72,7 @@ class RealBackend(BackendBase):
         self._clock = clock
         self.rig: RigConfig | None = None
         self._tactile: TactileChannel | None = None
-        self._gripper: RobotiqClient | None = None
+        self._grip: GripperChannel | None = None
         self._arm: ArmChannel | None = None
         self.dry_run_commands: list[Command] = []  #: what write() would have sent, in dry-run mode
         self._reset_state()
@@ -116,16 +116,7 @@ class RealBackend(BackendBase):
         self.events: list[tuple[float, str]] = []
         self._t0 = self._clock()
         self._last_fresh_s: list[float] = [self._t0, self._t0]
-        self._gripper_state = GripperState(
-            POS=0, PRE=0, OBJ=0, STA=0, FLT=0, width_mm=position_to_width_mm(0)
-        )
-        self._last_sent: tuple[int, int, int] | None = None
-        self._last_pos: int | None = None
         self._hold = False
-        self._fault = 0
-        self._gripper_ok = False
-        self._gripper_retry_s = 0.0
-        self._gripper_backoff_s = 0.1
         self.dry_run_commands = []
 
     def _event(self, what: str, *, level: int = logging.WARNING) -> None:
@@ -161,7 +152,16 @@ class RealBackend(BackendBase):
         )
         try:
             self._tactile.connect()
-            self._connect_gripper(rig)
+            self._grip = GripperChannel(
+                rig,
+                counters=self.counters,
+                event=self._event,
+                clock=self._clock,
+                on_fault=self._gripper_fault,
+                on_fault_cleared=self._gripper_fault_cleared,
+                on_lost=self._gripper_lost,
+            )
+            self._grip.connect()
             self._arm = ArmChannel(
                 rig,
                 counters=self.counters,
@@ -185,6 +185,25 @@ class RealBackend(BackendBase):
         )
 
     @property
+    def _gripper(self) -> GripperChannel:
+        if self._grip is None:
+            raise TwinError(f"{self.name}: not configured")
+        return self._grip
+
+    def _gripper_fault(self) -> None:
+        self._hold = True
+        if self.state is LifecycleState.ACTIVE:
+            self._arm_channel.stop("gripper fault")
+
+    def _gripper_fault_cleared(self) -> None:
+        self._hold = False
+        self._arm_channel.stopped = False
+
+    def _gripper_lost(self) -> None:
+        if self.state is LifecycleState.ACTIVE:
+            self._arm_channel.stop("gripper lost")
+
+    @property
     def _arm_channel(self) -> ArmChannel:
         if self._arm is None:
             raise TwinError(f"{self.name}: not configured")
@@ -196,13 +215,6 @@ class RealBackend(BackendBase):
             raise TwinError(f"{self.name}: not configured")
         return self._tactile
 
-    def _connect_gripper(self, rig: RigConfig) -> None:
-        try:
-            self._gripper = RobotiqClient(rig.gripper_host, rig.gripper.port, timeout_s=rig.gripper.timeout_s)
-        except GripperError as e:
-            raise RigConnectionError(str(e)) from e
-        self._gripper_ok = True
-
     def _on_activate(self) -> None:
         rig = self._cfg
         self._t0 = self._clock()
@@ -210,19 +222,7 @@ class RealBackend(BackendBase):
         self._sensors.start(zero=rig.tactile.zero_on_start and not rig.dry_run)
         if rig.tactile.zero_on_start and rig.dry_run:
             self._event("dry run: tactile zeroing ($C) skipped", level=logging.INFO)
-        self._read_gripper()
-        if self._gripper_state.STA != 3:
-            if rig.dry_run:
-                self._event(f"dry run: gripper not active (STA {self._gripper_state.STA}); not activating it")
-            else:
-                assert self._gripper is not None
-                try:
-                    self._gripper.activate(timeout_s=rig.gripper.activate_timeout_s)
-                except GripperError as e:
-                    raise RigConnectionError(f"{self.name}: gripper activation failed: {e}") from e
-                self._read_gripper()
-        self._last_pos = self._gripper_state.POS
-        self._last_sent = None
+        self._gripper.start(name=self.name)
         arm = self._arm_channel
         arm.halted = None
         arm.read()
@@ -246,12 +246,10 @@ class RealBackend(BackendBase):
     def _disconnect_all(self) -> None:
         if self._tactile is not None:
             self._tactile.close()
-        if self._gripper is not None:
-            self._gripper.close()
-            self._gripper = None
+        if self._grip is not None:
+            self._grip.close()
         if self._arm is not None:
             self._arm.close()
-        self._gripper_ok = False
 
     # -- read ----------------------------------------------------------------------------------------
     def _on_read(self) -> Observation:
@@ -263,13 +261,13 @@ class RealBackend(BackendBase):
                 self._last_fresh_s[i] = now
         if self.state is LifecycleState.ACTIVE:
             self._watchdog(now)
-        self._read_gripper()
+        self._gripper.read()
         self._arm_channel.read()
         frames = tuple(f if f is not None else {} for f in self._sensors.frames)
         return Observation(
             time_s=now - self._t0,
             tactile=frames,
-            gripper=self._gripper_state,
+            gripper=self._gripper.gripper_state,
             arm=self._arm_channel.arm_state,
             tactile_fresh=tuple(fresh),
         )
@@ -286,67 +284,11 @@ class RealBackend(BackendBase):
                 self.counters["watchdog_arm_stops"] += 1
                 self._event(f"watchdog: tactile frames stale for {age:.3f} s: stopping the arm")
                 self._arm_channel.stop("watchdog")
-        elif self._hold and not self._fault:
+        elif self._hold and not self._gripper.fault:
             self._hold = False
             self._arm_channel.stopped = False
             self.counters["watchdog_resumes"] += 1
             self._event("watchdog: tactile frames back: resuming", level=logging.INFO)
-
-    def _read_gripper(self) -> None:
-        g = self._gripper
-        if g is None:
-            return
-        if not self._gripper_ok:
-            if self._clock() < self._gripper_retry_s:
-                return
-            try:
-                g.reconnect()
-            except GripperError as e:
-                self._gripper_backoff_s = min(2.0, self._gripper_backoff_s * 2)
-                self._gripper_retry_s = self._clock() + self._gripper_backoff_s
-                logger.debug("%s: gripper reconnect failed: %s", self.name, e)
-                return
-            self._gripper_ok = True
-            self._gripper_backoff_s = 0.1
-            self._last_sent = None  # re-send the current request on the new connection
-            self.counters["gripper_reconnects"] += 1
-            self._event("gripper: reconnected", level=logging.INFO)
-        try:
-            st = g.status()
-        except GripperError as e:
-            self._gripper_lost(e)
-            return
-        self._gripper_state = GripperState(
-            st.POS, st.PRE, st.OBJ, st.STA, st.FLT, position_to_width_mm(st.POS)
-        )
-        if st.FLT != self._fault:
-            if st.FLT != 0:
-                self.counters["gripper_faults"] += 1
-                self._event(
-                    f"gripper fault 0x{st.FLT:02X} ({FAULT_CODES.get(st.FLT, 'unknown code')}): "
-                    "holding the gripper and stopping the arm"
-                )
-                self._hold = True
-                if self.state is LifecycleState.ACTIVE:
-                    self._arm_channel.stop("gripper fault")
-            else:
-                self._event("gripper fault cleared", level=logging.INFO)
-                self._hold = False
-                self._arm_channel.stopped = False
-            self._fault = st.FLT
-
-    def _gripper_lost(self, e: Exception) -> None:
-        if self._gripper_ok:
-            self.counters["gripper_disconnects"] += 1
-            self._event(f"gripper connection lost ({e}); reconnecting; arm stopped")
-            if self.state is LifecycleState.ACTIVE:
-                self._arm_channel.stop("gripper lost")
-        else:
-            self.counters["gripper_errors"] += 1
-        self._gripper_ok = False
-        self._gripper_retry_s = self._clock() + self._gripper_backoff_s
-        if self._gripper is not None:
-            self._gripper.close()
 
     # -- write ---------------------------------------------------------------------------------------
     def _on_write(self, command: Command) -> None:
@@ -358,34 +300,10 @@ class RealBackend(BackendBase):
             self.counters["dry_run_commands"] += 1
             return
         if command.gripper is not None:
-            self._write_gripper(rig, command.gripper.POS, command.gripper.SPE, command.gripper.FOR)
+            g = command.gripper
+            self._gripper.write(g.POS, g.SPE, g.FOR, hold=self._hold)
         if command.arm is not None:
             self._arm_channel.write(command.arm)
-
-    def _write_gripper(self, rig: RigConfig, pos: int, spe: int, force: int) -> None:
-        if self._hold:
-            self.counters["gripper_held_writes"] += 1
-            return
-        if not self._gripper_ok or self._gripper is None:
-            self.counters["gripper_held_writes"] += 1
-            return
-        ref = self._last_pos if self._last_pos is not None else self._gripper_state.POS
-        lim = limit_gripper(pos, spe, force, last_pos=ref, rig=rig)
-        self.counters["gripper_force_capped"] += int(lim.force_capped)
-        self.counters["gripper_step_limited"] += int(lim.step_limited)
-        pos, spe, force = lim.pos, lim.spe, lim.force
-        req = (int(pos), int(spe), int(force))
-        if req == self._last_sent:
-            self.counters["gripper_moves_skipped"] += 1
-            return
-        try:
-            self._gripper.move(*req)
-        except GripperError as e:
-            self._gripper_lost(e)
-            return
-        self._last_sent = req
-        self._last_pos = req[0]
-        self.counters["gripper_moves"] += 1
 
     # -- health --------------------------------------------------------------------------------------
     def health(self) -> dict[str, Any]:
@@ -394,14 +312,14 @@ class RealBackend(BackendBase):
         out: dict[str, Any] = {
             "state": self.state.value,
             "dry_run": bool(rig and rig.dry_run),
-            "gripper_connected": self._gripper_ok,
+            "gripper_connected": bool(self._grip and self._grip.ok),
             "arm_connected": bool(self._arm and self._arm.ok),
             "holding": self._hold,
             "arm_stopped": bool(self._arm and self._arm.stopped),
             "arm_halted": self._arm.halted if self._arm else None,
             "arm_safety_mode": self._arm.safety_mode if self._arm else None,
             "arm_robot_mode": self._arm.robot_mode if self._arm else None,
-            "gripper_fault": self._fault,
+            "gripper_fault": self._grip.fault if self._grip else 0,
             "counters": dict(self.counters),
             "tactile": {},
         }

@@ -30,8 +30,8 @@ def _replay(tmp: Path) -> Iterator[tuple[Backend, dict[str, Any]]]:
 
 def _emulated(name: str) -> Case:
     def case(tmp: Path) -> Iterator[tuple[Backend, dict[str, Any]]]:
+        from twin.emulators.hil import start_emulators
         from twin.real.backend import HilRealBackend, RealBackend
-        from twin.real.hil import start_emulators
 
         em = start_emulators("pick_cup")
         try:

@@ -17,12 +17,12 @@ from typing import Any
 import pytest
 
 from twin.cli import main
+from twin.emulators.hil import free_ports, start_emulators
+from twin.emulators.robotiq_server import RobotiqSocketServer
+from twin.emulators.tac3d_emulator import Tac3DEmulator, synthetic_tac3d_frame
 from twin.errors import TwinError
 from twin.real.errors import GripperConnectionError
-from twin.real.hil import free_ports, start_emulators
 from twin.real.robotiq_client import RobotiqClient
-from twin.real.robotiq_server import RobotiqSocketServer
-from twin.real.tac3d_emulator import Tac3DEmulator, synthetic_tac3d_frame
 
 CLI_WAIT_S = 8.0  # the longest a test lets ``python -m twin emulators`` run
 
@@ -432,7 +432,7 @@ def test_emulators_command_exits_when_a_thread_dies(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], bounded_cli_wait: None
 ) -> None:
     """The command's wait loop polls the emulators' failure and ends with one error line."""
-    import twin.real.hil as hil
+    import twin.emulators.hil as hil
 
     left, right = free_ports(2)
     made: list[Any] = []

@@ -78,7 +78,7 @@ def test_twin_mirror_follows_the_real_state() -> None:
     import math
 
     from twin.backend import ArmState, GripperState, Observation
-    from twin.real.mirror import TwinMirror
+    from twin.dashboard.mirror import TwinMirror
 
     got = []
     mirror = TwinMirror({"object": "cup"}, forward=got.append)

@@ -341,7 +341,7 @@ def test_a_frame_announcing_too_many_datagrams_is_refused() -> None:
 
 
 def test_source_pinning_rejects_a_known_sn_from_another_address() -> None:
-    from twin.real.tac3d_emulator import synthetic_tac3d_frame
+    from twin.emulators.tac3d_emulator import synthetic_tac3d_frame
     from twin.real.tac3d_protocol import Tac3DReassembler, encode_tac3d_frame
 
     r = Tac3DReassembler(source_silence_s=0.5)
@@ -363,7 +363,7 @@ def test_source_pinning_rejects_a_known_sn_from_another_address() -> None:
 
 
 def test_bomb_on_the_sensor_port_does_not_delay_the_next_frame() -> None:
-    from twin.real.tac3d_emulator import synthetic_tac3d_frame
+    from twin.emulators.tac3d_emulator import synthetic_tac3d_frame
     from twin.real.tac3d_protocol import encode_tac3d_frame
     from twin.real.tac3d_receiver import Tac3DReceiver
 
@@ -388,7 +388,7 @@ def test_bomb_on_the_sensor_port_does_not_delay_the_next_frame() -> None:
 def test_vendor_sdk_is_screened_from_bombs_and_short_datagrams() -> None:
     """The vendor SDK's own receive thread dies on a short datagram or a header whose SN is not a string,
     and expands aliases; the adapter screens every datagram before the SDK sees it, and counts it."""
-    from twin.real.tac3d_emulator import synthetic_tac3d_frame
+    from twin.emulators.tac3d_emulator import synthetic_tac3d_frame
     from twin.real.tac3d_protocol import encode_tac3d_frame
     from twin.real.tac3d_receiver import VendorTac3DReceiver
 
@@ -425,8 +425,8 @@ def test_bomb_stream_through_hil_keeps_the_loop_ticking() -> None:
     """The real backend in the closed loop against the emulated twin, while a hostile host floods both
     sensor ports with alias-bomb headers (50 a second each): the loop's largest gap between ticks stays
     under 100 ms, nothing is dropped, and every bomb is counted."""
+    from twin.emulators.hil import start_emulators
     from twin.real.backend import HilRealBackend
-    from twin.real.hil import start_emulators
     from twin.runner import Runner
     from twin.scenario import load_scenario
 

@@ -20,16 +20,16 @@ import pytest
 
 from controllers.robotiq_units import force_to_register
 from twin.backend import ArmMotion, Command, GripperRequest, make_backend
+from twin.emulators.hil import free_ports
+from twin.emulators.robotiq_server import KinematicGripperModel, RobotiqSocketServer
+from twin.emulators.tac3d_emulator import LinkImpairment, Tac3DEmulator, synthetic_tac3d_frame
+from twin.emulators.twin_adapters import TwinArmControl, TwinArmReceive
 from twin.errors import BackendStateError, SensorTimeoutError, TwinConfigError
 from twin.real.backend import RealBackend
 from twin.real.errors import RigConnectionError
-from twin.real.hil import free_ports
 from twin.real.rig_config import RigConfig
-from twin.real.robotiq_server import KinematicGripperModel, RobotiqSocketServer
-from twin.real.tac3d_emulator import LinkImpairment, Tac3DEmulator, synthetic_tac3d_frame
 from twin.real.tac3d_protocol import TAC3D_DATAGRAM_HEADER, encode_tac3d_frame
 from twin.real.tac3d_receiver import make_tac3d_source
-from twin.real.twin_adapters import TwinArmControl, TwinArmReceive
 from twin.sim.kinematics import TcpTrajectory
 
 SNS = ("AD2-0065L", "AD2-0066R")

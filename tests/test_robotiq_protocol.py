@@ -10,6 +10,7 @@ from collections.abc import Iterator
 
 import pytest
 
+from twin.emulators.robotiq_server import GripperModel, KinematicGripperModel, RobotiqSocketServer
 from twin.real.errors import (
     GripperConnectionError,
     GripperFaultError,
@@ -25,7 +26,6 @@ from twin.real.robotiq_client import (
     speed_mm_s_from_counts,
     width_mm_from_counts,
 )
-from twin.real.robotiq_server import GripperModel, KinematicGripperModel, RobotiqSocketServer
 
 
 @pytest.fixture(autouse=True)

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 import yaml
 
+from twin.emulators.tac3d_emulator import ZEROED_FIELDS, LinkImpairment, Tac3DEmulator, synthetic_tac3d_frame
 from twin.errors import SensorTimeoutError
 from twin.real.errors import Tac3DEncodeError, Tac3DSdkUnavailableError, Tac3DUnknownSensorError
-from twin.real.tac3d_emulator import ZEROED_FIELDS, LinkImpairment, Tac3DEmulator, synthetic_tac3d_frame
 from twin.real.tac3d_protocol import (
     REJECTION_REASONS,
     TAC3D_CHUNK_BYTES,
@@ -444,7 +444,7 @@ def test_twin_real_imports_no_simulator_or_vendor_sdk() -> None:
         "            raise ImportError(name)\n"
         "sys.meta_path.insert(0, Block())\n"
         "import twin.real, twin.real.errors, twin.real.tac3d_protocol, twin.real.tac3d_receiver\n"
-        "import twin.real.tac3d_emulator, twin.real.robotiq_client, twin.real.robotiq_server\n"
+        "import twin.emulators.tac3d_emulator, twin.real.robotiq_client, twin.emulators.robotiq_server\n"
         "print('ok')\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)

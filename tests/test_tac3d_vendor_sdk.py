@@ -18,8 +18,8 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore", DeprecationWarning)
     PyTac3D = pytest.importorskip("PyTac3D", reason="the Tac3D vendor SDK (pytac3d) is not installed")
 
+from twin.emulators.tac3d_emulator import Tac3DEmulator, synthetic_tac3d_frame
 from twin.real.errors import Tac3DUnknownSensorError
-from twin.real.tac3d_emulator import Tac3DEmulator, synthetic_tac3d_frame
 from twin.real.tac3d_protocol import TAC3D_REQUIRED_FIELDS, Tac3DReassembler, encode_tac3d_frame
 from twin.real.tac3d_receiver import Tac3DReceiver, VendorTac3DReceiver
 

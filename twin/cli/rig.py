@@ -79,7 +79,7 @@ def _scenario(args: argparse.Namespace) -> tuple[Any, int]:
 def cmd_emulators(args: argparse.Namespace) -> int:
     """Serve the emulators until Ctrl-C (0); a bad port, a bind failure or a server thread that stops on its
     own ends the command with a one-line error (TwinError, exit 2)."""
-    from twin.real.hil import check_emulator_ports, start_emulators
+    from twin.emulators.hil import check_emulator_ports, start_emulators
 
     check_emulator_ports(args.tac3d_ports, args.robotiq_port)  # before the scenario and the twin load
     sc, seed = _scenario(args)
@@ -103,8 +103,8 @@ def cmd_emulators(args: argparse.Namespace) -> int:
 
 
 def cmd_hil(args: argparse.Namespace) -> int:
+    from twin.emulators.hil import start_emulators
     from twin.real.backend import HilRealBackend
-    from twin.real.hil import start_emulators
 
     sc, seed = _scenario(args)
     recorder = open_recorder(args, sc, seed)
@@ -156,7 +156,7 @@ def cmd_rig(args: argparse.Namespace) -> int:
     try:
         backend.configure(cfg)
         if cfg.get("mirror"):
-            from twin.real.mirror import TwinMirror
+            from twin.dashboard.mirror import TwinMirror
 
             mirror = TwinMirror({"object": sc.object, "gui": bool(rig.get("gui", False))})
         if not args.quiet:

@@ -139,7 +139,7 @@ def run_session(
     ``recorder`` (from :func:`open_recorder`) records the first run. With ``--dashboard`` and
     ``rerun_config`` the dashboard's start and reset run again on a backend reconfigured with it
     (``--linger`` keeps the page up after a run); without, the session is one run. ``mirror``
-    (:class:`~twin.real.mirror.TwinMirror`) sees every snapshot and shows the rig on the dashboard.
+    (:class:`~twin.dashboard.mirror.TwinMirror`) sees every snapshot and shows the rig on the dashboard.
     A backend with ``health()`` (the real rig) adds it to the summary as ``real``; ``extra()``
     adds more once the run is over. The summary is written (``--summary``), the rows
     (``--trace``), and a brief form printed unless ``--quiet``.

@@ -1,5 +1,6 @@
 """Drivers and wire protocols of the real rig: Tac3D tactile sensors (UDP), the Robotiq 2F-85 URCap socket
-protocol (TCP 63352), and emulators of both for tests and for plugging the PyBullet twin behind the real wire.
+protocol (TCP 63352), the UR5e through ur_rtde, and the real backend that composes them. The emulators
+that serve the twin on these wires live in :mod:`twin.emulators`.
 
 Nothing heavy is imported here; the vendor SDK (``PyTac3D``) and ``ur_rtde`` are imported lazily inside
 the functions that need them. Import the submodules directly::

@@ -2,7 +2,7 @@
 
 * arm: ur_rtde's ``RTDEControlInterface`` / ``RTDEReceiveInterface`` (imported lazily, inside
   :func:`ur_rtde_factory`); any ``arm_factory(robot_ip) -> (control, receive)`` with the same method names
-  can stand in (the HIL passes :func:`twin.real.twin_adapters.twin_arm_factory`);
+  can stand in (the HIL passes :func:`twin.emulators.twin_adapters.twin_arm_factory`);
 * gripper: the Robotiq URCap socket protocol through :class:`~twin.real.robotiq_client.RobotiqClient`;
 * tactile: two Tac3D sensors by SN and UDP port through the built-in receiver or the vendor SDK
   (:func:`~twin.real.tac3d_receiver.make_tac3d_source`), zeroed with ``$C`` at activation.
@@ -335,7 +335,7 @@ register_backend("real")(RealBackend)
 
 
 class HilRealBackend(RealBackend):
-    """RealBackend against the emulators (:func:`twin.real.hil.start_emulators`), registered ``"hil"``:
+    """RealBackend against the emulators (:func:`twin.emulators.hil.start_emulators`), registered ``"hil"``:
     the same code on the wire, plus ``ground_truth()`` from the emulated twin for scoring (a subclass, so a
     plain RealBackend never satisfies :class:`~twin.backend.GroundTruthSource`)."""
 
@@ -360,7 +360,7 @@ class HilRealBackend(RealBackend):
         if self.emulators is None:
             raise TwinConfigError(
                 "the hil backend runs against emulators it is given: use `python -m twin hil` (or "
-                "HilRealBackend(emulators=twin.real.hil.start_emulators(...)))"
+                "HilRealBackend(emulators=twin.emulators.hil.start_emulators(...)))"
             )
         super()._on_configure(config)
 

@@ -128,7 +128,7 @@ def _check_variable(name: str, known: tuple[str, ...], what: str) -> str:
 
 class RobotiqClient:
     """One TCP connection to the URCap socket server (or its emulator,
-    :class:`~twin.real.robotiq_server.RobotiqSocketServer`).
+    :class:`~twin.emulators.robotiq_server.RobotiqSocketServer`).
 
     ``timeout_s`` bounds connecting and every reply. All methods are thread-safe (one request at a time).
     """

@@ -3,14 +3,14 @@
 :func:`start_emulators` builds a twin (the ``sim`` backend, looked up by name in the registry so this module
 does not import ``twin.sim``) in ``read_advances: "none"`` mode and serves it:
 
-* a Tac3D UDP stream (:class:`~twin.real.tac3d_emulator.Tac3DEmulator`: the vendor's datagram format and
+* a Tac3D UDP stream (:class:`~twin.emulators.tac3d_emulator.Tac3DEmulator`: the vendor's datagram format and
   1400-byte fragments, ``InitializeProgress`` at start-up, ``$C`` handling) of the twin's pad frames. The
   emulator's 30 Hz send clock is the twin's clock: before each frame goes out the twin is stepped by one
   frame period, so every datagram carries a new twin frame and the twin runs in wall-clock time;
-* a Robotiq URCap socket server (:class:`~twin.real.robotiq_server.RobotiqSocketServer`) whose gripper model
-  drives the twin's gripper servo (ack and GET replies, PRE/OBJ/STA, faults);
-* ur_rtde-shaped adapters over the twin's arm (:mod:`twin.real.twin_adapters`). The RTDE protocol itself is
-  **not** emulated: the real backend calls the adapters' methods directly.
+* a Robotiq URCap socket server (:class:`~twin.emulators.robotiq_server.RobotiqSocketServer`) whose
+  gripper model drives the twin's gripper servo (ack and GET replies, PRE/OBJ/STA, faults);
+* ur_rtde-shaped adapters over the twin's arm (:mod:`twin.emulators.twin_adapters`). The RTDE
+  protocol itself is **not** emulated: the real backend calls the adapters' methods directly.
 
 :class:`~twin.real.backend.HilRealBackend` ("hil") is the real backend plus ``ground_truth()`` from the twin.
 """
@@ -24,10 +24,10 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from twin.backend import Observation, make_backend
+from twin.emulators.robotiq_server import RobotiqSocketServer, check_listen_port
+from twin.emulators.tac3d_emulator import Tac3DEmulator, check_target_port
+from twin.emulators.twin_adapters import TwinArmControl, TwinArmReceive, twin_arm_factory
 from twin.errors import TwinError, brief
-from twin.real.robotiq_server import RobotiqSocketServer, check_listen_port
-from twin.real.tac3d_emulator import Tac3DEmulator, check_target_port
-from twin.real.twin_adapters import TwinArmControl, TwinArmReceive, twin_arm_factory
 
 __all__ = ["Emulators", "TwinGripperModel", "check_emulator_ports", "free_ports", "start_emulators"]
 

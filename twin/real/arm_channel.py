@@ -17,6 +17,7 @@ from collections.abc import Callable
 from typing import Any
 
 from twin.backend import ArmMotion, ArmState
+from twin.real.channel import ChannelContext
 from twin.real.errors import RigConnectionError
 from twin.real.limits import limit_arm
 from twin.real.rig_config import RigConfig
@@ -60,25 +61,14 @@ def ur_rtde_factory(robot_ip: str, *, frequency_hz: float = -1.0) -> tuple[Any, 
     return control, receive
 
 
-# --------------------------------------------------------------------------------------------- config
-
-
 class ArmChannel:
-    """The arm of ``rig`` (see the module docstring); ``counters`` and ``event`` are the backend's."""
+    """The arm of ``rig`` (see the module docstring)."""
 
-    def __init__(
-        self,
-        rig: RigConfig,
-        *,
-        counters: dict[str, int],
-        event: Callable[..., None],
-        clock: Callable[[], float],
-        arm_factory: ArmFactory | None = None,
-    ) -> None:
+    def __init__(self, rig: RigConfig, ctx: ChannelContext, *, arm_factory: ArmFactory | None = None) -> None:
         self.rig = rig
-        self.counters = counters
-        self._event = event
-        self._clock = clock
+        self.counters = ctx.counters
+        self._event = ctx.event
+        self._clock = ctx.clock
         self._factory = arm_factory
         self.control: Any = None
         self.receive: Any = None

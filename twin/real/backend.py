@@ -37,6 +37,7 @@ from twin.backend import (
 )
 from twin.errors import TwinConfigError, TwinError
 from twin.real.arm_channel import ArmChannel, ArmFactory, ur_rtde_factory
+from twin.real.channel import ChannelContext
 from twin.real.errors import RigConnectionError
 from twin.real.gripper_channel import GripperChannel
 from twin.real.rig_config import RigConfig
@@ -142,33 +143,19 @@ class RealBackend(BackendBase):
         self._disconnect_all()
         self.rig = rig
         self._reset_state()
-        self._tactile = TactileChannel(
+        ctx = ChannelContext(self.counters, self._event, self._clock, self.name)
+        self._tactile = TactileChannel(rig, ctx, source_factory=self._source_factory)
+        self._grip = GripperChannel(
             rig,
-            counters=self.counters,
-            event=self._event,
-            clock=self._clock,
-            source_factory=self._source_factory,
-            name=self.name,
+            ctx,
+            on_fault=self._gripper_fault,
+            on_fault_cleared=self._gripper_fault_cleared,
+            on_lost=self._gripper_lost,
         )
+        self._arm = ArmChannel(rig, ctx, arm_factory=self._arm_factory)
         try:
             self._tactile.connect()
-            self._grip = GripperChannel(
-                rig,
-                counters=self.counters,
-                event=self._event,
-                clock=self._clock,
-                on_fault=self._gripper_fault,
-                on_fault_cleared=self._gripper_fault_cleared,
-                on_lost=self._gripper_lost,
-            )
             self._grip.connect()
-            self._arm = ArmChannel(
-                rig,
-                counters=self.counters,
-                event=self._event,
-                clock=self._clock,
-                arm_factory=self._arm_factory,
-            )
             self._arm.connect()
         except BaseException:
             self._disconnect_all()
@@ -222,7 +209,7 @@ class RealBackend(BackendBase):
         self._sensors.start(zero=rig.tactile.zero_on_start and not rig.dry_run)
         if rig.tactile.zero_on_start and rig.dry_run:
             self._event("dry run: tactile zeroing ($C) skipped", level=logging.INFO)
-        self._gripper.start(name=self.name)
+        self._gripper.start()
         arm = self._arm_channel
         arm.halted = None
         arm.read()

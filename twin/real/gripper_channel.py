@@ -15,6 +15,7 @@ from collections.abc import Callable
 
 from controllers.robotiq_units import position_to_width_mm
 from twin.backend import GripperState
+from twin.real.channel import ChannelContext
 from twin.real.errors import GripperError, RigConnectionError
 from twin.real.limits import limit_gripper
 from twin.real.rig_config import RigConfig
@@ -26,24 +27,23 @@ logger = logging.getLogger(__name__)
 
 
 class GripperChannel:
-    """The gripper of ``rig`` (see the module docstring). ``counters`` and ``event`` are the
-    backend's; ``on_fault``, ``on_fault_cleared`` and ``on_lost`` are its safety reactions."""
+    """The gripper of ``rig`` (see the module docstring); ``on_fault``, ``on_fault_cleared`` and
+    ``on_lost`` are the backend's safety reactions."""
 
     def __init__(
         self,
         rig: RigConfig,
+        ctx: ChannelContext,
         *,
-        counters: dict[str, int],
-        event: Callable[..., None],
-        clock: Callable[[], float],
         on_fault: Callable[[], None],
         on_fault_cleared: Callable[[], None],
         on_lost: Callable[[], None],
     ) -> None:
         self.rig = rig
-        self.counters = counters
-        self._event = event
-        self._clock = clock
+        self.name = ctx.name
+        self.counters = ctx.counters
+        self._event = ctx.event
+        self._clock = ctx.clock
         self._on_fault = on_fault
         self._on_fault_cleared = on_fault_cleared
         self._on_lost = on_lost
@@ -64,7 +64,7 @@ class GripperChannel:
             raise RigConnectionError(str(e)) from e
         self.ok = True
 
-    def start(self, *, name: str) -> None:
+    def start(self) -> None:
         """Read the gripper; activate it unless active (not in a dry run); start from its position."""
         rig = self.rig
         self.read()
@@ -76,7 +76,7 @@ class GripperChannel:
                 try:
                     self.client.activate(timeout_s=rig.gripper.activate_timeout_s)
                 except GripperError as e:
-                    raise RigConnectionError(f"{name}: gripper activation failed: {e}") from e
+                    raise RigConnectionError(f"{self.name}: gripper activation failed: {e}") from e
                 self.read()
         self.last_pos = self.gripper_state.POS
         self.last_sent = None

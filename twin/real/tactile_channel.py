@@ -19,6 +19,7 @@ import numpy as np
 
 from twin.backend import TactileFrame
 from twin.errors import SensorTimeoutError, brief
+from twin.real.channel import ChannelContext
 from twin.real.errors import RigConnectionError
 from twin.real.rig_config import RigConfig
 from twin.real.tac3d_protocol import TAC3D_REQUIRED_FIELDS
@@ -37,24 +38,17 @@ def finite_frame(frame: Mapping[str, Any]) -> bool:
 
 
 class TactileChannel:
-    """The two sensors of ``rig`` (see the module docstring). ``counters`` and ``event`` are the
-    backend's; ``source_factory(kind, **options)`` defaults to the project's receivers."""
+    """The two sensors of ``rig`` (see the module docstring); ``source_factory(kind, **options)``
+    defaults to the project's receivers."""
 
     def __init__(
-        self,
-        rig: RigConfig,
-        *,
-        counters: dict[str, int],
-        event: Callable[..., None],
-        clock: Callable[[], float],
-        source_factory: Callable[..., Any] | None = None,
-        name: str = "real",
+        self, rig: RigConfig, ctx: ChannelContext, *, source_factory: Callable[..., Any] | None = None
     ) -> None:
         self.rig = rig
-        self.name = name
-        self._counters = counters
-        self._event = event
-        self._clock = clock
+        self.name = ctx.name
+        self._counters = ctx.counters
+        self._event = ctx.event
+        self._clock = ctx.clock
         self._factory = source_factory
         self.sources: dict[int, Any] = {}
         self.last_index: list[int | None] = [None, None]

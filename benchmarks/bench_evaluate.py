@@ -15,8 +15,8 @@ import os
 
 from msgspec.structs import replace
 
-from twin.evaluate import run_suite
 from twin.evaluation import load_suite
+from twin.evaluation.run import run_suite
 
 
 def main() -> None:

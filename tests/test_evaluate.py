@@ -1,4 +1,4 @@
-"""The evaluation suite (twin.evaluate, twin.evaluation): suite validation, deterministic paired
+"""The evaluation suite (twin.evaluation): suite validation, deterministic paired
 trials, the metrics on hand-made traces, a tiny suite end to end on a process pool, and on a
 local Ray instance (skipped without ray)."""
 
@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 
 from twin.errors import TwinConfigError
-from twin.evaluate import make_tasks, run_suite
 from twin.evaluation import (
     DEFAULT_METHODS,
     build_scenario,
@@ -27,6 +26,7 @@ from twin.evaluation import (
     summarise_method,
     trial_metrics,
 )
+from twin.evaluation.run import make_tasks, run_suite
 from twin.tabular import read_csv, write_csv
 
 BASE = {"name": "t", "trials": 4}

@@ -11,9 +11,9 @@ import pytest
 import yaml
 
 from twin.errors import TwinConfigError
-from twin.evaluate import pair_with_oracle, run_suite
 from twin.evaluation import DEFAULT_METHODS, Method, build_scenario, generate_trials, load_suite, parse_suite
 from twin.evaluation.report import MD_COLUMN_TITLES, drop_interval, markdown_table, seeds_caption
+from twin.evaluation.run import pair_with_oracle, run_suite
 
 ORACLE = Method("paper", "oracle")
 

@@ -45,7 +45,7 @@ CORE = ("twin.backend", "twin.runner", "twin.sequencer", "twin.scenario", "twin.
 CORE_BLOCKER = r"""
 import importlib.abc, sys
 BLOCKED = ("viser", "pybullet", "pybullet_data", "playwright", "matplotlib", "ray", "twin.cli",
-           "twin.cliargs", "twin.dashboard", "twin.evaluate", "twin.sim", "twin.real")
+           "twin.cliargs", "twin.dashboard", "twin.evaluation.run", "twin.sim", "twin.real")
 class Block(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
         if any(name == b or name.startswith(b + ".") for b in BLOCKED):

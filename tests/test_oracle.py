@@ -113,8 +113,8 @@ def test_a_small_suite_runs_the_oracle_and_the_recommended_stack_against_it(tmp_
     import json
 
     from twin.estimators import RECOMMENDED_STACK
-    from twin.evaluate import run_suite
     from twin.evaluation import parse_suite
+    from twin.evaluation.run import run_suite
 
     est, ctl = RECOMMENDED_STACK
     suite = parse_suite(

@@ -12,8 +12,8 @@
     python -m twin list
 
 One module per group of commands, each with a ``register_cli(subparsers)``: :mod:`.run`,
-:mod:`.replay` (replay, plot), :mod:`.rig` (emulators, hil, rig), :mod:`.info` (list) and the
-evaluation's :mod:`twin.evaluate`. The commands that run the closed loop (run, hil, rig) share one
+:mod:`.replay` (replay, plot), :mod:`.evaluate`, :mod:`.rig` (emulators, hil, rig) and :mod:`.info`
+(list). The commands that run the closed loop (run, hil, rig) share one
 set of flags (:mod:`.flags`) and one session (:mod:`.session`). The core (backends, runner,
 scenarios, controllers) does not import this package.
 """
@@ -32,7 +32,7 @@ from twin.errors import TwinError
 __all__ = ["build_parser", "dashboard_read_only", "main"]
 
 #: modules with a ``register_cli(subparsers)`` function, in the order ``--help`` lists them
-COMMAND_MODULES = ("twin.cli.run", "twin.cli.replay", "twin.evaluate", "twin.cli.rig", "twin.cli.info")
+COMMAND_MODULES = ("twin.cli.run", "twin.cli.replay", "twin.cli.evaluate", "twin.cli.rig", "twin.cli.info")
 
 
 def build_parser() -> OneLineParser:

@@ -1,5 +1,5 @@
 """The evaluation suite: randomized trials for every method, their metrics, the summary per method
-and the figures (``python -m twin evaluate``, twin.evaluate), and the ground-truth ``oracle``
+and the figures (``python -m twin evaluate``, twin.evaluation.run), and the ground-truth ``oracle``
 controller they are measured against (registered on import)."""
 
 from __future__ import annotations

@@ -1,27 +1,20 @@
-"""``python -m twin evaluate``: a suite of randomized trials for each method, in parallel.
+"""Running an evaluation suite: its trials for each method, in parallel (a process pool or Ray),
+the rows paired with the oracle's, the per-method summaries and the tables and plots.
 
-    python -m twin evaluate --suite smoke                    # local process pool, os.cpu_count() workers
-    python -m twin evaluate --suite standard --workers 2 --out out/eval/standard
-    python -m twin evaluate --suite smoke --ray local        # a local Ray instance (pip install '.[ray]')
-    python -m twin evaluate --suite smoke --ray ray://head:10001
-    python -m twin evaluate --suite standard --seeds 11 12 13   # held out: one run per master seed
-
-Writes to --out (default out/eval/<suite>): trials.csv (one row per trial x method),
+:func:`run_suite` runs one master seed, :func:`run_seeds` several (each seed's outputs in
+``<out>/seed<k>/``, the pooled ones in ``<out>/``): trials.csv (one row per trial x method),
 summary.json (per method, plus the run's metadata), summary.md (the table), fig_<scenario>.png
 (the paper's figure per method for each of the suite's ``figures``), outcome_vs_mu.png and
-outcome_vs_load.png. With ``--seeds`` each master seed's run writes those to ``<out>/seed<k>/``
-and ``<out>/`` gets the pooled trials.csv, summary.json, summary.md and outcome plots over every
-seed's trials. The suite's own seed is its tuning seed; the tables say whether the seeds they
-cover are held out from it. The suite schema is in :mod:`twin.evaluation.suite`; the metrics in
-:mod:`twin.evaluation.metrics`; docs/evaluation.md explains both.
+outcome_vs_load.png. The suite's own seed is its tuning seed; the tables say whether the seeds
+they cover are held out from it. The command line is ``python -m twin evaluate``
+(:mod:`twin.cli.evaluate`); the suite schema is in :mod:`twin.evaluation.suite`, the metrics in
+:mod:`twin.evaluation.metrics`, and docs/evaluation.md explains both.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict
@@ -30,7 +23,6 @@ from typing import Any
 
 from msgspec.structs import replace
 
-from twin.cliargs import int_in, output_dir, seed
 from twin.errors import TwinError
 from twin.evaluation.execute import Progress, run_local, run_ray
 from twin.evaluation.metrics import summarise_method
@@ -42,9 +34,9 @@ from twin.evaluation.report import (
     write_csv,
     write_json,
 )
-from twin.evaluation.suite import MAX_TRIALS, ORACLE_CONTROLLER, Suite, generate_trials, load_suite
+from twin.evaluation.suite import ORACLE_CONTROLLER, Suite, generate_trials
 
-__all__ = ["EvaluationResult", "make_tasks", "pair_with_oracle", "register_cli", "run_seeds", "run_suite"]
+__all__ = ["EvaluationResult", "check_seeds", "make_tasks", "pair_with_oracle", "run_seeds", "run_suite"]
 
 
 class EvaluationResult:
@@ -223,7 +215,7 @@ def _write_tables(
     return [out / "trials.csv", out / "summary.json", out / "summary.md"]
 
 
-def _check_seeds(seeds: Sequence[int]) -> None:
+def check_seeds(seeds: Sequence[int]) -> None:
     if not seeds:
         raise TwinError("--seeds: give at least one seed")
     if len(set(seeds)) != len(seeds):
@@ -249,7 +241,7 @@ def run_seeds(
     plots). The trials of different seeds differ, so the oracle pairing is done within each
     seed's run, before pooling.
     """
-    _check_seeds(seeds)
+    check_seeds(seeds)
     tuning = suite.tuning_seed
     labels = [m.label for m in suite.methods]
     runs: list[tuple[int, EvaluationResult]] = []
@@ -306,69 +298,3 @@ def run_seeds(
             files += _write_outcome_plots(rows, labels, out)
         files += [p for _k, res in runs for p in res.files]
     return EvaluationResult(rows, summaries, meta, files)
-
-
-def cmd_evaluate(args: argparse.Namespace) -> int:
-    suite = load_suite(args.suite)
-    tuning = suite.tuning_seed
-    if args.trials is not None:
-        suite = replace(suite, trials=args.trials)
-    if args.seeds is not None:
-        _check_seeds(args.seeds)
-    if args.seed is not None:
-        suite = replace(suite, seed=args.seed)
-    if args.out:
-        out = args.out
-    else:
-        try:
-            out = output_dir(str(Path("out") / "eval" / suite.name))
-        except argparse.ArgumentTypeError as e:
-            raise TwinError(f"the default output folder: {e}; pass --out") from None
-    common: dict[str, Any] = {
-        "out": out, "workers": args.workers, "ray_address": args.ray, "figures": not args.no_figures,
-        "progress": not args.quiet,
-    }  # fmt: skip
-    if args.seeds:
-        res = run_seeds(suite, args.seeds, **common)
-    else:
-        res = run_suite(suite, tuning_seed=tuning, **common)
-    if not args.quiet:
-        print((out / "summary.md").read_text(), end="")
-        for p in res.files:
-            print(f"wrote {p}")
-    errors = res.meta["errors"]
-    if errors:
-        print(f"{len(errors)} run(s) failed; first: {errors[0]['error']}", file=sys.stderr)
-    return 1 if errors and args.strict else 0
-
-
-def register_cli(subparsers: Any) -> None:
-    """Add ``evaluate`` to ``python -m twin`` (called by twin.cli)."""
-    e = subparsers.add_parser("evaluate", help="run an evaluation suite (randomized trials x methods)")
-    e.add_argument(
-        "--suite", default="smoke", help="a suite name in twin/suites/ or a YAML path; default smoke"
-    )
-    e.add_argument(
-        "--out", metavar="DIR", type=output_dir, help="output directory (default out/eval/<suite>)"
-    )
-    e.add_argument(
-        "--workers", type=int_in(1, 256), default=None, help="parallel workers (default os.cpu_count())"
-    )
-    e.add_argument(
-        "--ray", metavar="ADDRESS", default=None,
-        help="run the trials as Ray tasks on this cluster address, or 'local' to start a local instance",
-    )  # fmt: skip
-    e.add_argument(
-        "--trials", type=int_in(1, MAX_TRIALS), default=None, help="override the suite's trial count"
-    )
-    seeds = e.add_mutually_exclusive_group()
-    seeds.add_argument("--seed", type=seed, default=None, help="override the suite's master seed")
-    seeds.add_argument(
-        "--seeds", type=seed, nargs="+", metavar="SEED", default=None,
-        help="run the suite once per master seed (outputs in <out>/seed<k>/) and pool them in <out>/; "
-        "the suite's own seed is the tuning seed, the others are held out",
-    )  # fmt: skip
-    e.add_argument("--no-figures", action="store_true", help="skip the paper-figure runs and plots")
-    e.add_argument("--strict", action="store_true", help="exit 1 if any run raised")
-    e.add_argument("-q", "--quiet", action="store_true", help="no progress line, no table")
-    e.set_defaults(func=cmd_evaluate)

@@ -51,56 +51,43 @@ _BOUND = re.compile(r"^Expected `(?P<type>[^`]+)` (?P<op>[<>]=?) (?P<bound>\S+)$
 _FIELD = re.compile(r"^Object (?P<kind>contains unknown|missing required) field `(?P<name>[^`]*)`$")
 
 
-def _struct_at(cls: type, path: str) -> type | None:
-    """The section class at a key path (``limits.workspace``; list indices skipped), if any."""
-    t: Any = msgspec.inspect.type_info(cls)
+def _unwrap(t: Any, extras: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+    """An inspected type without its ``Annotated`` metadata, and the JSON-schema extras
+    (description, unit, why) gathered on the way (those given first win)."""
+    out = dict(extras or {})
+    while isinstance(t, msgspec.inspect.Metadata):
+        out = {**(t.extra_json_schema or {}), **out}
+        t = t.type
+    return t, out
+
+
+def _type_at(cls: type, path: str) -> tuple[Any, dict[str, Any]]:
+    """The inspected type at a key path (``limits.workspace.z_m[1]``: fields and list or tuple
+    indices) and the extras of the last field named on it and of its items; (None, {}) if none."""
+    t, extras = _unwrap(msgspec.inspect.type_info(cls))
     for part in re.findall(r"[^.\[\]]+", path):
-        while isinstance(t, msgspec.inspect.Metadata):
-            t = t.type
         if part.isdigit():
             if isinstance(t, msgspec.inspect.TupleType):
                 t = t.item_types[int(part)]
             elif hasattr(t, "item_type"):  # a list or a tuple of any length
                 t = t.item_type
+            t, extras = _unwrap(t, extras)
             continue
         if not isinstance(t, msgspec.inspect.StructType):
-            return None
-        t = next((f.type for f in t.fields if f.encode_name == part), None)
-    while isinstance(t, msgspec.inspect.Metadata):
-        t = t.type
+            return None, {}
+        t, extras = _unwrap(next((f.type for f in t.fields if f.encode_name == part), None))
+    return t, extras
+
+
+def _struct_at(cls: type, path: str) -> type | None:
+    """The section class at a key path, if any."""
+    t, _ = _type_at(cls, path)
     return t.cls if isinstance(t, msgspec.inspect.StructType) else None
 
 
-def _field_doc(cls: type, path: str) -> dict[str, Any]:
-    """The JSON-schema extras (description, unit, why) of the field at ``path``."""
-    parent, _, name = path.rpartition(".")
-    name = re.sub(r"\[\d+\]$", "", name)
-    section = _struct_at(cls, parent) if parent else cls
-    if section is None:
-        return {}
-    info: Any = msgspec.inspect.type_info(section)
-    t: Any = next((f.type for f in info.fields if f.encode_name == name), None)
-    extras: dict[str, Any] = {}
-    while isinstance(t, msgspec.inspect.Metadata):
-        extras = {**(t.extra_json_schema or {}), **extras}
-        t = t.type
-    if isinstance(t, msgspec.inspect.TupleType | msgspec.inspect.ListType) and path.endswith("]"):
-        item = t.item_types[0] if isinstance(t, msgspec.inspect.TupleType) else t.item_type
-        while isinstance(item, msgspec.inspect.Metadata):
-            extras = {**(item.extra_json_schema or {}), **extras}
-            item = item.type
-    return extras
-
-
 def _literal_values(cls: type, path: str) -> list[str]:
-    parent, _, name = path.rpartition(".")
-    section = _struct_at(cls, parent) if parent else cls
-    if section is None:
-        return []
-    info: Any = msgspec.inspect.type_info(section)
-    t: Any = next((f.type for f in info.fields if f.encode_name == name), None)
-    while isinstance(t, msgspec.inspect.Metadata):
-        t = t.type
+    """The values a ``Literal`` field (or a union with one) at ``path`` allows."""
+    t, _ = _type_at(cls, path)
     options = t.types if isinstance(t, msgspec.inspect.UnionType) else (t,)
     return [str(v) for o in options if isinstance(o, msgspec.inspect.LiteralType) for v in o.values]
 
@@ -133,7 +120,7 @@ def _message(cls: type, e: msgspec.ValidationError, where: str) -> str:
     b = _BOUND.match(what)
     if b:
         what = f"must be {b.group('op')} {b.group('bound')}"
-        why = _field_doc(cls, path).get("why")
+        why = _type_at(cls, path)[1].get("why")
         if why:
             what += f" ({why})"
     else:
@@ -188,11 +175,7 @@ def _rows(cls: type, prefix: str) -> Iterator[tuple[str, str, str, str]]:
     info: Any = msgspec.inspect.type_info(cls)
     for f in info.fields:
         key = f"{prefix}{f.encode_name}"
-        t = f.type
-        extras: dict[str, Any] = {}
-        while isinstance(t, msgspec.inspect.Metadata):
-            extras = {**(t.extra_json_schema or {}), **extras}
-            t = t.type
+        t, extras = _unwrap(f.type)
         if isinstance(t, msgspec.inspect.StructType):
             yield from _rows(t.cls, key + ".")
             continue

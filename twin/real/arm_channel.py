@@ -17,7 +17,7 @@ from collections.abc import Callable
 from typing import Any
 
 from twin.backend import ArmMotion, ArmState
-from twin.real.channel import ChannelContext
+from twin.real.channel import ChannelContext, DeviceChannel
 from twin.real.errors import RigConnectionError
 from twin.real.limits import limit_arm
 from twin.real.rig_config import RigConfig
@@ -61,14 +61,11 @@ def ur_rtde_factory(robot_ip: str, *, frequency_hz: float = -1.0) -> tuple[Any, 
     return control, receive
 
 
-class ArmChannel:
+class ArmChannel(DeviceChannel):
     """The arm of ``rig`` (see the module docstring)."""
 
     def __init__(self, rig: RigConfig, ctx: ChannelContext, *, arm_factory: ArmFactory | None = None) -> None:
-        self.rig = rig
-        self.counters = ctx.counters
-        self._event = ctx.event
-        self._clock = ctx.clock
+        super().__init__(rig, ctx)
         self._factory = arm_factory
         self.control: Any = None
         self.receive: Any = None

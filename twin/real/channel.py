@@ -5,7 +5,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-__all__ = ["ChannelContext"]
+from twin.real.rig_config import RigConfig
+
+__all__ = ["ChannelContext", "DeviceChannel"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -17,3 +19,14 @@ class ChannelContext:
     event: Callable[..., None]
     clock: Callable[[], float]
     name: str = "real"
+
+
+class DeviceChannel:
+    """Base of the device channels: the rig's config and the backend's context, as attributes."""
+
+    def __init__(self, rig: RigConfig, ctx: ChannelContext) -> None:
+        self.rig = rig
+        self.name = ctx.name
+        self.counters = ctx.counters
+        self._event = ctx.event
+        self._clock = ctx.clock

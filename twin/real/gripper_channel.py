@@ -15,7 +15,7 @@ from collections.abc import Callable
 
 from controllers.robotiq_units import position_to_width_mm
 from twin.backend import GripperState
-from twin.real.channel import ChannelContext
+from twin.real.channel import ChannelContext, DeviceChannel
 from twin.real.errors import GripperError, RigConnectionError
 from twin.real.limits import limit_gripper
 from twin.real.rig_config import RigConfig
@@ -26,7 +26,7 @@ __all__ = ["GripperChannel"]
 logger = logging.getLogger(__name__)
 
 
-class GripperChannel:
+class GripperChannel(DeviceChannel):
     """The gripper of ``rig`` (see the module docstring); ``on_fault``, ``on_fault_cleared`` and
     ``on_lost`` are the backend's safety reactions."""
 
@@ -39,11 +39,7 @@ class GripperChannel:
         on_fault_cleared: Callable[[], None],
         on_lost: Callable[[], None],
     ) -> None:
-        self.rig = rig
-        self.name = ctx.name
-        self.counters = ctx.counters
-        self._event = ctx.event
-        self._clock = ctx.clock
+        super().__init__(rig, ctx)
         self._on_fault = on_fault
         self._on_fault_cleared = on_fault_cleared
         self._on_lost = on_lost

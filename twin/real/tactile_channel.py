@@ -19,7 +19,7 @@ import numpy as np
 
 from twin.backend import TactileFrame
 from twin.errors import SensorTimeoutError, brief
-from twin.real.channel import ChannelContext
+from twin.real.channel import ChannelContext, DeviceChannel
 from twin.real.errors import RigConnectionError
 from twin.real.rig_config import RigConfig
 from twin.real.tac3d_protocol import TAC3D_REQUIRED_FIELDS
@@ -37,18 +37,14 @@ def finite_frame(frame: Mapping[str, Any]) -> bool:
         return False
 
 
-class TactileChannel:
+class TactileChannel(DeviceChannel):
     """The two sensors of ``rig`` (see the module docstring); ``source_factory(kind, **options)``
     defaults to the project's receivers."""
 
     def __init__(
         self, rig: RigConfig, ctx: ChannelContext, *, source_factory: Callable[..., Any] | None = None
     ) -> None:
-        self.rig = rig
-        self.name = ctx.name
-        self._counters = ctx.counters
-        self._event = ctx.event
-        self._clock = ctx.clock
+        super().__init__(rig, ctx)
         self._factory = source_factory
         self.sources: dict[int, Any] = {}
         self.last_index: list[int | None] = [None, None]
@@ -101,7 +97,7 @@ class TactileChannel:
         for i, s in enumerate(rig.sensors):
             before = self.frames[i]
             self.source(i).calibrate(s.sn)
-            self._counters["tactile_zeroed"] += 1
+            self.counters["tactile_zeroed"] += 1
             self._event(f"tactile_zeroed:{s.sn}", level=logging.INFO)
             # the next frames are zeroed; skip the one possibly in flight
             idx = before.get("index") if before is not None else None
@@ -130,18 +126,18 @@ class TactileChannel:
                     s.sn, timeout_s=max(left, 0.0), newer_than_index=self.last_index[i]
                 )
             except SensorTimeoutError:
-                self._counters["tactile_read_timeouts"] += 1
+                self.counters["tactile_read_timeouts"] += 1
                 continue
             finally:
                 first = False
             if not finite_frame(frame):  # the vendor SDK passes NaN through; the built-in rejects it
-                self._counters["tactile_invalid_frames"] += 1
+                self.counters["tactile_invalid_frames"] += 1
                 self.last_index[i] = frame.get("index")
                 self._event(f"tactile_invalid_frame:{s.sn}:index {frame.get('index')}")
                 continue
             self.frames[i] = frame
             self.last_index[i] = frame.get("index")
-            self._counters["tactile_frames"] += 1
+            self.counters["tactile_frames"] += 1
             fresh[i] = True
         return fresh
 

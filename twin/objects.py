@@ -103,13 +103,16 @@ def _number(value: Any, key: str) -> float:
 def parse_schedule(
     value: Any, key: str, *, minimum: float | None = None, strict_min: bool = False
 ) -> Schedule:
-    """A number or ``{schedule: [[t_s, v], ...]}`` (or an existing :class:`Schedule`) as a Schedule.
+    """A number or ``{schedule: [[t_s, v], ...]}`` (or an existing :class:`Schedule`, or a parsed
+    :class:`ScheduleSpec`) as a Schedule.
 
     Args:
         value: the YAML value.
         key: the config key, named in error messages.
         minimum: values must be >= minimum (> minimum when ``strict_min``).
     """
+    if isinstance(value, ScheduleSpec):
+        value = msgspec.to_builtins(value)
     if isinstance(value, Schedule):
         sched = value
     elif isinstance(value, Mapping):
@@ -253,18 +256,14 @@ _SHAPE_CLASSES: dict[str, type[_Entry]] = {
 }
 
 
-def _schedule(v: Any, key: str, **kw: Any) -> Schedule:
-    return parse_schedule(msgspec.to_builtins(v), key, **kw)
-
-
 def _object_spec(name: str, e: _Entry) -> ObjectSpec:
     key = f"objects.{name}"
     shape = str(msgspec.inspect.type_info(type(e)).tag)  # type: ignore[attr-defined]
     size = {k: getattr(e, k) for k in SHAPES[shape]}
     if e.mass_kg is not None:
-        mass = _schedule(e.mass_kg, f"{key}.mass_kg", minimum=0.0, strict_min=True)
+        mass = parse_schedule(e.mass_kg, f"{key}.mass_kg", minimum=0.0, strict_min=True)
     else:
-        fill = _schedule(e.fill_level, f"{key}.fill_level", minimum=0.0)
+        fill = parse_schedule(e.fill_level, f"{key}.fill_level", minimum=0.0)
         if max(fill.values) > 1.0:
             raise TwinConfigError(f"{key}.fill_level values must be in [0, 1], got {max(fill.values)}")
         empty = float(e.empty_mass_kg or 0.0)
@@ -274,7 +273,7 @@ def _object_spec(name: str, e: _Entry) -> ObjectSpec:
         shape=shape,
         size=size,
         mass_kg=mass,
-        mu=_schedule(e.mu, f"{key}.mu", minimum=0.0, strict_min=True),
+        mu=parse_schedule(e.mu, f"{key}.mu", minimum=0.0, strict_min=True),
         compliance_mm_per_n=e.compliance_mm_per_n,
         contact_threshold_n=e.contact_threshold_n,
         description=e.description,

@@ -255,7 +255,7 @@ def parse_scenario(raw: Any, *, source: str = "") -> Scenario:
     def sched(v: Any, key: str) -> Schedule | None:
         if v is None:
             return None
-        return parse_schedule(msgspec.to_builtins(v), key, minimum=0.0, strict_min=True)
+        return parse_schedule(v, key, minimum=0.0, strict_min=True)
 
     return Scenario(
         name=f.name,

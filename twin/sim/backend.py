@@ -175,9 +175,7 @@ class SimBackend(BackendBase):
         raw = {k: _config_value(v) for k, v in config.items() if k != "rng"}
         c = parse(SimConfig, raw, "sim config")
         cat = load_catalogue(c.catalogue) if c.catalogue is not None else None
-        mu = msgspec.to_builtins(c.mu) if c.mu is not None else None
-        mass = msgspec.to_builtins(c.mass_kg) if c.mass_kg is not None else None
-        spec = get_object(c.object, catalogue=cat, mu=mu, mass_kg=mass)
+        spec = get_object(c.object, catalogue=cat, mu=c.mu, mass_kg=c.mass_kg)
         compliance = c.compliance_mm_per_n if c.compliance_mm_per_n is not None else spec.compliance_mm_per_n
         self.physics_hz = c.physics_hz
         self.frame_hz = c.frame_hz

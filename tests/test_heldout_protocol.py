@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from test_evaluate import TINY as EVAL_TINY
 
 from twin.errors import TwinConfigError
 from twin.evaluation import DEFAULT_METHODS, Method, build_scenario, generate_trials, load_suite, parse_suite
@@ -142,23 +143,8 @@ def test_seeds_caption_says_what_is_held_out() -> None:
 
 
 # -- end to end ----------------------------------------------------------------------------------------
-TINY = {
-    "name": "tiny",
-    "seed": 3,
-    "trials": 2,
-    "methods": [
-        {"estimator": "paper", "controller": "paper"},
-        {"estimator": "paper", "controller": "fixed_force"},
-    ],
-    "base": ["pick_cup"],
-    "objects": ["cup", "kiwifruit"],
-    "mass_step": {"probability": 1.0},
-    "event_time_s": [6.5, 6.6],
-    "hold_s": 2.0,
-    "shake": {"probability": 0.0},
-    "duration_s": 11,
-    "figures": [],
-}
+# the evaluation tests' tiny suite, shorter and without the figure runs
+TINY = {**EVAL_TINY, "hold_s": 2.0, "duration_s": 11, "figures": []}
 
 
 def test_seeds_write_one_folder_per_seed_and_a_pooled_summary(tmp_path: Path) -> None:

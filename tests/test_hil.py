@@ -50,7 +50,7 @@ def test_hil_cup_watering_closed_loop(tmp_path: Path, source: str) -> None:
     assert c["tactile_zeroed"] == 2 and c["gripper_moves"] > 10 and c["arm_commands"] >= 4
     hil = s["hil"]
     assert all(n == 1 for n in hil["calibrations"].values())  # $C once per sensor
-    assert hil["robotiq_bad_requests"] == 0 and hil["frames_served"] > 300
+    assert hil["robotiq"]["bad_requests"] == 0 and hil["frames_served"] > 300
 
 
 def test_rig_command_requires_confirmation_and_names_unreachable_devices(tmp_path: Path, capsys) -> None:

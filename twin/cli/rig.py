@@ -1,12 +1,15 @@
 """The real rig's commands: the emulators, hardware in the loop, and a run on the rig::
 
-    python -m twin emulators --scenario cup_watering          # serve the twin on the rig's wire; Ctrl-C quits
+    python -m twin emulators --scenario cup_watering     # serve the twin on the rig's wires; Ctrl-C quits
     python -m twin hil --scenario cup_watering --summary s.json [--tactile-source vendor] [--dashboard]
+    python -m twin hil --scenario cup_watering --arm-wire adapter   # the arm through Python adapters
     python -m twin rig configs/rig.example.yaml --scenario cup_watering --dry-run
     python -m twin rig RIG.yaml --scenario cup_watering --i-understand-the-robot-will-move
 
 ``hil`` runs the scenario in the closed loop through the real backend's own protocol code (Tac3D UDP,
-Robotiq socket) against the emulated twin; ``rig`` runs it on the rig the YAML points at. Both take
+Robotiq socket, and ur_rtde against the UR controller emulator, which then runs in a process of its
+own: :mod:`twin.emulators.process`) against the emulated twin; ``rig`` runs it on the rig the YAML
+points at. Both take
 the run flags of ``run`` (``--record``, ``--dashboard``, ``--trace``, ...; :mod:`twin.cli.flags`) and
 run in the same session (:func:`twin.cli.session.run_session`).
 """
@@ -27,7 +30,9 @@ __all__ = ["cmd_emulators", "cmd_hil", "cmd_rig", "register_cli"]
 
 
 def register_cli(sub: Any) -> None:
-    em = sub.add_parser("emulators", help="serve the twin as Tac3D UDP sensors and a Robotiq socket server")
+    em = sub.add_parser(
+        "emulators", help="serve the twin as Tac3D UDP sensors, a Robotiq socket server and a UR controller"
+    )
     em.add_argument("--scenario", default="cup_watering", help="the scenario whose object the twin holds")
     em.add_argument("--seed", type=seed, default=None, help="random seed (default: the scenario's)")
     em.add_argument(
@@ -42,6 +47,12 @@ def register_cli(sub: Any) -> None:
         "--robotiq-port", type=int, default=63352, help="Robotiq server TCP port (0: any free); default 63352"
     )
     em.add_argument("--bind", default="127.0.0.1", help="address to serve and send on; default 127.0.0.1")
+    em.add_argument(
+        "--ur-host",
+        default=None,
+        help="address of the UR controller (RTDE 30004, dashboard 29999, script 30002/30003); default --bind",
+    )
+    em.add_argument("--no-arm", action="store_true", help="do not serve the arm (no UR controller)")
     em.set_defaults(func=cmd_emulators)
 
     h = sub.add_parser("hil", help="hardware in the loop: the real backend against the emulated twin")
@@ -51,6 +62,18 @@ def register_cli(sub: Any) -> None:
         choices=("builtin", "vendor"),
         default="builtin",
         help="the real backend's Tac3D receiver: built-in or the vendor SDK (pytac3d)",
+    )
+    h.add_argument(
+        "--arm-wire",
+        choices=("rtde", "adapter"),
+        default="rtde",
+        help="the arm over RTDE with ur_rtde (default) or through ur_rtde-shaped Python adapters",
+    )
+    h.add_argument(
+        "--ur-host",
+        default=None,
+        help="loopback address of the emulated UR controller; default the first of 127.0.0.1, 127.0.0.2, "
+        "... with its ports free",
     )
     h.set_defaults(func=cmd_hil)
 
@@ -84,13 +107,21 @@ def cmd_emulators(args: argparse.Namespace) -> int:
     check_emulator_ports(args.tac3d_ports, args.robotiq_port)  # before the scenario and the twin load
     sc, seed = _scenario(args)
     ems = start_emulators(
-        sc, seed=seed, tac3d_ports=args.tac3d_ports, robotiq_port=args.robotiq_port, host=args.bind
+        sc,
+        seed=seed,
+        tac3d_ports=args.tac3d_ports,
+        robotiq_port=args.robotiq_port,
+        host=args.bind,
+        arm_wire="adapter" if args.no_arm else "rtde",
+        ur_host=args.ur_host,
     )
     try:
+        wires = ems.wires()
+        arm = wires["arm"] if not args.no_arm else "not served (--no-arm)"
         print(
             f"emulators: Tac3D {ems.sensors[0]} -> {args.bind}:{ems.tac3d_ports[0]}, {ems.sensors[1]} -> "
             f"{args.bind}:{ems.tac3d_ports[1]}; Robotiq URCap server on {args.bind}:{ems.robotiq_port}; "
-            "the arm is not served (RTDE is not emulated). Ctrl-C quits.",
+            f"arm: {arm}. Ctrl-C quits.",
             flush=True,
         )
         while (failure := ems.failure) is None:
@@ -103,40 +134,59 @@ def cmd_emulators(args: argparse.Namespace) -> int:
 
 
 def cmd_hil(args: argparse.Namespace) -> int:
-    from twin.emulators.hil import start_emulators
     from twin.real.backend import HilRealBackend
 
     sc, seed = _scenario(args)
     recorder = open_recorder(args, sc, seed)
-    ems = start_emulators(sc, seed=seed, serve_tactile=False)
+    ems: Any
+    if args.arm_wire == "rtde":
+        from twin.emulators.process import EmulatorProcess
+        from twin.emulators.ur_controller import pick_loopback_host
+        _require_ur_rtde()
+        ems = EmulatorProcess(
+            scenario=args.scenario, seed=seed, serve_tactile=False, arm_wire="rtde",
+            ur_host=args.ur_host or pick_loopback_host(),
+        )  # fmt: skip
+    else:
+        from twin.emulators.hil import start_emulators
+
+        ems = start_emulators(sc, seed=seed, serve_tactile=False, arm_wire="adapter")
     backend = HilRealBackend(emulators=ems)
     try:
-        backend.configure(ems.rig_config(source=args.tactile_source))  # binds the receivers
-        tac3d, robotiq = ems.serve_tactile(), ems.robotiq
-        if robotiq is None:  # pragma: no cover - Emulators raises instead
-            raise TwinError("hil: the emulators did not start")
+        backend.configure(ems.rig_config(source=args.tactile_source))  # binds the receivers, connects
+        ems.serve_tactile()
 
         def emulator_stats() -> dict[str, Any]:
+            h = ems.health()
+            tac3d, robotiq = h["tac3d"] or {}, h["robotiq"] or {}
             return {
                 "hil": {
                     "tactile_source": args.tactile_source,
-                    "frames_served": ems.frames_served,
-                    "calibrations": {sn: tac3d.calibrations(sn) for sn in ems.sensors},
-                    "robotiq_requests": robotiq.requests,
-                    "robotiq_bad_requests": robotiq.bad_requests,
-                    "robotiq_idle_closed": robotiq.idle_closed,
-                    "robotiq_evicted": robotiq.evicted,
-                    "robotiq_refused_connections": robotiq.refused_connections,
+                    "wires": h["wires"],
+                    "frames_served": h["frames_served"],
+                    "calibrations": dict(tac3d.get("calibrations", {})),
+                    "robotiq": robotiq,
+                    "ur": h["ur"],
                 }
             }
 
         run_session(backend, sc, args, seed, recorder=recorder, extra=emulator_stats)
     finally:
-        backend.close()
+        backend.close()  # ur_rtde's interfaces disconnect before their controller goes away
         ems.close()
         if recorder is not None and not recorder.closed:
             recorder.close()
     return 0
+
+
+def _require_ur_rtde() -> None:
+    import importlib.util
+
+    if importlib.util.find_spec("rtde_control") is None:
+        raise TwinError(
+            "hil: the arm over RTDE needs ur_rtde (pip install 'gentle-grasp[hardware]'); "
+            "or run with --arm-wire adapter"
+        )
 
 
 def cmd_rig(args: argparse.Namespace) -> int:

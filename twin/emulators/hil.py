@@ -9,8 +9,14 @@ does not import ``twin.sim``) in ``read_advances: "none"`` mode and serves it:
   frame period, so every datagram carries a new twin frame and the twin runs in wall-clock time;
 * a Robotiq URCap socket server (:class:`~twin.emulators.robotiq_server.RobotiqSocketServer`) whose
   gripper model drives the twin's gripper servo (ack and GET replies, PRE/OBJ/STA, faults);
-* ur_rtde-shaped adapters over the twin's arm (:mod:`twin.emulators.twin_adapters`). The RTDE
-  protocol itself is **not** emulated: the real backend calls the adapters' methods directly.
+* the arm, by ``arm_wire``: ``"rtde"``, a UR controller
+  (:class:`~twin.emulators.ur_controller.URControllerEmulator`: RTDE, the script ports and the dashboard
+  server) that ur_rtde itself connects to; or ``"adapter"``, ur_rtde-shaped Python adapters
+  (:mod:`twin.emulators.twin_adapters`) that the real backend calls directly, for tests that run without
+  ur_rtde or in one process.
+
+ur_rtde's constructors hold the GIL while they wait for the controller, so with ``"rtde"`` the emulators must
+run in another process than the backend: :class:`twin.emulators.process.EmulatorProcess` does that.
 
 :class:`~twin.real.backend.HilRealBackend` ("hil") is the real backend plus ``ground_truth()`` from the twin.
 """
@@ -19,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import socket
+import sys
 import threading
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -27,9 +34,23 @@ from twin.backend import Observation, make_backend
 from twin.emulators.robotiq_server import RobotiqSocketServer, check_listen_port
 from twin.emulators.tac3d_emulator import Tac3DEmulator, check_target_port
 from twin.emulators.twin_adapters import TwinArmControl, TwinArmReceive, twin_arm_factory
+from twin.emulators.ur_controller import ArmSnapshot, URControllerEmulator
 from twin.errors import TwinError, brief
 
-__all__ = ["Emulators", "TwinGripperModel", "check_emulator_ports", "free_ports", "start_emulators"]
+__all__ = [
+    "ARM_WIRES",
+    "Emulators",
+    "TwinArmDrive",
+    "TwinGripperModel",
+    "check_emulator_ports",
+    "free_ports",
+    "start_emulators",
+]
+
+#: the GIL switch interval while a UR controller is served [s]
+UR_SWITCH_INTERVAL_S = 0.00001
+#: how the emulators serve the arm (see the module docstring)
+ARM_WIRES = ("rtde", "adapter")
 
 logger = logging.getLogger(__name__)
 
@@ -83,6 +104,58 @@ class TwinGripperModel:
             return int(s.position_register), int(s.obj), bool(s.velocity_mm_s != 0.0)
 
 
+class TwinArmDrive:
+    """The UR controller emulator's arm over the twin's TCP trajectory: the script's motions, and a snapshot
+    the controller cycle reads without the twin's lock (refreshed after every twin step and command)."""
+
+    def __init__(self, sim: Any, lock: threading.RLock) -> None:
+        self._sim = sim
+        self._lock = lock
+        self._q: tuple[float, ...] = (0.0, -1.57, 1.57, -1.57, -1.57, 0.0)
+        self._qd: tuple[float, ...] = (0.0,) * 6
+        self._q_time = -1.0
+        self._snap = ArmSnapshot((0.0,) * 6, (0.0,) * 6, self._q, self._qd, False)
+        self.refresh()
+
+    def refresh(self, obs: Observation | None = None) -> None:
+        """Take a new snapshot (``obs``: the twin's latest observation, for the joint angles)."""
+        with self._lock:
+            tcp = self._sim.tcp
+            if obs is not None:
+                q = tuple(float(x) for x in obs.arm.q)
+                t = float(self._sim.time_s)
+                if self._q_time >= 0 and t > self._q_time:
+                    self._qd = tuple((a - b) / (t - self._q_time) for a, b in zip(q, self._q, strict=True))
+                self._q, self._q_time = q, t
+            self._snap = ArmSnapshot(tcp.pose(), tcp.twist(), self._q, self._qd, tcp.mode != "idle")
+
+    def snapshot(self) -> ArmSnapshot:
+        return self._snap
+
+    def moving(self) -> bool:
+        return self._snap.moving
+
+    def move_l(self, pose: Sequence[float], speed: float, acceleration: float) -> None:
+        with self._lock:
+            self._sim.tcp.move_l(tuple(pose), speed, acceleration)
+            self.refresh()
+
+    def speed_l(self, xd: Sequence[float], acceleration: float) -> None:
+        with self._lock:
+            self._sim.tcp.speed_l(tuple(xd), acceleration, 0.0)  # until the next command, as in the script
+            self.refresh()
+
+    def servo_l(self, pose: Sequence[float], speed: float, acceleration: float, lookahead_s: float) -> None:
+        with self._lock:
+            self._sim.tcp.servo_l(tuple(pose), speed, acceleration, lookahead_s)
+            self.refresh()
+
+    def stop(self, deceleration: float) -> None:
+        with self._lock:
+            self._sim.tcp.stop(deceleration)
+            self.refresh()
+
+
 class Emulators:
     """The twin and its three faces (Tac3D stream, Robotiq server, arm adapters); see the module docstring.
 
@@ -91,8 +164,11 @@ class Emulators:
     :attr:`robotiq_port`). ``zero_on_calibrate``: whether ``$C`` re-zeroes the stream (the twin's pads have
     no drift to remove, so by default ``$C`` is counted and answered but bakes no frame's noise in).
     ``robotiq_options``: more keyword arguments of the Robotiq server (``max_connections``,
-    ``idle_timeout_s``, ``evict_idle_s``). Ports are checked before the twin is built; a bad port or a
-    bind failure raises :class:`~twin.errors.TwinError`. :attr:`failure` says if a server thread stopped.
+    ``idle_timeout_s``, ``evict_idle_s``). ``arm_wire``: ``"rtde"`` serves a UR controller on ``ur_host``
+    (default ``host``; ur_rtde needs its standard ports there) with ``ur_options`` (keyword arguments of
+    :class:`~twin.emulators.ur_controller.URControllerEmulator`), ``"adapter"`` the Python adapters
+    (:attr:`arm_factory`). Ports are checked before the twin is built; a bad port or a bind failure raises
+    :class:`~twin.errors.TwinError`. :attr:`failure` says if a server thread stopped.
     """
 
     def __init__(
@@ -107,8 +183,14 @@ class Emulators:
         activation_time_s: float = 0.1,
         serve_tactile: bool = True,
         robotiq_options: Mapping[str, Any] | None = None,
+        arm_wire: str = "adapter",
+        ur_host: str | None = None,
+        ur_options: Mapping[str, Any] | None = None,
     ) -> None:
         tac3d_ports = check_emulator_ports(tac3d_ports, robotiq_port) or []
+        if arm_wire not in ARM_WIRES:
+            raise TwinError(f"arm_wire must be one of {', '.join(ARM_WIRES)}, got {brief(arm_wire)}")
+        self.arm_wire = arm_wire
         self.lock = threading.RLock()
         cfg = dict(sim_config)
         cfg["read_advances"] = "none"
@@ -129,7 +211,15 @@ class Emulators:
         self._closed = False
         self.robotiq: RobotiqSocketServer | None = None
         self.tac3d: Tac3DEmulator | None = None
+        self.ur: URControllerEmulator | None = None
+        self.arm_drive = TwinArmDrive(self.sim, self.lock)
+        self.ur_host = ur_host or host
         try:
+            if arm_wire == "rtde":
+                # the controller cycle is 2 ms: with Python's default 5 ms switch interval the twin's stepping
+                # thread would keep the GIL for whole cycles
+                sys.setswitchinterval(min(sys.getswitchinterval(), UR_SWITCH_INTERVAL_S))
+                self.ur = URControllerEmulator(self.arm_drive, host=self.ur_host, **dict(ur_options or {}))
             self.robotiq = RobotiqSocketServer(
                 TwinGripperModel(self.sim, self.lock),
                 host=host,
@@ -146,15 +236,32 @@ class Emulators:
         except BaseException:
             self.close()
             raise
-        self.arm_factory = twin_arm_factory(self.sim, self.lock, observe=self.observation)
+        #: the real backend's arm factory: None (ur_rtde itself) when the arm is on its wire
+        self.arm_factory = (
+            None if self.ur is not None else twin_arm_factory(self.sim, self.lock, observe=self.observation)
+        )
         logger.info(
-            "HIL emulators: Tac3D %s -> %s:%s, Robotiq on %s:%d",
+            "HIL emulators: Tac3D %s -> %s:%s, Robotiq on %s:%d, arm %s",
             self.sensors,
             host,
             self.tac3d_ports,
             host,
             self.robotiq_port,
+            self.wires()["arm"],
         )
+
+    def wires(self) -> dict[str, str]:
+        """Which wire each device is served on."""
+        arm = (
+            f"RTDE {self.ur_host}:{self.ur.ports['rtde']} (ur_rtde), dashboard :{self.ur.ports['dashboard']}"
+            if self.ur is not None
+            else "Python adapter (ur_rtde-shaped, no wire)"
+        )
+        return {
+            "tactile": f"Tac3D UDP -> {self.host}:{','.join(map(str, self.tac3d_ports))}",
+            "gripper": f"Robotiq socket {self.host}:{self.robotiq_port}",
+            "arm": arm,
+        }
 
     def serve_tactile(self) -> Tac3DEmulator:
         """Start the Tac3D stream (once). Starting it after the receivers are bound keeps the first frame
@@ -175,6 +282,7 @@ class Emulators:
             if sn == self.sensors[0]:  # the emulator asks for the sensors in order, once per period
                 self.sim.step(self.frame_period_s)
                 self._obs = self.sim.read()
+                self.arm_drive.refresh(self._obs)
                 self.frames_served += 1
             frame = self._obs.tactile[self.sensors.index(sn)]
         # the emulator numbers the frames and stamps them with its own clock, like a sensor core
@@ -193,7 +301,7 @@ class Emulators:
     def failure(self) -> str | None:
         """One line if a background thread (the Tac3D sender, the Robotiq accept loop) stopped on its own,
         else None: whoever serves the emulators polls it so a dead stream does not go unnoticed."""
-        for part in (self.tac3d, self.robotiq):
+        for part in (self.tac3d, self.robotiq, self.ur):
             if part is not None and part.failure is not None:
                 return part.failure
         return None
@@ -205,6 +313,8 @@ class Emulators:
             "failure": self.failure,
             "tac3d": self.tac3d.health() if self.tac3d is not None else None,
             "robotiq": self.robotiq.health() if self.robotiq is not None else None,
+            "ur": self.ur.health() if self.ur is not None else None,
+            "wires": self.wires(),
         }
 
     @property
@@ -212,12 +322,24 @@ class Emulators:
         return self.robotiq.port if self.robotiq is not None else 0
 
     def arm_adapters(self) -> tuple[TwinArmControl, TwinArmReceive]:
+        if self.arm_factory is None:
+            raise TwinError("the arm is served over RTDE: connect ur_rtde to it, there are no adapters")
         return self.arm_factory(self.host)
+
+    def fault(self, name: str) -> Any:
+        """Inject a fault of the arm's controller: ``protective_stop``, ``drop_rtde`` or ``stop_program``."""
+        if self.ur is None:
+            raise TwinError("arm faults need the arm on its wire (arm_wire='rtde')")
+        if name == "reset_lateness":  # not a fault: a benchmark's new measuring window
+            return self.ur.reset_lateness()
+        if name not in ("protective_stop", "drop_rtde", "stop_program"):
+            raise TwinError(f"unknown fault {brief(name)} (protective_stop, drop_rtde, stop_program)")
+        return getattr(self.ur, name)()
 
     def rig_config(self, *, source: str = "builtin", **overrides: Any) -> dict[str, Any]:
         """A rig config for the real backend pointing at these emulators (merge ``overrides`` over it)."""
         cfg: dict[str, Any] = {
-            "robot_ip": self.host,
+            "robot_ip": self.ur_host,
             "gripper": {"port": self.robotiq_port, "timeout_s": 1.0},
             "tactile": {
                 "source": source,
@@ -246,6 +368,8 @@ class Emulators:
             self.tac3d.close()
         if self.robotiq is not None:
             self.robotiq.close()
+        if self.ur is not None:
+            self.ur.close()
         with self.lock:
             self.sim.close()
 

@@ -3,16 +3,26 @@
 ``arm_factory(robot_ip) -> (control, receive)`` with the same method names.
 
 :class:`ArmChannel` reads the TCP pose, speed and joints every tick, latches a halt by the robot
-controller (a safety mode other than normal or reduced, a robot mode other than running) until
-the next activation, reconnects with backoff, and writes motions within the rig's limits
-(:mod:`twin.real.limits`). ``stop()`` is the safety stop the backend's watchdog and the gripper's
-faults call; ``stopped`` holds until the backend clears it.
+controller (a safety mode other than normal or reduced, a robot mode other than running, or the
+control script no longer running: stopped from the dashboard or the pendant, or ended by a runtime
+error) until the next activation, reconnects with backoff, and writes motions within the rig's
+limits (:mod:`twin.real.limits`). ``stop()`` is the safety stop the backend's watchdog and the
+gripper's faults call (``speedStop`` / ``servoStop`` after a speedL / servoL, since ur_rtde's script
+runs those in threads that a stopL leaves running; stopL otherwise); ``stopped`` holds until the
+backend clears it.
+
+Each ur_rtde interface is watched on its own: the control interface reconnects by itself after a
+dropped connection, the receive interface does not (it keeps returning its last values), so a
+receive interface that reports itself disconnected is reconnected here, and its data are not used
+meanwhile. :meth:`ArmChannel.prepare` (at activation) uploads the control script again if it is not
+running and waits for it.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -79,6 +89,7 @@ class ArmChannel(DeviceChannel):
         self.halted: str | None = None
         self.safety_mode: int | None = None
         self.robot_mode: int | None = None
+        self._last_kind: str | None = None  # the last motion written (which stop ends it)
 
     def connect(self) -> None:
         rig = self.rig
@@ -90,6 +101,23 @@ class ArmChannel(DeviceChannel):
         else:
             self.control, self.receive = ur_rtde_factory(rig.robot_ip, frequency_hz=rig.rtde.frequency_hz)
         self.ok = True
+
+    def prepare(self, *, timeout_s: float = 5.0) -> None:
+        """Before anything moves: if the control interface says its script is not running (stopped from
+        the dashboard, or after a protective stop), upload it again and wait up to ``timeout_s``."""
+        c = self.control
+        if c is None or not self.ok or not hasattr(c, "isProgramRunning") or not hasattr(c, "reuploadScript"):
+            return
+        try:
+            if c.isProgramRunning():
+                return
+            self._event("arm: the control script is not running; uploading it again", level=logging.WARNING)
+            c.reuploadScript()
+            deadline = time.monotonic() + timeout_s  # wall time: the script starts on the controller's clock
+            while not c.isProgramRunning() and time.monotonic() < deadline:
+                time.sleep(0.01)
+        except RuntimeError as e:
+            self.lost(f"re-uploading the control script failed: {e}")
 
     def read(self) -> None:
         if self.receive is None:
@@ -124,11 +152,18 @@ class ArmChannel(DeviceChannel):
             self.counters["arm_errors"] += 1
             return
         self.safety_mode, self.robot_mode = safety, robot
+        try:
+            c = self.control
+            running = bool(c.isProgramRunning()) if c is not None and hasattr(c, "isProgramRunning") else True
+        except RuntimeError:
+            running = True  # a lost link is the link check's business
         why = None
         if safety is not None and safety not in _SAFETY_MODES_OK:
             why = f"safety mode {safety} ({_SAFETY_MODE_NAMES.get(safety, 'unknown')})"
         elif robot is not None and robot != _ROBOT_MODE_RUNNING:
             why = f"robot mode {robot} (not running)"
+        elif not running:
+            why = "the control script is not running (stopped on the controller)"
         if why is not None and self.halted is None:
             self.halted = why
             self.counters["arm_safety_halts"] += 1
@@ -139,40 +174,42 @@ class ArmChannel(DeviceChannel):
             )
 
     def _check_link(self) -> None:
-        c = self.control
+        c, r = self.control, self.receive
         if c is None:
             return
-        try:
-            connected = bool(c.isConnected())
-        except RuntimeError:
-            connected = False
-        if connected and not self.ok:
-            self.ok = True
-        elif not connected and self.ok:
-            self.lost("control interface disconnected")
-        if not self.ok and self._clock() >= self._retry_s:
-            if not hasattr(c, "reconnect"):
-                return
+        links = [(c, "control")] + ([(r, "receive")] if r is not None and hasattr(r, "isConnected") else [])
+        down = []
+        for iface, name in links:
             try:
-                ok = bool(c.reconnect())
-                if (
-                    ok
-                    and self.receive is not None
-                    and hasattr(self.receive, "isConnected")
-                    and not self.receive.isConnected()
-                    and hasattr(self.receive, "reconnect")
-                ):
-                    ok = bool(self.receive.reconnect())
+                if not iface.isConnected():
+                    down.append((iface, name))
+            except RuntimeError:
+                down.append((iface, name))
+        if not down:
+            if not self.ok:
+                self.ok = True
+            return
+        if self.ok:
+            self.lost(f"{' and '.join(n for _, n in down)} interface disconnected")
+        if self._clock() < self._retry_s:
+            return
+        ok = True
+        for iface, _name in down:
+            if not hasattr(iface, "reconnect"):
+                ok = False
+                continue
+            try:
+                ok = bool(iface.reconnect()) and ok
             except RuntimeError:
                 ok = False
-            if ok:
-                self.ok = True
-                self._backoff_s = 0.1
-                self.counters["arm_reconnects"] += 1
-                self._event("arm: reconnected", level=logging.INFO)
-            else:
-                self._backoff_s = min(2.0, self._backoff_s * 2)
-                self._retry_s = self._clock() + self._backoff_s
+        if ok:
+            self.ok = True
+            self._backoff_s = 0.1
+            self.counters["arm_reconnects"] += 1
+            self._event("arm: reconnected", level=logging.INFO)
+        else:
+            self._backoff_s = min(2.0, self._backoff_s * 2)
+            self._retry_s = self._clock() + self._backoff_s
 
     def lost(self, why: str) -> None:
         if self.ok:
@@ -186,10 +223,21 @@ class ArmChannel(DeviceChannel):
         if self.rig.dry_run or self.control is None or not self.ok:
             return
         try:
-            self.control.stopL(self.rig.watchdog.stop_acc_m_s2)
+            self._stop_motion(self.rig.watchdog.stop_acc_m_s2)
             self.counters["safety_stops"] += 1
         except RuntimeError as e:
             self.lost(f"stopL ({why}) failed: {e}")
+
+    def _stop_motion(self, acceleration: float) -> None:
+        """Stop whatever the last motion started (see the module docstring)."""
+        c = self.control
+        if self._last_kind == "speedL" and hasattr(c, "speedStop"):
+            c.speedStop(acceleration)
+        elif self._last_kind == "servoL" and hasattr(c, "servoStop"):
+            c.servoStop(acceleration)
+        else:
+            c.stopL(acceleration)
+        self._last_kind = None
 
     def _refuse(self, why: str) -> None:
         self.counters["arm_refused"] += 1
@@ -213,7 +261,7 @@ class ArmChannel(DeviceChannel):
         ok = True
         try:
             if a.kind == "stop":
-                self.control.stopL(lim.acceleration)
+                self._stop_motion(lim.acceleration)
             elif a.kind == "speedL":
                 ok = self.control.speedL(list(lim.target), lim.acceleration, lim.time)
             elif a.kind == "moveL":
@@ -225,6 +273,8 @@ class ArmChannel(DeviceChannel):
         except RuntimeError as e:
             self.lost(f"{a.kind} failed: {e}")
             return
+        if a.kind != "stop":
+            self._last_kind = a.kind
         if ok is False:  # ur_rtde: the controller did not take the command
             self.counters["arm_motion_rejected"] += 1
             self._event(f"arm: the robot controller rejected {a.kind}")

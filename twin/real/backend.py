@@ -212,6 +212,8 @@ class RealBackend(BackendBase):
         self._gripper.start()
         arm = self._arm_channel
         arm.halted = None
+        if not rig.dry_run:
+            arm.prepare()
         arm.read()
         if arm.halted is not None and not rig.dry_run:
             raise RigConnectionError(

@@ -1,0 +1,114 @@
+"""Benchmark of the UR controller emulator on its wire, with the unmodified ur_rtde library as the client.
+
+The emulators run in their own process (as in ``python -m twin hil``) with the twin stepped in real time by
+the Tac3D stream; ur_rtde's receive interface streams every output at 500 Hz. Measured in one run:
+
+* the RTDE output rate seen by ur_rtde (its timestamps) and the controller cycles late by more than half a
+  cycle (1 ms), first with the twin idle (the reference: the controller alone in its process), then with
+  the twin stepping in real time;
+* the round trip of a moveL: from the call (asynchronous) to the first TCP motion ur_rtde reads back,
+  against the twin's frame period, which bounds it from below (the twin moves in 33 ms frames).
+
+Usage: ``.venv/bin/python benchmarks/bench_rtde.py [--seconds 10] [--moves 20]``. Prints figures; the last
+line is JSON. Targets: rate 500 Hz with under 1 % late cycles while the twin runs in real time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+from twin.emulators.process import EmulatorProcess
+from twin.emulators.ur_controller import pick_loopback_host
+
+
+def stream(ep: EmulatorProcess, receive: object, seconds: float) -> dict[str, float]:
+    """The output rate ur_rtde sees (distinct timestamps per wall second) and the controller's lateness."""
+    ep.fault("reset_lateness")
+    seen = set()
+    t0 = time.monotonic()
+    ts0 = receive.getTimestamp()  # type: ignore[attr-defined]
+    while time.monotonic() - t0 < seconds:
+        seen.add(receive.getTimestamp())  # type: ignore[attr-defined]
+        time.sleep(0.0002)
+    wall = time.monotonic() - t0
+    ts1 = receive.getTimestamp()  # type: ignore[attr-defined]
+    lat = ep.health()["ur"]["lateness"]
+    return {
+        "rate_hz": (ts1 - ts0) * 500.0 / wall,  # the controller's clock advances 2 ms per package
+        "timestamps_seen_per_s": len(seen) / wall,
+        "late_fraction": lat["late_fraction"],
+        "lateness_p50_ms": lat["p50_ms"],
+        "lateness_p99_ms": lat["p99_ms"],
+        "cycles": lat["cycles"],
+    }
+
+
+def movel_round_trips(control: object, receive: object, n: int) -> list[float]:
+    """Seconds from an asynchronous moveL call to the first TCP motion read back, ``n`` times (up and down
+    1 cm in turn, waiting for each move to end)."""
+    out = []
+    for i in range(n):
+        pose = list(receive.getActualTCPPose())  # type: ignore[attr-defined]
+        target = list(pose)
+        target[2] += 0.01 if i % 2 == 0 else -0.01
+        t0 = time.perf_counter()
+        control.moveL(target, 0.25, 1.2, True)  # type: ignore[attr-defined]
+        while receive.getActualTCPPose() == pose and time.perf_counter() - t0 < 2.0:  # type: ignore[attr-defined]
+            time.sleep(0.0002)
+        out.append(time.perf_counter() - t0)
+        while abs(receive.getActualTCPPose()[2] - target[2]) > 1e-6 and time.perf_counter() - t0 < 5.0:  # type: ignore[attr-defined]
+            time.sleep(0.001)
+        time.sleep(0.05)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=10.0, help="length of each streaming window")
+    ap.add_argument("--moves", type=int, default=20, help="moveL round trips to time")
+    args = ap.parse_args()
+
+    import rtde_control
+    import rtde_receive
+
+    host = pick_loopback_host()
+    with EmulatorProcess(scenario="cup_watering", arm_wire="rtde", ur_host=host, serve_tactile=False) as ep:
+        receive = rtde_receive.RTDEReceiveInterface(host)
+        control = rtde_control.RTDEControlInterface(host)
+        try:
+            idle = stream(ep, receive, args.seconds)
+            ep.serve_tactile()  # from now on the twin steps in real time
+            time.sleep(1.0)
+            frames0 = ep.frames_served
+            live = stream(ep, receive, args.seconds)
+            twin_rtf = (ep.frames_served - frames0) / 30.0 / args.seconds
+            trips = movel_round_trips(control, receive, args.moves)
+        finally:
+            control.disconnect()
+            receive.disconnect()
+    trips_ms = sorted(t * 1e3 for t in trips)
+    frame_ms = 1e3 / 30.0
+    p50 = statistics.median(trips_ms)
+    p90 = trips_ms[min(len(trips_ms) - 1, int(0.9 * len(trips_ms)))]
+    ok = live["late_fraction"] < 0.01 and abs(live["rate_hz"] - 500.0) < 5.0
+    print(f"RTDE rate, twin idle (reference):         {idle['rate_hz']:7.1f} Hz, "
+          f"late {100 * idle['late_fraction']:.2f} % (p99 {idle['lateness_p99_ms']:.2f} ms)")
+    print(f"RTDE rate, twin in real time:             {live['rate_hz']:7.1f} Hz, "
+          f"late {100 * live['late_fraction']:.2f} % (p99 {live['lateness_p99_ms']:.2f} ms)  (target < 1 %)")
+    print(f"twin real-time factor meanwhile:          {twin_rtf:7.2f}")
+    print(f"moveL call -> first motion read back:     median {p50:.1f} ms, p90 {p90:.1f} ms "
+          f"(twin frame period {frame_ms:.1f} ms; ratio {p50 / frame_ms:.2f})")
+    print(json.dumps({
+        "idle": idle, "live": live, "twin_rtf": round(twin_rtf, 3),
+        "movel_first_motion_ms": {"p50": round(p50, 2), "p90": round(p90, 2), "all": [round(t, 2) for t in trips_ms]},
+        "frame_period_ms": round(frame_ms, 2), "movel_over_frame": round(p50 / frame_ms, 3),
+        "late_ratio_live_over_idle": round(live["late_fraction"] / max(idle["late_fraction"], 1e-6), 2),
+        "ok": ok,
+    }))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,7 +1,8 @@
 """Benchmark of the UR controller emulator on its wire, with the unmodified ur_rtde library as the client.
 
-The emulators run in their own process (as in ``python -m twin hil``) with the twin stepped in real time by
-the Tac3D stream; ur_rtde's receive interface streams every output at 500 Hz. Measured in one run:
+The emulators run as in ``python -m twin hil`` (the twin stepped in real time by the Tac3D stream, the UR
+controller in a process of its own) and ur_rtde's receive interface streams every output at 500 Hz.
+Measured in one run:
 
 * the RTDE output rate seen by ur_rtde (its timestamps) and the controller cycles late by more than half a
   cycle (1 ms), first with the twin idle (the reference: the controller alone in its process), then with
@@ -20,13 +21,14 @@ import json
 import statistics
 import time
 
-from twin.emulators.process import EmulatorProcess
+from twin.emulators.hil import Emulators, start_emulators
 from twin.emulators.ur_controller import pick_loopback_host
 
 
-def stream(ep: EmulatorProcess, receive: object, seconds: float) -> dict[str, float]:
+def stream(ems: Emulators, receive: object, seconds: float) -> dict[str, float]:
     """The output rate ur_rtde sees (distinct timestamps per wall second) and the controller's lateness."""
-    ep.fault("reset_lateness")
+    assert ems.ur is not None
+    ems.ur.call("reset_lateness")
     seen = set()
     t0 = time.monotonic()
     ts0 = receive.getTimestamp()  # type: ignore[attr-defined]
@@ -35,7 +37,7 @@ def stream(ep: EmulatorProcess, receive: object, seconds: float) -> dict[str, fl
         time.sleep(0.0002)
     wall = time.monotonic() - t0
     ts1 = receive.getTimestamp()  # type: ignore[attr-defined]
-    lat = ep.health()["ur"]["lateness"]
+    lat = ems.ur.call("health")["lateness"]
     return {
         "rate_hz": (ts1 - ts0) * 500.0 / wall,  # the controller's clock advances 2 ms per package
         "timestamps_seen_per_s": len(seen) / wall,
@@ -75,16 +77,16 @@ def main() -> None:
     import rtde_receive
 
     host = pick_loopback_host()
-    with EmulatorProcess(scenario="cup_watering", arm_wire="rtde", ur_host=host, serve_tactile=False) as ep:
+    with start_emulators("cup_watering", arm_wire="rtde", ur_host=host, serve_tactile=False) as ems:
         receive = rtde_receive.RTDEReceiveInterface(host)
         control = rtde_control.RTDEControlInterface(host)
         try:
-            idle = stream(ep, receive, args.seconds)
-            ep.serve_tactile()  # from now on the twin steps in real time
+            idle = stream(ems, receive, args.seconds)
+            ems.serve_tactile()  # from now on the twin steps in real time
             time.sleep(1.0)
-            frames0 = ep.frames_served
-            live = stream(ep, receive, args.seconds)
-            twin_rtf = (ep.frames_served - frames0) / 30.0 / args.seconds
+            frames0 = ems.frames_served
+            live = stream(ems, receive, args.seconds)
+            twin_rtf = (ems.frames_served - frames0) / 30.0 / args.seconds
             trips = movel_round_trips(control, receive, args.moves)
         finally:
             control.disconnect()
@@ -94,20 +96,39 @@ def main() -> None:
     p50 = statistics.median(trips_ms)
     p90 = trips_ms[min(len(trips_ms) - 1, int(0.9 * len(trips_ms)))]
     ok = live["late_fraction"] < 0.01 and abs(live["rate_hz"] - 500.0) < 5.0
-    print(f"RTDE rate, twin idle (reference):         {idle['rate_hz']:7.1f} Hz, "
-          f"late {100 * idle['late_fraction']:.2f} % (p99 {idle['lateness_p99_ms']:.2f} ms)")
-    print(f"RTDE rate, twin in real time:             {live['rate_hz']:7.1f} Hz, "
-          f"late {100 * live['late_fraction']:.2f} % (p99 {live['lateness_p99_ms']:.2f} ms)  (target < 1 %)")
+    print(
+        f"RTDE rate, twin idle (reference):         {idle['rate_hz']:7.1f} Hz, "
+        f"late {100 * idle['late_fraction']:.2f} % (p99 {idle['lateness_p99_ms']:.2f} ms)"
+    )
+    print(
+        f"RTDE rate, twin in real time:             {live['rate_hz']:7.1f} Hz, "
+        f"late {100 * live['late_fraction']:.2f} % (p99 {live['lateness_p99_ms']:.2f} ms)  (target < 1 %)"
+    )
     print(f"twin real-time factor meanwhile:          {twin_rtf:7.2f}")
-    print(f"moveL call -> first motion read back:     median {p50:.1f} ms, p90 {p90:.1f} ms "
-          f"(twin frame period {frame_ms:.1f} ms; ratio {p50 / frame_ms:.2f})")
-    print(json.dumps({
-        "idle": idle, "live": live, "twin_rtf": round(twin_rtf, 3),
-        "movel_first_motion_ms": {"p50": round(p50, 2), "p90": round(p90, 2), "all": [round(t, 2) for t in trips_ms]},
-        "frame_period_ms": round(frame_ms, 2), "movel_over_frame": round(p50 / frame_ms, 3),
-        "late_ratio_live_over_idle": round(live["late_fraction"] / max(idle["late_fraction"], 1e-6), 2),
-        "ok": ok,
-    }))
+    print(
+        f"moveL call -> first motion read back:     median {p50:.1f} ms, p90 {p90:.1f} ms "
+        f"(twin frame period {frame_ms:.1f} ms; ratio {p50 / frame_ms:.2f})"
+    )
+    print(
+        json.dumps(
+            {
+                "idle": idle,
+                "live": live,
+                "twin_rtf": round(twin_rtf, 3),
+                "movel_first_motion_ms": {
+                    "p50": round(p50, 2),
+                    "p90": round(p90, 2),
+                    "all": [round(t, 2) for t in trips_ms],
+                },
+                "frame_period_ms": round(frame_ms, 2),
+                "movel_over_frame": round(p50 / frame_ms, 3),
+                "late_ratio_live_over_idle": round(
+                    live["late_fraction"] / max(idle["late_fraction"], 1e-6), 2
+                ),
+                "ok": ok,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -7,8 +7,8 @@
     python -m twin rig RIG.yaml --scenario cup_watering --i-understand-the-robot-will-move
 
 ``hil`` runs the scenario in the closed loop through the real backend's own protocol code (Tac3D UDP,
-Robotiq socket, and ur_rtde against the UR controller emulator, which then runs in a process of its
-own: :mod:`twin.emulators.process`) against the emulated twin; ``rig`` runs it on the rig the YAML
+Robotiq socket, and ur_rtde against the UR controller emulator, which runs in a process of its own:
+:mod:`twin.emulators.ur_process`) against the emulated twin; ``rig`` runs it on the rig the YAML
 points at. Both take
 the run flags of ``run`` (``--record``, ``--dashboard``, ``--trace``, ...; :mod:`twin.cli.flags`) and
 run in the same session (:func:`twin.cli.session.run_session`).
@@ -138,19 +138,15 @@ def cmd_hil(args: argparse.Namespace) -> int:
 
     sc, seed = _scenario(args)
     recorder = open_recorder(args, sc, seed)
-    ems: Any
-    if args.arm_wire == "rtde":
-        from twin.emulators.process import EmulatorProcess
-        from twin.emulators.ur_controller import pick_loopback_host
-        _require_ur_rtde()
-        ems = EmulatorProcess(
-            scenario=args.scenario, seed=seed, serve_tactile=False, arm_wire="rtde",
-            ur_host=args.ur_host or pick_loopback_host(),
-        )  # fmt: skip
-    else:
-        from twin.emulators.hil import start_emulators
+    from twin.emulators.hil import start_emulators
 
-        ems = start_emulators(sc, seed=seed, serve_tactile=False, arm_wire="adapter")
+    ur_host = None
+    if args.arm_wire == "rtde":
+        from twin.emulators.ur_controller import pick_loopback_host
+
+        _require_ur_rtde()
+        ur_host = args.ur_host or pick_loopback_host()
+    ems = start_emulators(sc, seed=seed, serve_tactile=False, arm_wire=args.arm_wire, ur_host=ur_host)
     backend = HilRealBackend(emulators=ems)
     try:
         backend.configure(ems.rig_config(source=args.tactile_source))  # binds the receivers, connects

@@ -15,8 +15,8 @@ does not import ``twin.sim``) in ``read_advances: "none"`` mode and serves it:
   (:mod:`twin.emulators.twin_adapters`) that the real backend calls directly, for tests that run without
   ur_rtde or in one process.
 
-ur_rtde's constructors hold the GIL while they wait for the controller, so with ``"rtde"`` the emulators must
-run in another process than the backend: :class:`twin.emulators.process.EmulatorProcess` does that.
+With ``"rtde"`` the controller runs in a process of its own (:mod:`twin.emulators.ur_process`) and drives the
+twin's arm in this one; the backend, with ur_rtde, may run in this process.
 
 :class:`~twin.real.backend.HilRealBackend` ("hil") is the real backend plus ``ground_truth()`` from the twin.
 """
@@ -25,16 +25,16 @@ from __future__ import annotations
 
 import logging
 import socket
-import sys
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 from twin.backend import Observation, make_backend
 from twin.emulators.robotiq_server import RobotiqSocketServer, check_listen_port
 from twin.emulators.tac3d_emulator import Tac3DEmulator, check_target_port
 from twin.emulators.twin_adapters import TwinArmControl, TwinArmReceive, twin_arm_factory
-from twin.emulators.ur_controller import ArmSnapshot, URControllerEmulator
+from twin.emulators.ur_controller import ArmSnapshot
+from twin.emulators.ur_process import ControllerProcess
 from twin.errors import TwinError, brief
 
 __all__ = [
@@ -47,8 +47,6 @@ __all__ = [
     "start_emulators",
 ]
 
-#: the GIL switch interval while a UR controller is served [s]
-UR_SWITCH_INTERVAL_S = 0.00001
 #: how the emulators serve the arm (see the module docstring)
 ARM_WIRES = ("rtde", "adapter")
 
@@ -106,11 +104,13 @@ class TwinGripperModel:
 
 class TwinArmDrive:
     """The UR controller emulator's arm over the twin's TCP trajectory: the script's motions, and a snapshot
-    the controller cycle reads without the twin's lock (refreshed after every twin step and command)."""
+    the controller cycle reads without the twin's lock (refreshed after every twin step and command, and
+    handed to ``on_snapshot``, the controller process's link, if set)."""
 
     def __init__(self, sim: Any, lock: threading.RLock) -> None:
         self._sim = sim
         self._lock = lock
+        self.on_snapshot: Callable[[ArmSnapshot], None] | None = None
         self._q: tuple[float, ...] = (0.0, -1.57, 1.57, -1.57, -1.57, 0.0)
         self._qd: tuple[float, ...] = (0.0,) * 6
         self._q_time = -1.0
@@ -128,6 +128,8 @@ class TwinArmDrive:
                     self._qd = tuple((a - b) / (t - self._q_time) for a, b in zip(q, self._q, strict=True))
                 self._q, self._q_time = q, t
             self._snap = ArmSnapshot(tcp.pose(), tcp.twist(), self._q, self._qd, tcp.mode != "idle")
+            if self.on_snapshot is not None:
+                self.on_snapshot(self._snap)
 
     def snapshot(self) -> ArmSnapshot:
         return self._snap
@@ -165,10 +167,10 @@ class Emulators:
     no drift to remove, so by default ``$C`` is counted and answered but bakes no frame's noise in).
     ``robotiq_options``: more keyword arguments of the Robotiq server (``max_connections``,
     ``idle_timeout_s``, ``evict_idle_s``). ``arm_wire``: ``"rtde"`` serves a UR controller on ``ur_host``
-    (default ``host``; ur_rtde needs its standard ports there) with ``ur_options`` (keyword arguments of
-    :class:`~twin.emulators.ur_controller.URControllerEmulator`), ``"adapter"`` the Python adapters
-    (:attr:`arm_factory`). Ports are checked before the twin is built; a bad port or a bind failure raises
-    :class:`~twin.errors.TwinError`. :attr:`failure` says if a server thread stopped.
+    (default ``host``; ur_rtde needs its standard ports there) in a process of its own, with ``ur_options``
+    (keyword arguments of :class:`~twin.emulators.ur_controller.URControllerEmulator`), ``"adapter"`` the
+    Python adapters (:attr:`arm_factory`). Ports are checked before the twin is built; a bad port or a bind
+    failure raises :class:`~twin.errors.TwinError`. :attr:`failure` says if a server thread stopped.
     """
 
     def __init__(
@@ -211,15 +213,14 @@ class Emulators:
         self._closed = False
         self.robotiq: RobotiqSocketServer | None = None
         self.tac3d: Tac3DEmulator | None = None
-        self.ur: URControllerEmulator | None = None
+        self.ur: ControllerProcess | None = None
         self.arm_drive = TwinArmDrive(self.sim, self.lock)
         self.ur_host = ur_host or host
         try:
             if arm_wire == "rtde":
-                # the controller cycle is 2 ms: with Python's default 5 ms switch interval the twin's stepping
-                # thread would keep the GIL for whole cycles
-                sys.setswitchinterval(min(sys.getswitchinterval(), UR_SWITCH_INTERVAL_S))
-                self.ur = URControllerEmulator(self.arm_drive, host=self.ur_host, **dict(ur_options or {}))
+                options = dict(ur_options or {})
+                self.ur = ControllerProcess(self.arm_drive, self.lock, host=self.ur_host, **options)
+                self.arm_drive.on_snapshot = self.ur.publish
             self.robotiq = RobotiqSocketServer(
                 TwinGripperModel(self.sim, self.lock),
                 host=host,
@@ -330,11 +331,9 @@ class Emulators:
         """Inject a fault of the arm's controller: ``protective_stop``, ``drop_rtde`` or ``stop_program``."""
         if self.ur is None:
             raise TwinError("arm faults need the arm on its wire (arm_wire='rtde')")
-        if name == "reset_lateness":  # not a fault: a benchmark's new measuring window
-            return self.ur.reset_lateness()
         if name not in ("protective_stop", "drop_rtde", "stop_program"):
             raise TwinError(f"unknown fault {brief(name)} (protective_stop, drop_rtde, stop_program)")
-        return getattr(self.ur, name)()
+        return self.ur.call(name)
 
     def rig_config(self, *, source: str = "builtin", **overrides: Any) -> dict[str, Any]:
         """A rig config for the real backend pointing at these emulators (merge ``overrides`` over it)."""

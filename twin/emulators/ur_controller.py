@@ -35,9 +35,9 @@ connection closed), dashboard lines to 1 KiB, programs to 1 MiB; peers are check
 loses them (counted) and is disconnected once 256 KiB are pending, so it cannot stall the controller
 cycle.
 
-Run the emulator in a process of its own when ur_rtde is the client: ur_rtde's interface constructors
-hold the GIL while they wait for the controller's replies, so a controller in the same process would
-never answer (see :mod:`twin.emulators.process`).
+Run the emulator in a process of its own when ur_rtde is the client (:mod:`twin.emulators.ur_process`):
+ur_rtde's interface constructors hold the GIL while they wait for the controller's replies, so a
+controller in the same process would never answer.
 
 One module for the controller: the three servers share its state (modes, registers, the running
 script) and each reply depends on it.

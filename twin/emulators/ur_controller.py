@@ -85,6 +85,7 @@ CYCLE_HZ = 500.0
 _MAX_PENDING_BYTES = 256 * 1024
 _MAX_DASHBOARD_LINE = 1024
 _MAX_PROGRAM_BYTES = 1 << 20
+_CAPTURE_CHUNKS = 2000
 #: how fast the arm halts on a protective stop and on a program stop [m/s^2]
 PROTECTIVE_STOP_DECEL = 10.0
 PROGRAM_STOP_DECEL = 4.0
@@ -158,12 +159,18 @@ class _RtdeClient:
         self.send_lock = threading.Lock()
         self.packages_sent = 0
         self.packages_dropped = 0
+        self.log: list[tuple[str, bytes]] | None = None  # the captured bytes, if capturing
+
+    def record(self, direction: str, data: bytes) -> None:
+        if self.log is not None and len(self.log) < _CAPTURE_CHUNKS:
+            self.log.append((direction, data))
 
     def send(self, data: bytes) -> bool:
         """Queue ``data`` and write what the socket takes now; False when the client is too far behind."""
         with self.send_lock:
             if self.closed:
                 return False
+            self.record("out", data)  # in the order the bytes go out
             self.pending += data
             try:
                 while self.pending:
@@ -182,7 +189,8 @@ class URControllerEmulator:
     ones (:attr:`ports`), but ur_rtde only connects to the standard ports 30004, 29999 and 30003, so
     several emulators on one machine need several loopback addresses (``host``, e.g. 127.0.0.2).
 
-    ``capture``: keep every RTDE byte exchanged, per connection (``captured``), for tests of the layout.
+    ``capture``: keep the first 2000 reads and writes of RTDE bytes on each connection (``captured``: per
+    connection, a list of ``("in" | "out", bytes)`` in order), for tests of the layout.
     """
 
     def __init__(
@@ -526,10 +534,11 @@ class URControllerEmulator:
     # ------------------------------------------------------------------------------------------ RTDE
     def _serve_rtde(self, conn: socket.socket, peer: tuple[str, int], stop: threading.Event) -> None:
         conn.setblocking(False)
+        conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 64 * 1024)  # a lagging client shows in seconds
         c = _RtdeClient(conn, peer)
-        log: list[tuple[str, bytes]] | None = [] if self.capture else None
-        if log is not None:
-            self.captured.append(log)
+        if self.capture:
+            c.log = []
+            self.captured.append(c.log)
         with self._lock:
             self._clients.append(c)
             self.counters["rtde_connections"] += 1
@@ -542,8 +551,7 @@ class URControllerEmulator:
                 data = conn.recv(65536)
                 if not data:
                     break
-                if log is not None:
-                    log.append(("in", data))
+                c.record("in", data)
                 buf += data
                 while len(buf) >= wire.HEADER.size:
                     size, kind = wire.HEADER.unpack_from(buf)
@@ -555,8 +563,6 @@ class URControllerEmulator:
                     del buf[:size]
                     reply = self._rtde_message(c, kind, payload)
                     if reply is not None:
-                        if log is not None:
-                            log.append(("out", reply))
                         c.send(reply)
         except wire.RtdeProtocolError as e:
             self.counters["rtde_protocol_errors"] += 1
@@ -585,6 +591,8 @@ class URControllerEmulator:
             self._release(c)
 
     def _rtde_message(self, c: _RtdeClient, kind: int, payload: bytes) -> bytes | None:
+        if kind not in wire.MESSAGE_TYPES:
+            raise wire.RtdeProtocolError(f"an unknown message type {kind}")
         if kind == wire.REQUEST_PROTOCOL_VERSION:
             if len(payload) != 2:
                 raise wire.RtdeProtocolError("a protocol version request that is not 2 bytes")
@@ -609,9 +617,7 @@ class URControllerEmulator:
         if kind == wire.DATA_PACKAGE:
             self._data_package(c, payload)
             return None
-        if kind == wire.TEXT_MESSAGE:
-            return None
-        raise wire.RtdeProtocolError(f"an unknown message type {kind}")
+        return None  # a client's text message
 
     def _setup_outputs(self, c: _RtdeClient, payload: bytes) -> bytes:
         if len(payload) < 8:
@@ -680,6 +686,7 @@ class URControllerEmulator:
         conn.settimeout(0.05)
         conn.sendall(b"Connected: Universal Robots Dashboard Server\n")
         buf = bytearray()
+        too_long = False  # inside a request line over the limit: its bytes are dropped up to its newline
         while not stop.is_set():
             try:
                 data = conn.recv(4096)
@@ -691,13 +698,18 @@ class URControllerEmulator:
             while (nl := buf.find(b"\n")) >= 0:
                 line = bytes(buf[:nl]).decode("utf-8", "replace").strip()
                 del buf[: nl + 1]
+                if too_long:
+                    too_long = False
+                    self.counters["dashboard_unknown"] += 1
+                    conn.sendall(b"could not understand: a line over 1024 bytes\n")
+                    continue
                 reply, close = self.dashboard_reply(line)
                 conn.sendall(reply.encode("utf-8", "replace") + b"\n")
                 if close:
                     return
             if len(buf) > _MAX_DASHBOARD_LINE:
                 buf.clear()
-                conn.sendall(b"could not understand: a line over 1024 bytes\n")
+                too_long = True
 
     def dashboard_reply(self, line: str) -> tuple[str, bool]:
         """The dashboard server's reply to one request line, and whether it closes the connection."""

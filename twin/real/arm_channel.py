@@ -11,17 +11,20 @@ gripper's faults call (``speedStop`` / ``servoStop`` after a speedL / servoL, si
 runs those in threads that a stopL leaves running; stopL otherwise); ``stopped`` holds until the
 backend clears it.
 
-Each ur_rtde interface is watched on its own: the control interface reconnects by itself after a
-dropped connection, the receive interface does not (it keeps returning its last values), so a
-receive interface that reports itself disconnected is reconnected here, and its data are not used
-meanwhile. :meth:`ArmChannel.prepare` (at activation) uploads the control script again if it is not
-running and waits for it.
+Both ur_rtde interfaces are watched. When either reports itself disconnected, both are disconnected
+and reconnected, in a thread of the channel's own (``disconnect`` waits 0.5 s per interface), while
+arm writes are dropped and counted: the receive interface does not reconnect by itself (it keeps
+returning its last values), and ur_rtde 1.6.5's control interface does, but its receive thread never
+clears its reconnect flag, so it reconnects over and over, stopping and uploading its script each
+time, until ``disconnect()`` stops it. :meth:`ArmChannel.prepare` (at activation) uploads the
+control script again if it is not running and waits for it.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -90,6 +93,8 @@ class ArmChannel(DeviceChannel):
         self.safety_mode: int | None = None
         self.robot_mode: int | None = None
         self._last_kind: str | None = None  # the last motion written (which stop ends it)
+        self._recovery: threading.Thread | None = None  # reconnecting the interfaces
+        self._recovered = False
 
     def connect(self) -> None:
         rig = self.rig
@@ -177,39 +182,51 @@ class ArmChannel(DeviceChannel):
         c, r = self.control, self.receive
         if c is None:
             return
-        links = [(c, "control")] + ([(r, "receive")] if r is not None and hasattr(r, "isConnected") else [])
-        down = []
-        for iface, name in links:
-            try:
-                if not iface.isConnected():
-                    down.append((iface, name))
-            except RuntimeError:
-                down.append((iface, name))
-        if not down:
-            if not self.ok:
+        if self._recovery is not None:
+            if self._recovery.is_alive():
+                return
+            self._recovery = None
+            if self._recovered:
                 self.ok = True
-            return
-        if self.ok:
-            self.lost(f"{' and '.join(n for _, n in down)} interface disconnected")
-        if self._clock() < self._retry_s:
-            return
-        ok = True
-        for iface, _name in down:
-            if not hasattr(iface, "reconnect"):
-                ok = False
-                continue
-            try:
-                ok = bool(iface.reconnect()) and ok
-            except RuntimeError:
-                ok = False
-        if ok:
-            self.ok = True
-            self._backoff_s = 0.1
-            self.counters["arm_reconnects"] += 1
-            self._event("arm: reconnected", level=logging.INFO)
-        else:
+                self._backoff_s = 0.1
+                self.counters["arm_reconnects"] += 1
+                self._event("arm: reconnected", level=logging.INFO)
+                return
             self._backoff_s = min(2.0, self._backoff_s * 2)
             self._retry_s = self._clock() + self._backoff_s
+        ifaces = [c] + ([r] if r is not None and hasattr(r, "isConnected") else [])
+        down = []
+        for iface, name in zip(ifaces, ("control", "receive"), strict=False):
+            try:
+                if not iface.isConnected():
+                    down.append(name)
+            except RuntimeError:
+                down.append(name)
+        if not down:
+            self.ok = True
+            return
+        if self.ok:
+            self.lost(f"{' and '.join(down)} interface disconnected")
+        if self._clock() >= self._retry_s and all(hasattr(i, "reconnect") for i in ifaces):
+            self._recovered = False
+            self._recovery = threading.Thread(
+                target=self._reconnect, args=(ifaces,), name="arm-reconnect", daemon=True
+            )
+            self._recovery.start()
+
+    def _reconnect(self, ifaces: list[Any]) -> None:
+        """Disconnect and reconnect every interface (in the recovery thread; the main loop applies the
+        result)."""
+        ok = True
+        for iface in ifaces:
+            try:
+                if hasattr(iface, "disconnect"):
+                    iface.disconnect()
+                ok = bool(iface.reconnect()) and ok
+            except RuntimeError as e:
+                logger.warning("arm: reconnecting failed: %s", e)
+                ok = False
+        self._recovered = ok
 
     def lost(self, why: str) -> None:
         if self.ok:
@@ -284,6 +301,8 @@ class ArmChannel(DeviceChannel):
         self.counters["arm_clamped"] += int(lim.clamped)
 
     def close(self) -> None:
+        if self._recovery is not None:
+            self._recovery.join(timeout=5.0)
         for iface in (self.control, self.receive):
             if iface is not None and hasattr(iface, "disconnect"):
                 try:

@@ -29,11 +29,20 @@ def _replay(tmp: Path) -> Iterator[tuple[Backend, dict[str, Any]]]:
 
 
 def _emulated(name: str) -> Case:
+    """``real`` through the Python arm adapters; ``hil`` with every device on its wire (the arm over RTDE
+    with ur_rtde, where it is installed)."""
+
     def case(tmp: Path) -> Iterator[tuple[Backend, dict[str, Any]]]:
+        import importlib.util
+
         from twin.emulators.hil import start_emulators
+        from twin.emulators.ur_controller import pick_loopback_host
         from twin.real.backend import HilRealBackend, RealBackend
 
-        em = start_emulators("pick_cup")
+        rtde = name == "hil" and importlib.util.find_spec("rtde_control") is not None
+        em = start_emulators(
+            "pick_cup", arm_wire="rtde" if rtde else "adapter", ur_host=pick_loopback_host() if rtde else None
+        )
         try:
             if name == "hil":
                 yield HilRealBackend(emulators=em), em.rig_config()

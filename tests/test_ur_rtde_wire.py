@@ -145,22 +145,40 @@ def test_a_protective_stop_is_reported_and_holds_until_unlocked(ur) -> None:
     assert control.moveL(pose, 0.1, 0.5) is True
 
 
-def test_a_dropped_rtde_connection_comes_back(rig, ur) -> None:
-    ems, _ = rig
-    control, receive, dash = ur
-    _healthy(control, receive, dash)
-    assert ems.fault("drop_rtde") == 2  # both interfaces' connections
-    assert wait_for(lambda: not receive.isConnected(), 1.0)  # it keeps its last values meanwhile
-    # what the real backend does (twin/real/arm_channel.py): disconnect both (which also ends ur_rtde's
-    # own reconnect loop of the control interface), then reconnect both
-    for iface in (control, receive):
-        iface.disconnect()
-        assert iface.reconnect()
-    assert wait_for(control.isProgramRunning, 5.0)
-    ts = receive.getTimestamp()
-    assert wait_for(lambda: receive.getTimestamp() > ts, 1.0)
-    pose = receive.getActualTCPPose()
-    assert control.moveL(pose, 0.1, 0.5) is True
+def test_ur_rtde_does_not_survive_a_dropped_connection_in_its_own_process() -> None:
+    """Why the rig runs ur_rtde in a driver process (twin/real/ur_rtde_driver.py): after a dropped RTDE
+    connection its control interface reconnects over and over, and its process dies."""
+
+    host = pick_loopback_host()  # a controller of its own: the module's holds the control registers
+    with start_emulators("pick_cup", arm_wire="rtde", ur_host=host) as ems:
+        _crash_after_a_drop(ems, host)
+
+
+def _crash_after_a_drop(ems: Emulators, host: str) -> None:
+    import subprocess
+    import sys
+
+    assert ems.ur is not None
+    started = ems.ur.call("health")["programs_started"]
+    code = (
+        "import time, rtde_control, rtde_receive\n"
+        f"r = rtde_receive.RTDEReceiveInterface({host!r}); c = rtde_control.RTDEControlInterface({host!r})\n"
+        "print('connected', flush=True)\n"
+        "time.sleep(20)\n"
+    )
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        assert child.stdout is not None and child.stdout.readline() == b"connected\n"
+        assert wait_for(lambda: ems.ur.call("health")["programs_started"] > started, 5.0)
+        started = ems.ur.call("health")["programs_started"]
+        ems.fault("drop_rtde")
+        # it reconnects and uploads its script again (and again), and the process dies
+        assert wait_for(lambda: child.poll() is not None, 15.0)
+        assert child.returncode != 0
+        assert ems.ur.call("health")["programs_started"] > started
+    finally:
+        child.kill()
+        child.wait()
 
 
 def test_the_dashboard_stops_and_plays_the_program(rig, ur) -> None:
@@ -245,18 +263,20 @@ def test_the_sessions_packets_follow_the_rtde_guide(rig, ur) -> None:
 
 
 @pytest.fixture
-def backend(rig, ur) -> Iterator[Any]:
+def hil() -> Iterator[tuple[Emulators, Any]]:
+    """A controller of its own (the module's holds the control registers) and the hil backend on it, its
+    ur_rtde in a driver process."""
     from twin.real.backend import HilRealBackend
 
-    ems, _ = rig
-    _healthy(*ur)
+    ems = start_emulators("pick_cup", arm_wire="rtde", ur_host=pick_loopback_host())
     b = HilRealBackend(emulators=ems)
-    b.configure(ems.rig_config())
-    b.activate()
     try:
-        yield b
+        b.configure(ems.rig_config())
+        b.activate()
+        yield ems, b
     finally:
         b.close()
+        ems.close()
 
 
 def _tick(b: Any, n: int = 3) -> Any:
@@ -265,10 +285,10 @@ def _tick(b: Any, n: int = 3) -> Any:
     return obs
 
 
-def test_the_backend_latches_a_protective_stop_and_refuses_motion(rig, backend) -> None:
+def test_the_backend_latches_a_protective_stop_and_refuses_motion(hil) -> None:
     from twin.backend import ArmMotion, Command
 
-    ems, _ = rig
+    ems, backend = hil
     obs = _tick(backend)
     ems.fault("protective_stop")
     assert wait_for(lambda: (_tick(backend, 1), backend.health()["arm_halted"])[1], 2.0)
@@ -278,19 +298,19 @@ def test_the_backend_latches_a_protective_stop_and_refuses_motion(rig, backend) 
     assert backend.health()["counters"]["arm_refused"] == 1
 
 
-def test_the_backend_reconnects_after_a_dropped_rtde_connection(rig, backend) -> None:
-    ems, _ = rig
+def test_the_backend_reconnects_after_a_dropped_rtde_connection(hil) -> None:
+    ems, backend = hil
     _tick(backend)
     ems.fault("drop_rtde")
     assert wait_for(lambda: (_tick(backend, 1), backend.health()["counters"]["arm_reconnects"])[1] >= 1, 5.0)
-    stamp = _tick(backend).arm.stamp_s
+    stamp = _tick(backend).arm.timestamp_s
     time.sleep(0.1)
-    assert _tick(backend).arm.stamp_s > stamp  # fresh data from the controller again
+    assert _tick(backend).arm.timestamp_s > stamp  # fresh data from the controller again
     assert backend.health()["arm_connected"]
 
 
-def test_the_backend_halts_when_the_program_is_stopped_and_reuploads_it_on_activate(rig, backend) -> None:
-    ems, _ = rig
+def test_the_backend_halts_when_the_program_is_stopped_and_reuploads_it_on_activate(hil) -> None:
+    ems, backend = hil
     _tick(backend)
     ems.fault("stop_program")
     assert wait_for(lambda: (_tick(backend, 1), backend.health()["arm_halted"])[1], 2.0)

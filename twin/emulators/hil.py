@@ -339,7 +339,7 @@ class Emulators:
         """A rig config for the real backend pointing at these emulators (merge ``overrides`` over it)."""
         cfg: dict[str, Any] = {
             "robot_ip": self.ur_host,
-            "gripper": {"port": self.robotiq_port, "timeout_s": 1.0},
+            "gripper": {"host": self.host, "port": self.robotiq_port, "timeout_s": 1.0},
             "tactile": {
                 "source": source,
                 "bind_ip": self.host,

@@ -1,6 +1,7 @@
 """The rig's arm channel: the UR5e through ur_rtde (``RTDEControlInterface`` and
-``RTDEReceiveInterface``, imported lazily in :func:`ur_rtde_factory`), or any
-``arm_factory(robot_ip) -> (control, receive)`` with the same method names.
+``RTDEReceiveInterface``, run in a driver process of their own by :func:`ur_rtde_factory`:
+:mod:`twin.real.ur_rtde_driver` says why), or any ``arm_factory(robot_ip) -> (control, receive)``
+with the same method names.
 
 :class:`ArmChannel` reads the TCP pose, speed and joints every tick, latches a halt by the robot
 controller (a safety mode other than normal or reduced, a robot mode other than running, or the
@@ -11,13 +12,13 @@ gripper's faults call (``speedStop`` / ``servoStop`` after a speedL / servoL, si
 runs those in threads that a stopL leaves running; stopL otherwise); ``stopped`` holds until the
 backend clears it.
 
-Both ur_rtde interfaces are watched. When either reports itself disconnected, both are disconnected
-and reconnected, in a thread of the channel's own (``disconnect`` waits 0.5 s per interface), while
-arm writes are dropped and counted: the receive interface does not reconnect by itself (it keeps
-returning its last values), and ur_rtde 1.6.5's control interface does, but its receive thread never
-clears its reconnect flag, so it reconnects over and over, stopping and uploading its script each
-time, until ``disconnect()`` stops it. :meth:`ArmChannel.prepare` (at activation) uploads the
-control script again if it is not running and waits for it.
+Both interfaces are watched. When either reports itself disconnected (or a call fails), the pair is
+replaced: in a thread of the channel's own, the old pair is disconnected (for the ur_rtde driver,
+its process ends) and the factory makes a new one, with backoff, while arm writes are dropped and
+counted. ur_rtde's own reconnection is not used: the receive interface does not reconnect by itself
+(it keeps returning its last values), and the control interface's does not recover (see
+:mod:`twin.real.ur_rtde_driver`). :meth:`ArmChannel.prepare` (at activation) uploads the control
+script again if it is not running and waits for it.
 """
 
 from __future__ import annotations
@@ -54,18 +55,17 @@ _SAFETY_MODE_NAMES = {
 
 
 def ur_rtde_factory(robot_ip: str, *, frequency_hz: float = -1.0) -> tuple[Any, Any]:
-    """ur_rtde's control and receive interfaces for ``robot_ip`` (imported here, lazily)."""
-    try:
-        import rtde_control
-        import rtde_receive
-    except ImportError as e:
+    """ur_rtde's control and receive interfaces for ``robot_ip``, in a driver process."""
+    import importlib.util
+
+    if importlib.util.find_spec("rtde_control") is None or importlib.util.find_spec("rtde_receive") is None:
         raise RigConnectionError(
-            f"ur_rtde is not installed ({e}); install the hardware extra: "
-            "pip install 'gentle-grasp[hardware]'"
-        ) from e
+            "ur_rtde is not installed; install the hardware extra: pip install 'gentle-grasp[hardware]'"
+        )
+    from twin.real.ur_rtde_driver import start_ur_rtde_driver
+
     try:
-        receive = rtde_receive.RTDEReceiveInterface(robot_ip, frequency_hz)
-        control = rtde_control.RTDEControlInterface(robot_ip, frequency_hz)
+        control, receive = start_ur_rtde_driver(robot_ip, frequency_hz)
     except RuntimeError as e:
         raise RigConnectionError(
             f"cannot connect to the UR controller at {robot_ip} over RTDE (port 30004): {e}; is the arm on, "
@@ -93,19 +93,21 @@ class ArmChannel(DeviceChannel):
         self.safety_mode: int | None = None
         self.robot_mode: int | None = None
         self._last_kind: str | None = None  # the last motion written (which stop ends it)
-        self._recovery: threading.Thread | None = None  # reconnecting the interfaces
-        self._recovered = False
+        self._recovery: threading.Thread | None = None  # replacing the interfaces
+        self._replacement: tuple[Any, Any] | None = None
 
     def connect(self) -> None:
+        self.control, self.receive = self._make()
+        self.ok = True
+
+    def _make(self) -> tuple[Any, Any]:
         rig = self.rig
         if self._factory is not None:
             try:
-                self.control, self.receive = self._factory(rig.robot_ip)
+                return self._factory(rig.robot_ip)
             except RuntimeError as e:
                 raise RigConnectionError(f"cannot connect to the arm at {rig.robot_ip}: {e}") from e
-        else:
-            self.control, self.receive = ur_rtde_factory(rig.robot_ip, frequency_hz=rig.rtde.frequency_hz)
-        self.ok = True
+        return ur_rtde_factory(rig.robot_ip, frequency_hz=rig.rtde.frequency_hz)
 
     def prepare(self, *, timeout_s: float = 5.0) -> None:
         """Before anything moves: if the control interface says its script is not running (stopped from
@@ -186,7 +188,9 @@ class ArmChannel(DeviceChannel):
             if self._recovery.is_alive():
                 return
             self._recovery = None
-            if self._recovered:
+            if self._replacement is not None:
+                self.control, self.receive = self._replacement
+                self._replacement = None
                 self.ok = True
                 self._backoff_s = 0.1
                 self.counters["arm_reconnects"] += 1
@@ -194,46 +198,42 @@ class ArmChannel(DeviceChannel):
                 return
             self._backoff_s = min(2.0, self._backoff_s * 2)
             self._retry_s = self._clock() + self._backoff_s
-        ifaces = [c] + ([r] if r is not None and hasattr(r, "isConnected") else [])
         down = []
-        for iface, name in zip(ifaces, ("control", "receive"), strict=False):
+        for iface, name in ((c, "control"), (r, "receive")):
             try:
-                if not iface.isConnected():
+                if iface is not None and hasattr(iface, "isConnected") and not iface.isConnected():
                     down.append(name)
             except RuntimeError:
                 down.append(name)
-        if not down:
-            self.ok = True
+        if not down and self.ok:
             return
-        if self.ok:
+        if down and self.ok:
             self.lost(f"{' and '.join(down)} interface disconnected")
-        if self._clock() >= self._retry_s and all(hasattr(i, "reconnect") for i in ifaces):
-            self._recovered = False
+        if self._clock() >= self._retry_s:
             self._recovery = threading.Thread(
-                target=self._reconnect, args=(ifaces,), name="arm-reconnect", daemon=True
+                target=self._replace, args=(c, r), name="arm-reconnect", daemon=True
             )
             self._recovery.start()
 
-    def _reconnect(self, ifaces: list[Any]) -> None:
-        """Disconnect and reconnect every interface (in the recovery thread; the main loop applies the
-        result)."""
-        ok = True
-        for iface in ifaces:
+    def _replace(self, control: Any, receive: Any) -> None:
+        """Disconnect the old pair and make a new one (in the recovery thread; the main loop swaps it in)."""
+        for iface in (control, receive):
             try:
-                if hasattr(iface, "disconnect"):
+                if iface is not None and hasattr(iface, "disconnect"):
                     iface.disconnect()
-                ok = bool(iface.reconnect()) and ok
-            except RuntimeError as e:
-                logger.warning("arm: reconnecting failed: %s", e)
-                ok = False
-        self._recovered = ok
+            except RuntimeError:
+                pass
+        try:
+            self._replacement = self._make()
+        except (RuntimeError, RigConnectionError) as e:
+            logger.warning("arm: reconnecting failed: %s", e)
 
     def lost(self, why: str) -> None:
         if self.ok:
             self.counters["arm_disconnects"] += 1
             self._event(f"arm: {why}; arm writes stop until it reconnects")
+            self._retry_s = self._clock()  # the first attempt at once, then with backoff
         self.ok = False
-        self._retry_s = self._clock() + self._backoff_s
 
     def stop(self, why: str) -> None:
         self.stopped = True
@@ -302,7 +302,10 @@ class ArmChannel(DeviceChannel):
 
     def close(self) -> None:
         if self._recovery is not None:
-            self._recovery.join(timeout=5.0)
+            self._recovery.join(timeout=35.0)
+            if self._replacement is not None:
+                self.control, self.receive = self._replacement
+                self._replacement = None
         for iface in (self.control, self.receive):
             if iface is not None and hasattr(iface, "disconnect"):
                 try:

@@ -1,0 +1,186 @@
+"""ur_rtde in a process of its own: the arm's driver, which the rig's arm channel reaches through proxies
+with the method names of ``RTDEControlInterface`` and ``RTDEReceiveInterface``.
+
+Why not in the backend's process:
+
+* the interfaces' constructors hold the GIL while they wait for the controller (up to seconds, uploading
+  the control script), which would freeze the backend's loop, its gripper regulation and its tactile
+  receivers, on every connect and reconnect;
+* ur_rtde 1.6.5 cannot recover from a dropped RTDE connection: its control interface's receive thread
+  never clears its reconnect flag, so it reconnects over and over (stopping and uploading its script each
+  time, with one more thread each time), and the process dies of a segmentation fault, 0.1 to 1.5 s
+  after the drop, whether or not ``disconnect()`` is called meanwhile (seen against the UR controller
+  emulator, ``tests/test_ur_rtde_wire.py``).
+
+So the driver is ``python -m twin.real.ur_rtde_driver ADDRESS``: it connects back over a Unix socket only it
+can use (a random key in its environment), builds both interfaces and runs each call it is sent. The
+channel's recovery (:mod:`twin.real.arm_channel`) ends a driver whose link failed (``disconnect``: a clean
+disconnect if it answers within a second, else the process is killed, and the robot controller sees the
+connections close) and starts a new one. A call that does not come back within its timeout, or a driver
+that died, raises ``RuntimeError``, which the channel counts as a lost link.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import subprocess
+import sys
+import threading
+import time
+from multiprocessing.connection import Client, Connection, Listener
+from typing import Any
+
+__all__ = ["UrRtdeDriver", "start_ur_rtde_driver"]
+
+logger = logging.getLogger(__name__)
+
+_AUTHKEY_ENV = "TWIN_UR_RTDE_DRIVER_AUTHKEY"
+_START_TIMEOUT_S = 30.0
+#: a call's timeout: long enough for a blocking stopL or a script upload, short enough to notice a hang
+CALL_TIMEOUT_S = 10.0
+
+
+def _child_main(address: str) -> None:
+    conn = Client(address, family="AF_UNIX", authkey=bytes.fromhex(os.environ.pop(_AUTHKEY_ENV)))
+    robot_ip, frequency_hz = conn.recv()
+    try:
+        import rtde_control
+        import rtde_receive
+
+        ifaces = {
+            "receive": rtde_receive.RTDEReceiveInterface(robot_ip, frequency_hz),
+            "control": rtde_control.RTDEControlInterface(robot_ip, frequency_hz),
+        }
+    except (ImportError, RuntimeError) as e:
+        conn.send(("error", f"{type(e).__name__}: {e}"))
+        return
+    conn.send(("ok", None))
+    while True:
+        try:
+            iface, method, args = conn.recv()
+        except (EOFError, OSError):
+            break
+        if method == "__exit__":
+            break
+        try:
+            conn.send(("ok", getattr(ifaces[iface], method)(*args)))
+        except (RuntimeError, ValueError, TypeError, AttributeError) as e:
+            conn.send(("error", f"{type(e).__name__}: {e}"))
+    for obj in ifaces.values():
+        try:
+            obj.disconnect()
+        except RuntimeError:
+            pass
+    conn.send(("ok", None))
+
+
+class UrRtdeDriver:
+    """One driver process for the arm at ``robot_ip`` (see the module docstring); raises ``RuntimeError``
+    if ur_rtde cannot connect (its message) or the process does not start."""
+
+    def __init__(self, robot_ip: str, frequency_hz: float = -1.0) -> None:
+        self._lock = threading.Lock()
+        self._closed = False
+        authkey = os.urandom(16)
+        listener = Listener(family="AF_UNIX", authkey=authkey)
+        env = {**os.environ, _AUTHKEY_ENV: authkey.hex()}
+        cmd = [sys.executable, "-m", "twin.real.ur_rtde_driver", str(listener.address)]
+        self._proc = subprocess.Popen(cmd, env=env)
+        accepted: list[Connection] = []
+        acceptor = threading.Thread(target=lambda: accepted.append(listener.accept()), daemon=True)
+        acceptor.start()
+        deadline = time.monotonic() + _START_TIMEOUT_S
+        while acceptor.is_alive() and self._proc.poll() is None and time.monotonic() < deadline:
+            acceptor.join(0.05)
+        listener.close()
+        if not accepted:
+            self._kill()
+            code = self._proc.returncode
+            raise RuntimeError(f"the ur_rtde driver process did not start (exit code {code})")
+        self._conn = accepted[0]
+        self._conn.send((robot_ip, float(frequency_hz)))
+        status, value = self._receive(_START_TIMEOUT_S, "connect")
+        if status != "ok":
+            self._kill()
+            raise RuntimeError(value)
+
+    def _receive(self, timeout_s: float, what: str) -> tuple[str, Any]:
+        try:
+            if not self._conn.poll(timeout_s):
+                raise RuntimeError(f"the ur_rtde driver did not answer {what} within {timeout_s:.0f} s")
+            return self._conn.recv()  # type: ignore[no-any-return]
+        except (EOFError, OSError):
+            raise RuntimeError(f"the ur_rtde driver process died (exit code {self._proc.poll()})") from None
+
+    @property
+    def alive(self) -> bool:
+        return not self._closed and self._proc.poll() is None
+
+    def call(self, iface: str, method: str, *args: Any, timeout_s: float = CALL_TIMEOUT_S) -> Any:
+        with self._lock:
+            if not self.alive:
+                raise RuntimeError(f"the ur_rtde driver is not running ({method})")
+            try:
+                self._conn.send((iface, method, args))
+            except (OSError, ValueError):
+                raise RuntimeError(f"the ur_rtde driver process died ({method})") from None
+            status, value = self._receive(timeout_s, method)
+        if status != "ok":
+            raise RuntimeError(value)
+        return value
+
+    def _kill(self) -> None:
+        if self._proc.poll() is None:
+            self._proc.kill()
+        self._proc.wait()
+
+    def close(self) -> None:
+        """Disconnect cleanly if the driver answers within a second, else kill it."""
+        if self._closed:
+            return
+        try:
+            with self._lock:
+                if self._proc.poll() is None:
+                    self._conn.send(("", "__exit__", ()))
+                    self._receive(1.0 + 1.5, "disconnect")  # ur_rtde waits 0.5 s per interface
+        except (RuntimeError, OSError, ValueError):
+            pass
+        self._closed = True
+        try:
+            self._proc.wait(timeout=1.0)
+        except subprocess.TimeoutExpired:
+            logger.warning("the ur_rtde driver did not exit; killing it")
+        self._kill()
+        self._conn.close()
+
+
+class _Interface:
+    """``RTDEControlInterface`` or ``RTDEReceiveInterface`` of a driver: any method, run in the driver."""
+
+    def __init__(self, driver: UrRtdeDriver, name: str) -> None:
+        self._driver = driver
+        self._name = name
+
+    def __getattr__(self, method: str) -> Any:
+        if method.startswith("_"):
+            raise AttributeError(method)
+        return lambda *args: self._driver.call(self._name, method, *args)
+
+    def isConnected(self) -> bool:
+        if not self._driver.alive:
+            return False
+        return bool(self._driver.call(self._name, "isConnected"))
+
+    def disconnect(self) -> None:
+        self._driver.close()
+
+
+def start_ur_rtde_driver(robot_ip: str, frequency_hz: float = -1.0) -> tuple[Any, Any]:
+    """(control, receive) proxies over a new driver process for ``robot_ip``."""
+    driver = UrRtdeDriver(robot_ip, frequency_hz)
+    return _Interface(driver, "control"), _Interface(driver, "receive")
+
+
+if __name__ == "__main__":
+    _child_main(sys.argv[1])

@@ -122,9 +122,7 @@ def main() -> None:
                 },
                 "frame_period_ms": round(frame_ms, 2),
                 "movel_over_frame": round(p50 / frame_ms, 3),
-                "late_ratio_live_over_idle": round(
-                    live["late_fraction"] / max(idle["late_fraction"], 1e-6), 2
-                ),
+                "rate_ratio_live_over_idle": round(live["rate_hz"] / idle["rate_hz"], 4),
                 "ok": ok,
             }
         )

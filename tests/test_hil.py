@@ -1,5 +1,6 @@
 """Hardware in the loop: cup_watering in the closed loop through the real backend's own protocol code (Tac3D
-UDP receive, Robotiq socket client) against the emulated twin, in real time (about 15 s a run), via the CLI
+UDP receive, Robotiq socket client, ur_rtde over RTDE) against the emulated twin, in real time (about
+15 s a run), via the CLI
 (``python -m twin hil``). With the built-in receiver always; with the vendor SDK where ``pytac3d`` is
 installed (CI installs it)."""
 
@@ -49,6 +50,8 @@ def test_hil_cup_watering_closed_loop(tmp_path: Path, source: str) -> None:
         assert c[k] == 0, (k, c)
     assert c["tactile_zeroed"] == 2 and c["gripper_moves"] > 10 and c["arm_commands"] >= 4
     hil = s["hil"]
+    assert hil["wires"]["arm"].startswith("RTDE") and hil["wires"]["tactile"].startswith("Tac3D UDP")
+    assert hil["ur"]["rtde_protocol_errors"] == 0 and hil["ur"]["programs_started"] == 1
     assert all(n == 1 for n in hil["calibrations"].values())  # $C once per sensor
     assert hil["robotiq"]["bad_requests"] == 0 and hil["frames_served"] > 300
 

@@ -1,3 +1,4 @@
-"""The twin on the rig's wires: a Tac3D UDP stream and a Robotiq URCap server driven by the
-twin, a ur_rtde-shaped adapter over the twin's arm, and hardware in the loop (:mod:`.hil`), which
-runs the real backend's own drivers (``twin/real/``) against them."""
+"""The twin on the rig's wires: a Tac3D UDP stream, a Robotiq URCap server and a UR controller (RTDE, the
+script ports and the dashboard server, for the unmodified ur_rtde) driven by the twin, ur_rtde-shaped
+Python adapters for machines without ur_rtde, and hardware in the loop (:mod:`.hil`), which runs the
+real backend's own drivers (``twin/real/``) against them."""

@@ -3,9 +3,9 @@ against the PyBullet twin (hardware-in-the-loop) as against a UR5e.
 
 :class:`TwinArmControl` and :class:`TwinArmReceive` have the method names, argument orders and defaults of
 ur_rtde 1.6.x's ``RTDEControlInterface`` / ``RTDEReceiveInterface`` (the subset the real backend uses plus
-a few neighbours). They do **not** speak RTDE: the RTDE protocol itself is not emulated here (there is no
-URSim on this machine); what is tested end to end over the wire is the Tac3D UDP stream and the Robotiq
-socket protocol.
+a few neighbours). They do not speak RTDE: the backend calls them directly, in one process, for tests of
+the backend's logic and for machines without ur_rtde (``python -m twin hil --arm-wire adapter``). On the
+wire, the arm is served by the UR controller emulator (:mod:`twin.emulators.ur_controller`).
 
 The twin is anything with a ``tcp`` trajectory (``move_l``, ``servo_l``, ``speed_l``, ``stop``, ``pose``,
 ``twist``, ``mode``) and a ``time_s`` clock, i.e. a :class:`twin.sim.backend.SimBackend` (duck-typed: this

@@ -292,6 +292,7 @@ class URControllerEmulator:
             self.close()
             raise
         self._values = self._static_outputs()
+        self._register_outputs: list[tuple[str, list[Any], int]] = []
         self._thread = threading.Thread(target=self._run, name="ur-controller", daemon=True)
         self._thread.start()
 
@@ -407,12 +408,8 @@ class URControllerEmulator:
         powered = self.robot_mode >= 4
         v["robot_status_bits"] = int(powered) | (int(self.runtime_state == PLAYING) << 1)
         v["joint_mode"] = (253 if self.robot_mode == ROBOT_RUNNING else 255 if powered else 239,) * 6
-        regs = self.regs
-        for i in range(48):
-            v[f"output_int_register_{i}"] = regs.output_int[i]
-            v[f"output_double_register_{i}"] = regs.output_double[i]
-            v[f"input_int_register_{i}"] = regs.input_int[i]
-            v[f"input_double_register_{i}"] = regs.input_double[i]
+        for name, bank, i in self._register_outputs:  # only the registers some recipe asked for
+            v[name] = bank[i]
         return v
 
     def _safety_bits(self) -> int:
@@ -632,7 +629,24 @@ class URControllerEmulator:
             return bytes([0]) + ",".join(types).encode("ascii")
         if recipe.struct is not None:
             c.outputs.append((recipe, max(1, round(CYCLE_HZ / freq))))
+            self._watch_registers(names)
         return recipe.reply()
+
+    def _watch_registers(self, names: Sequence[str]) -> None:
+        """Refresh the registers among ``names`` in every cycle's outputs from now on."""
+        banks: dict[tuple[str, str], list[Any]] = {
+            ("input", "int"): self.regs.input_int,
+            ("input", "double"): self.regs.input_double,
+            ("output", "int"): self.regs.output_int,
+            ("output", "double"): self.regs.output_double,
+        }
+        with self._lock:
+            known = {name for name, _, _ in self._register_outputs}
+            for name in names:
+                for kind, pattern in (("int", _INT_REG), ("double", _DOUBLE_REG)):
+                    if name not in known and (m := pattern.match(name)):
+                        self._register_outputs.append((name, banks[(m.group(1), kind)], int(m.group(2))))
+                        known.add(name)
 
     def _setup_inputs(self, c: _RtdeClient, payload: bytes) -> bytes:
         names = wire.parse_names(payload)

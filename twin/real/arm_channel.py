@@ -36,7 +36,7 @@ from twin.real.errors import RigConnectionError
 from twin.real.limits import limit_arm
 from twin.real.rig_config import RigConfig
 
-__all__ = ["ArmChannel", "ArmFactory", "ur_rtde_factory"]
+__all__ = ["ArmChannel", "ArmFactory", "arm_state_of", "ur_rtde_factory"]
 
 logger = logging.getLogger(__name__)
 
@@ -72,6 +72,31 @@ def ur_rtde_factory(robot_ip: str, *, frequency_hz: float = -1.0) -> tuple[Any, 
             "in Remote Control mode, and the IP right?"
         ) from e
     return control, receive
+
+
+def arm_state_of(control: Any, receive: Any) -> dict[str, Any]:
+    """One tick's reading of the arm: TCP pose and speed, joints, timestamp, safety and robot mode,
+    whether the control script runs, and whether each interface is connected (None where an
+    interface lacks the method). One call of the ur_rtde driver (:mod:`twin.real.ur_rtde_driver`)
+    when ``receive`` is its proxy, so a tick costs one round trip; ``RuntimeError`` if a call fails."""
+    if callable(getattr(type(receive), "read_state", None)):
+        return receive.read_state()
+
+    def ask(iface: Any, method: str) -> Any:
+        return getattr(iface, method)() if iface is not None and hasattr(iface, method) else None
+
+    c_conn, r_conn = ask(control, "isConnected"), ask(receive, "isConnected")
+    return {
+        "control_connected": None if c_conn is None else bool(c_conn),
+        "receive_connected": None if r_conn is None else bool(r_conn),
+        "pose": tuple(float(x) for x in receive.getActualTCPPose()),
+        "speed": tuple(float(x) for x in receive.getActualTCPSpeed()),
+        "q": tuple(float(x) for x in receive.getActualQ()),
+        "stamp": float(receive.getTimestamp()),
+        "safety_mode": None if (v := ask(receive, "getSafetyMode")) is None else int(v),
+        "robot_mode": None if (v := ask(receive, "getRobotMode")) is None else int(v),
+        "running": None if (v := ask(control, "isProgramRunning")) is None else bool(v),
+    }
 
 
 class ArmChannel(DeviceChannel):
@@ -129,47 +154,47 @@ class ArmChannel(DeviceChannel):
     def read(self) -> None:
         if self.receive is None:
             return
-        self._check_link()
-        if not self.ok:
+        if self._recovery is not None and not self._swap_in():
             return
+        state: dict[str, Any] | None = None
+        down: list[str] = []
         try:
-            pose = tuple(float(x) for x in self.receive.getActualTCPPose())
-            speed = tuple(float(x) for x in self.receive.getActualTCPSpeed())
-            q = tuple(float(x) for x in self.receive.getActualQ())
-            stamp = float(self.receive.getTimestamp())
+            state = arm_state_of(self.control, self.receive)
+            down = [n for n in ("control", "receive") if state[f"{n}_connected"] is False]
         except RuntimeError as e:
-            self.lost(f"receive failed: {e}")
+            if self.ok:
+                self.lost(f"reading the arm failed: {e}")
+        if down and self.ok:
+            self.lost(f"{' and '.join(down)} interface disconnected")
+        if not self.ok or state is None:
+            self._start_recovery()
             return
+        pose, speed, q = state["pose"], state["speed"], state["q"]
         if len(pose) == 6 and len(speed) == 6 and all(map(math.isfinite, pose + speed)):
-            self.arm_state = ArmState(pose, speed, q if len(q) == 6 else _ZERO6, stamp)
+            self.arm_state = ArmState(pose, speed, q if len(q) == 6 else _ZERO6, state["stamp"])
         else:
             self.counters["arm_errors"] += 1
-        self.check_modes()
+        self.check_modes(state)
 
-    def check_modes(self) -> None:
+    def check_modes(self, state: dict[str, Any] | None = None) -> None:
         """Latch a halt of the arm by the robot controller (safety mode other than normal or
-        reduced, or a robot mode other than running): arm writes are refused until the next
-        activate, the gripper keeps regulating its grip (an object is not let go mid-air), and
-        an event records it."""
-        r = self.receive
-        try:
-            safety = int(r.getSafetyMode()) if hasattr(r, "getSafetyMode") else None
-            robot = int(r.getRobotMode()) if hasattr(r, "getRobotMode") else None
-        except (RuntimeError, TypeError, ValueError):
-            self.counters["arm_errors"] += 1
-            return
+        reduced, a robot mode other than running, or the control script not running): arm writes
+        are refused until the next activate, the gripper keeps regulating its grip (an object is
+        not let go mid-air), and an event records it. ``state``: this tick's :func:`arm_state_of`."""
+        if state is None:
+            try:
+                state = arm_state_of(self.control, self.receive)
+            except RuntimeError:
+                self.counters["arm_errors"] += 1
+                return
+        safety, robot, running = state["safety_mode"], state["robot_mode"], state["running"]
         self.safety_mode, self.robot_mode = safety, robot
-        try:
-            c = self.control
-            running = bool(c.isProgramRunning()) if c is not None and hasattr(c, "isProgramRunning") else True
-        except RuntimeError:
-            running = True  # a lost link is the link check's business
         why = None
         if safety is not None and safety not in _SAFETY_MODES_OK:
             why = f"safety mode {safety} ({_SAFETY_MODE_NAMES.get(safety, 'unknown')})"
         elif robot is not None and robot != _ROBOT_MODE_RUNNING:
             why = f"robot mode {robot} (not running)"
-        elif not running:
+        elif running is False:
             why = "the control script is not running (stopped on the controller)"
         if why is not None and self.halted is None:
             self.halted = why
@@ -180,38 +205,29 @@ class ArmChannel(DeviceChannel):
                 level=logging.ERROR,
             )
 
-    def _check_link(self) -> None:
-        c, r = self.control, self.receive
-        if c is None:
-            return
-        if self._recovery is not None:
-            if self._recovery.is_alive():
-                return
-            self._recovery = None
-            if self._replacement is not None:
-                self.control, self.receive = self._replacement
-                self._replacement = None
-                self.ok = True
-                self._backoff_s = 0.1
-                self.counters["arm_reconnects"] += 1
-                self._event("arm: reconnected", level=logging.INFO)
-                return
+    def _swap_in(self) -> bool:
+        """When the recovery thread is done: its new pair in place (True), or the next attempt scheduled
+        with backoff (False); False while it runs."""
+        assert self._recovery is not None
+        if self._recovery.is_alive():
+            return False
+        self._recovery = None
+        if self._replacement is None:
             self._backoff_s = min(2.0, self._backoff_s * 2)
             self._retry_s = self._clock() + self._backoff_s
-        down = []
-        for iface, name in ((c, "control"), (r, "receive")):
-            try:
-                if iface is not None and hasattr(iface, "isConnected") and not iface.isConnected():
-                    down.append(name)
-            except RuntimeError:
-                down.append(name)
-        if not down and self.ok:
-            return
-        if down and self.ok:
-            self.lost(f"{' and '.join(down)} interface disconnected")
-        if self._clock() >= self._retry_s:
+            return False
+        self.control, self.receive = self._replacement
+        self._replacement = None
+        self.ok = True
+        self._backoff_s = 0.1
+        self.counters["arm_reconnects"] += 1
+        self._event("arm: reconnected", level=logging.INFO)
+        return True
+
+    def _start_recovery(self) -> None:
+        if self._recovery is None and self._clock() >= self._retry_s:
             self._recovery = threading.Thread(
-                target=self._replace, args=(c, r), name="arm-reconnect", daemon=True
+                target=self._replace, args=(self.control, self.receive), name="arm-reconnect", daemon=True
             )
             self._recovery.start()
 

@@ -64,6 +64,11 @@ def _child_main(address: str) -> None:
         if method == "__exit__":
             break
         try:
+            if method == "__state__":
+                from twin.real.arm_channel import arm_state_of
+
+                conn.send(("ok", arm_state_of(ifaces["control"], ifaces["receive"])))
+                continue
             conn.send(("ok", getattr(ifaces[iface], method)(*args)))
         except (RuntimeError, ValueError, TypeError, AttributeError) as e:
             conn.send(("error", f"{type(e).__name__}: {e}"))
@@ -109,7 +114,7 @@ class UrRtdeDriver:
         try:
             if not self._conn.poll(timeout_s):
                 raise RuntimeError(f"the ur_rtde driver did not answer {what} within {timeout_s:.0f} s")
-            return self._conn.recv()  # type: ignore[no-any-return]
+            return self._conn.recv()
         except (EOFError, OSError):
             raise RuntimeError(f"the ur_rtde driver process died (exit code {self._proc.poll()})") from None
 
@@ -174,6 +179,12 @@ class _Interface:
 
     def disconnect(self) -> None:
         self._driver.close()
+
+    def read_state(self) -> dict[str, Any]:
+        """:func:`twin.real.arm_channel.arm_state_of` of the driver's interfaces, in one round trip."""
+        if not self._driver.alive:
+            raise RuntimeError("the ur_rtde driver is not running")
+        return self._driver.call("", "__state__")
 
 
 def start_ur_rtde_driver(robot_ip: str, frequency_hz: float = -1.0) -> tuple[Any, Any]:

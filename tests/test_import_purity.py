@@ -73,3 +73,24 @@ def test_the_core_imports_without_the_cli_the_dashboard_the_tools_or_a_backend()
         files = [path] if path.exists() else sorted((ROOT / name.replace(".", "/")).glob("*.py"))
         for f in files:
             assert "import argparse" not in f.read_text(), f
+
+
+def test_the_helper_processes_import_no_simulator_and_the_driver_no_emulator():
+    """The UR controller's process and the ur_rtde driver's start fast and small: no pybullet, viser or
+    twin.sim; the driver (part of the rig) no emulator either."""
+    code = (
+        "import sys, twin.emulators.ur_process, twin.real.ur_rtde_driver\n"
+        "bad = sorted(n for n in sys.modules\n"
+        "             if n.split('.')[0] in ('pybullet', 'viser') or n.startswith('twin.sim'))\n"
+        "assert not bad, bad\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    code = (
+        "import sys, twin.real.ur_rtde_driver, twin.real.arm_channel\n"
+        "bad = sorted(n for n in sys.modules\n"
+        "             if n.startswith('twin.emulators') or n.split('.')[0] == 'pybullet')\n"
+        "assert not bad, bad\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr

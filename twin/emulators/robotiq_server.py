@@ -36,7 +36,6 @@ together.
 
 from __future__ import annotations
 
-import errno
 import logging
 import socket
 import threading
@@ -44,6 +43,7 @@ import time
 from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
+from twin.emulators.tcp_service import accept_until
 from twin.errors import TwinError, brief, one_line
 from twin.real.robotiq_client import (
     MM_PER_COUNT,
@@ -67,10 +67,6 @@ def check_listen_port(port: object, what: str = "Robotiq server port") -> int:
 
 _MAX_LINE_BYTES = 1024
 _POLL_S = 0.05  # how often the threads look at the stop flag and the idle clocks
-#: accept() failures that pass (out of descriptors or buffers, a client gone before it was accepted)
-_TRANSIENT_ACCEPT_ERRNOS = frozenset(
-    {errno.EMFILE, errno.ENFILE, errno.ENOBUFS, errno.ENOMEM, errno.ECONNABORTED, errno.EPROTO, errno.EPERM}
-)
 
 
 @runtime_checkable
@@ -397,26 +393,16 @@ class RobotiqSocketServer:
 
     def _accept_loop(self) -> None:
         try:
-            while not self._stop.is_set():
-                try:
-                    conn, addr = self._listener.accept()
-                except TimeoutError:
-                    continue
-                except OSError as e:
-                    if self._stop.is_set():
-                        return
-                    if e.errno not in _TRANSIENT_ACCEPT_ERRNOS:
-                        raise
-                    with self._lock:
-                        self.accept_errors += 1
-                    logger.warning("Robotiq emulator: accept failed (%s); retrying", e)
-                    time.sleep(_POLL_S)
-                    continue
-                self._admit(conn, addr)
+            accept_until(self._listener, self._stop, self._admit, on_transient=self._count_accept_error)
         except Exception as e:
             self._failure = f"Robotiq server on port {self.port} stopped accepting: {one_line(e)}"
             # one line; the traceback too when verbose
             logger.error("%s", self._failure, exc_info=logger.isEnabledFor(logging.INFO))
+
+    def _count_accept_error(self, e: OSError) -> None:
+        with self._lock:
+            self.accept_errors += 1
+        logger.warning("Robotiq emulator: accept failed (%s); retrying", e)
 
     def _admit(self, conn: socket.socket, addr: tuple[str, int]) -> None:
         """Serve ``conn`` in a thread of its own if there is a slot (or an idle one to take), else close it

@@ -22,18 +22,45 @@ from typing import Any
 
 from twin.errors import TwinError, one_line
 
-__all__ = ["LOOPBACK", "TcpService"]
+__all__ = ["LOOPBACK", "TRANSIENT_ACCEPT_ERRNOS", "TcpService", "accept_until"]
 
 logger = logging.getLogger(__name__)
 
 #: the peers a service accepts unless told otherwise
 LOOPBACK = ("127.0.0.0/8", "::1/128")
 _POLL_S = 0.05
-_TRANSIENT = frozenset(
+#: accept() failures that pass
+TRANSIENT_ACCEPT_ERRNOS = frozenset(
     {errno.EMFILE, errno.ENFILE, errno.ENOBUFS, errno.ENOMEM, errno.ECONNABORTED, errno.EPROTO, errno.EPERM}
 )
 
 Handler = Callable[[socket.socket, tuple[str, int], threading.Event], None]
+
+
+def accept_until(
+    listener: socket.socket,
+    stop: threading.Event,
+    admit: Callable[[socket.socket, tuple[str, int]], None],
+    *,
+    on_transient: Callable[[OSError], None],
+) -> None:
+    """Accept connections on ``listener`` (with a timeout set) and hand each to ``admit`` until ``stop`` is
+    set. A transient failure (out of descriptors or buffers, a client gone before it was accepted) goes
+    to ``on_transient`` and the loop goes on after a pause; any other error is raised."""
+    while not stop.is_set():
+        try:
+            conn, addr = listener.accept()
+        except TimeoutError:
+            continue
+        except OSError as e:
+            if stop.is_set():
+                return
+            if e.errno not in TRANSIENT_ACCEPT_ERRNOS:
+                raise
+            on_transient(e)
+            time.sleep(_POLL_S)
+            continue
+        admit(conn, (str(addr[0]), int(addr[1])))
 
 
 class TcpService:
@@ -86,23 +113,13 @@ class TcpService:
 
     def _accept_loop(self) -> None:
         try:
-            while not self._stop.is_set():
-                try:
-                    conn, addr = self._listener.accept()
-                except TimeoutError:
-                    continue
-                except OSError as e:
-                    if self._stop.is_set():
-                        return
-                    if e.errno not in _TRANSIENT:
-                        raise
-                    self.accept_errors += 1
-                    time.sleep(_POLL_S)
-                    continue
-                self._admit(conn, (str(addr[0]), int(addr[1])))
+            accept_until(self._listener, self._stop, self._admit, on_transient=self._count_accept_error)
         except Exception as e:
             self.failure = f"{self.name} on port {self.port} stopped accepting: {one_line(e)}"
             logger.error("%s", self.failure)
+
+    def _count_accept_error(self, e: OSError) -> None:
+        self.accept_errors += 1
 
     def _admit(self, conn: socket.socket, peer: tuple[str, int]) -> None:
         if not self._peer_allowed(peer[0]):

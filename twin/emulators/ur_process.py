@@ -8,9 +8,9 @@ controller cycle is 2 ms: beside the twin's stepping thread, which holds the GIL
 33 ms frame, a controller thread misses its cycle often; in a process of its own it keeps it (see
 ``benchmarks/bench_rtde.py``).
 
-The child is ``python -m twin.emulators.ur_process ADDRESS``, a fresh interpreter that does not import
-pybullet. It connects back over a Unix socket only it can use (a random key handed over in its
-environment) and builds :class:`~twin.emulators.ur_controller.URControllerEmulator` over a
+The child is ``python -m twin.emulators.ur_process``, started by :func:`twin.child_process.start_child`
+(a fresh interpreter that does not import pybullet, on a private connection back to this process). It
+builds :class:`~twin.emulators.ur_controller.URControllerEmulator` over a
 :class:`RemoteArm`. Over that one connection:
 
 * emulators -> controller: ``("snap", ack, snapshot)``, the arm's state after each twin step and each
@@ -31,13 +31,13 @@ import itertools
 import logging
 import os
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable
-from multiprocessing.connection import Client, Connection, Listener
+from multiprocessing.connection import Connection
 from typing import Any
 
+from twin.child_process import connect_to_parent, start_child
 from twin.errors import TwinError, brief, one_line
 
 __all__ = ["ControllerProcess", "RemoteArm"]
@@ -46,7 +46,6 @@ logger = logging.getLogger(__name__)
 
 _START_TIMEOUT_S = 30.0
 _CALL_TIMEOUT_S = 10.0
-_AUTHKEY_ENV = "TWIN_UR_CONTROLLER_AUTHKEY"
 _LOG_ENV = "TWIN_UR_CONTROLLER_LOG_LEVEL"
 _ARM_METHODS = ("move_l", "speed_l", "servo_l", "stop")
 
@@ -89,12 +88,12 @@ class RemoteArm:
         self._send("stop", float(deceleration))
 
 
-def _child_main(address: str) -> None:
+def _child_main() -> None:
     logging.basicConfig(
         level=int(os.environ.get(_LOG_ENV, logging.WARNING)),
         format="%(levelname)s UR controller: %(message)s",
     )
-    conn = Client(address, family="AF_UNIX", authkey=bytes.fromhex(os.environ.pop(_AUTHKEY_ENV)))
+    conn = connect_to_parent()
     kwargs, snapshot = conn.recv()
     from twin.emulators.ur_controller import URControllerEmulator
 
@@ -155,29 +154,14 @@ class ControllerProcess:
         self._closed = False
         self.arm_commands = 0  #: motions the controller sent and the twin's arm applied
         self.failure_reason: str | None = None
-        authkey = os.urandom(16)
-        listener = Listener(family="AF_UNIX", authkey=authkey)
-        env = {
-            **os.environ,
-            _AUTHKEY_ENV: authkey.hex(),
-            _LOG_ENV: str(logging.getLogger().getEffectiveLevel()),
-        }
-        self._proc = subprocess.Popen(
-            [sys.executable, "-m", "twin.emulators.ur_process", str(listener.address)], env=env
-        )
-        accepted: list[Connection] = []
-        acceptor = threading.Thread(target=lambda: accepted.append(listener.accept()), daemon=True)
-        acceptor.start()
-        deadline = time.monotonic() + _START_TIMEOUT_S
-        while acceptor.is_alive() and self._proc.poll() is None and time.monotonic() < deadline:
-            acceptor.join(0.05)
-        listener.close()
-        if not accepted:
-            self._kill()
-            raise TwinError(
-                f"UR controller process: did not connect back (exit code {self._proc.returncode})"
+        try:
+            self._proc, self._conn = start_child(
+                "twin.emulators.ur_process",
+                timeout_s=_START_TIMEOUT_S,
+                env={_LOG_ENV: str(logging.getLogger().getEffectiveLevel())},
             )
-        self._conn = accepted[0]
+        except RuntimeError as e:
+            raise TwinError(f"UR controller process: {e}") from None
         self._conn.send((kwargs, drive.snapshot()))
         if not self._conn.poll(_START_TIMEOUT_S):
             self._kill()
@@ -285,4 +269,4 @@ class ControllerProcess:
 
 
 if __name__ == "__main__":
-    _child_main(sys.argv[1])
+    _child_main()

@@ -12,8 +12,9 @@ Why not in the backend's process:
   after the drop, whether or not ``disconnect()`` is called meanwhile (seen against the UR controller
   emulator, ``tests/test_ur_rtde_wire.py``).
 
-So the driver is ``python -m twin.real.ur_rtde_driver ADDRESS``: it connects back over a Unix socket only it
-can use (a random key in its environment), builds both interfaces and runs each call it is sent. The
+So the driver is ``python -m twin.real.ur_rtde_driver``, started by :func:`twin.child_process.start_child`
+(a private connection back to the backend's process): it builds both interfaces and runs each call it is
+sent. The
 channel's recovery (:mod:`twin.real.arm_channel`) ends a driver whose link failed (``disconnect``: a clean
 disconnect if it answers within a second, else the process is killed, and the robot controller sees the
 connections close) and starts a new one. A call that does not come back within its timeout, or a driver
@@ -23,26 +24,23 @@ that died, raises ``RuntimeError``, which the channel counts as a lost link.
 from __future__ import annotations
 
 import logging
-import os
 import subprocess
-import sys
 import threading
-import time
-from multiprocessing.connection import Client, Connection, Listener
 from typing import Any
+
+from twin.child_process import connect_to_parent, start_child
 
 __all__ = ["UrRtdeDriver", "start_ur_rtde_driver"]
 
 logger = logging.getLogger(__name__)
 
-_AUTHKEY_ENV = "TWIN_UR_RTDE_DRIVER_AUTHKEY"
 _START_TIMEOUT_S = 30.0
 #: a call's timeout: long enough for a blocking stopL or a script upload, short enough to notice a hang
 CALL_TIMEOUT_S = 10.0
 
 
-def _child_main(address: str) -> None:
-    conn = Client(address, family="AF_UNIX", authkey=bytes.fromhex(os.environ.pop(_AUTHKEY_ENV)))
+def _child_main() -> None:
+    conn = connect_to_parent()
     robot_ip, frequency_hz = conn.recv()
     try:
         import rtde_control
@@ -87,23 +85,7 @@ class UrRtdeDriver:
     def __init__(self, robot_ip: str, frequency_hz: float = -1.0) -> None:
         self._lock = threading.Lock()
         self._closed = False
-        authkey = os.urandom(16)
-        listener = Listener(family="AF_UNIX", authkey=authkey)
-        env = {**os.environ, _AUTHKEY_ENV: authkey.hex()}
-        cmd = [sys.executable, "-m", "twin.real.ur_rtde_driver", str(listener.address)]
-        self._proc = subprocess.Popen(cmd, env=env)
-        accepted: list[Connection] = []
-        acceptor = threading.Thread(target=lambda: accepted.append(listener.accept()), daemon=True)
-        acceptor.start()
-        deadline = time.monotonic() + _START_TIMEOUT_S
-        while acceptor.is_alive() and self._proc.poll() is None and time.monotonic() < deadline:
-            acceptor.join(0.05)
-        listener.close()
-        if not accepted:
-            self._kill()
-            code = self._proc.returncode
-            raise RuntimeError(f"the ur_rtde driver process did not start (exit code {code})")
-        self._conn = accepted[0]
+        self._proc, self._conn = start_child("twin.real.ur_rtde_driver", timeout_s=_START_TIMEOUT_S)
         self._conn.send((robot_ip, float(frequency_hz)))
         status, value = self._receive(_START_TIMEOUT_S, "connect")
         if status != "ok":
@@ -194,4 +176,4 @@ def start_ur_rtde_driver(robot_ip: str, frequency_hz: float = -1.0) -> tuple[Any
 
 
 if __name__ == "__main__":
-    _child_main(sys.argv[1])
+    _child_main()

@@ -393,7 +393,13 @@ class RobotiqSocketServer:
 
     def _accept_loop(self) -> None:
         try:
-            accept_until(self._listener, self._stop, self._admit, on_transient=self._count_accept_error)
+            # through a lambda: the listener may be replaced (the tests wrap it to inject accept() failures)
+            accept_until(
+                lambda: self._listener.accept(),
+                self._stop,
+                self._admit,
+                on_transient=self._count_accept_error,
+            )
         except Exception as e:
             self._failure = f"Robotiq server on port {self.port} stopped accepting: {one_line(e)}"
             # one line; the traceback too when verbose

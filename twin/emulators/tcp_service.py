@@ -38,18 +38,19 @@ Handler = Callable[[socket.socket, tuple[str, int], threading.Event], None]
 
 
 def accept_until(
-    listener: socket.socket,
+    accept: Callable[[], tuple[socket.socket, Any]],
     stop: threading.Event,
     admit: Callable[[socket.socket, tuple[str, int]], None],
     *,
     on_transient: Callable[[OSError], None],
 ) -> None:
-    """Accept connections on ``listener`` (with a timeout set) and hand each to ``admit`` until ``stop`` is
-    set. A transient failure (out of descriptors or buffers, a client gone before it was accepted) goes
-    to ``on_transient`` and the loop goes on after a pause; any other error is raised."""
+    """Accept connections (``accept``: a listening socket's ``accept``, with a timeout set) and hand each to
+    ``admit`` until ``stop`` is set. A transient failure (out of descriptors or buffers, a client gone
+    before it was accepted) goes to ``on_transient`` and the loop goes on after a pause; any other error
+    is raised."""
     while not stop.is_set():
         try:
-            conn, addr = listener.accept()
+            conn, addr = accept()
         except TimeoutError:
             continue
         except OSError as e:
@@ -113,7 +114,12 @@ class TcpService:
 
     def _accept_loop(self) -> None:
         try:
-            accept_until(self._listener, self._stop, self._admit, on_transient=self._count_accept_error)
+            accept_until(
+                lambda: self._listener.accept(),
+                self._stop,
+                self._admit,
+                on_transient=self._count_accept_error,
+            )
         except Exception as e:
             self.failure = f"{self.name} on port {self.port} stopped accepting: {one_line(e)}"
             logger.error("%s", self.failure)

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Hardware in the loop: the real backend (Tac3D UDP receiver, Robotiq socket client, the ur_rtde
-# interface) against the twin served as emulators on 127.0.0.1 (Tac3D UDP stream, Robotiq URCap
-# server; the arm through a ur_rtde-shaped adapter: RTDE itself is not emulated). Real time, about 15 s.
+# Hardware in the loop: the real backend (Tac3D UDP receiver, Robotiq socket client, ur_rtde) against
+# the twin served on all three wires on loopback (Tac3D UDP stream, Robotiq URCap server, a UR
+# controller: RTDE 30004, the script ports, the dashboard server 29999). Real time, about 15 s.
 #
 #   bash launch_scripts/hil.sh [--tactile-source vendor] [--summary hil.json] [--dashboard]
 set -euo pipefail

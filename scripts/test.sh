@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The project's test command (README quick start, and what .ci/run calls):
 # set up .venv (and Debian's chromium for the browser tests, where this machine can install it),
-# lint (ruff), type-check (mypy on controllers/ and twin/), run the test suite and a quick benchmark
-# smoke run. Extra arguments go to pytest.
+# lint (ruff), type-check (mypy on controllers/ and twin/), run the test suite, the built wheel from an
+# empty directory (scripts/wheel_check.sh) and a quick benchmark smoke run. Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # the hardware extra (ur-rtde, pytac3d 3.3.0.9) so the vendor SDK and HIL tests run, and the ray
@@ -21,5 +21,6 @@ fi
 .venv/bin/ruff format --check controllers
 .venv/bin/mypy
 .venv/bin/python -m pytest "$@"
+bash scripts/wheel_check.sh
 .venv/bin/python benchmarks/bench_controllers.py --quick | tail -n 1 > /dev/null
 echo "test.sh: all checks passed"

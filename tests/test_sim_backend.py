@@ -10,8 +10,8 @@ from controllers import grasp_contact
 from controllers.robotiq_units import width_mm_to_position
 from twin.backend import ArmMotion, Command, GripperRequest, Observation, make_backend
 from twin.errors import TwinConfigError, UnknownBackendError
+from twin.resources import urdf_path
 from twin.sim.backend import _R_PAD_G, SimBackend
-from twin.sim.world import URDF_DIR
 
 QUIET = {"sensor_noise_n": 0.0, "displacement_noise_mm": 0.0}
 
@@ -281,7 +281,7 @@ def test_ur5e_urdf_matches_the_official_dh_and_ik_reaches_the_tcp():
     alpha = [np.pi / 2, 0, 0, np.pi / 2, -np.pi / 2, 0]
     cid = pb.connect(pb.DIRECT)
     try:
-        arm = pb.loadURDF(str(URDF_DIR / "ur5e.urdf"), useFixedBase=True, physicsClientId=cid)
+        arm = pb.loadURDF(str(urdf_path("ur5e.urdf")), useFixedBase=True, physicsClientId=cid)
         rng = np.random.default_rng(1)
         for _ in range(5):
             q = rng.uniform(-np.pi, np.pi, 6)

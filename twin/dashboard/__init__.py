@@ -55,19 +55,18 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 
 from twin.errors import TwinConfigError, TwinError, brief
+from twin.resources import urdf_path
 
 __all__ = ["Dashboard", "DashboardStartError", "heatmap_rgb"]
 
 log = logging.getLogger(__name__)
-URDF_DIR = Path(__file__).resolve().parents[2] / "urdf"
-TCP_OFFSET_M = 0.15  # flange -> pad centre along the tool z axis (urdf/gripper_2f85_tac3d.urdf)
+TCP_OFFSET_M = 0.15  # flange -> pad centre along the tool z axis (twin/urdf/gripper_2f85_tac3d.urdf)
 HISTORY_S = 20.0
 
 #: titles of the panels, in the order they appear (the browser tests look them up by these)
@@ -325,9 +324,9 @@ class Dashboard:
         try:
             from viser.extras import ViserUrdf
 
-            self.arm_urdf = ViserUrdf(s, URDF_DIR / "ur5e.urdf", root_node_name="/arm")
+            self.arm_urdf = ViserUrdf(s, urdf_path("ur5e.urdf"), root_node_name="/arm")
             self.gripper_frame = s.scene.add_frame("/gripper", show_axes=False)
-            self.gripper_urdf = ViserUrdf(s, URDF_DIR / "gripper_2f85_tac3d.urdf", root_node_name="/gripper")
+            self.gripper_urdf = ViserUrdf(s, urdf_path("gripper_2f85_tac3d.urdf"), root_node_name="/gripper")
         except Exception as e:  # yourdfpy missing or a URDF it cannot read: keep the rest of the page
             log.warning("3D rig not shown: %s", e)
         self.object_node: Any = None

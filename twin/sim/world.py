@@ -10,7 +10,6 @@ Every pybullet call passes ``physicsClientId``.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -19,11 +18,11 @@ from numpy.typing import NDArray
 
 from twin.errors import TwinConfigError
 from twin.objects import ObjectSpec
+from twin.resources import urdf_path
 
-__all__ = ["URDF_DIR", "BodyState", "SimWorld"]
+__all__ = ["BodyState", "SimWorld"]
 
 F64 = NDArray[np.float64]
-URDF_DIR = Path(__file__).resolve().parents[2] / "urdf"
 GRAVITY_M_S2 = 9.81
 #: flange (tool0) -> TCP (pad centre) along the tool z axis
 TCP_OFFSET_M = 0.15
@@ -69,7 +68,6 @@ class SimWorld:
         object_yaw_rad: float = 0.0,
         table_mu: float = 0.5,
         gui: bool = False,
-        urdf_dir: Path = URDF_DIR,
     ) -> None:
         self.cid = pb.connect(pb.GUI if gui else pb.DIRECT)
         if self.cid < 0:
@@ -79,13 +77,13 @@ class SimWorld:
         pb.setGravity(0.0, 0.0, -GRAVITY_M_S2, physicsClientId=c)
         pb.setTimeStep(self.dt_s, physicsClientId=c)
         self.table = pb.loadURDF(
-            str(urdf_dir / "table.urdf"), [*TABLE_CENTRE_XY_M, 0.0], useFixedBase=True, physicsClientId=c
+            str(urdf_path("table.urdf")), [*TABLE_CENTRE_XY_M, 0.0], useFixedBase=True, physicsClientId=c
         )
         self.arm = pb.loadURDF(
-            str(urdf_dir / "ur5e.urdf"), [0.0, 0.0, 0.0], useFixedBase=True, physicsClientId=c
+            str(urdf_path("ur5e.urdf")), [0.0, 0.0, 0.0], useFixedBase=True, physicsClientId=c
         )
         self.gripper = pb.loadURDF(
-            str(urdf_dir / "gripper_2f85_tac3d.urdf"), [0.0, 0.0, 1.0], useFixedBase=True, physicsClientId=c
+            str(urdf_path("gripper_2f85_tac3d.urdf")), [0.0, 0.0, 1.0], useFixedBase=True, physicsClientId=c
         )
         for body in (self.arm, self.gripper):
             for link in range(-1, pb.getNumJoints(body, physicsClientId=c)):

@@ -14,10 +14,11 @@ import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
-from twin.errors import brief
+from twin.errors import TwinConfigError, brief
 from twin.validate import MAX_DURATION_S, MAX_SEED
+from twin.yamlfiles import parse_yaml
 
 __all__ = [
     "OneLineParser",
@@ -25,6 +26,7 @@ __all__ = [
     "int_in",
     "output_dir",
     "output_file",
+    "override",
     "port",
     "seed",
 ]
@@ -126,3 +128,22 @@ def output_dir(text: str) -> Path:
         raise argparse.ArgumentTypeError(f"{brief(text)} is a file, not a folder")
     _writable_dir(p, "output folder")
     return p
+
+
+#: the most ``--set`` overrides one command line takes, and the longest key path
+MAX_OVERRIDES = 64
+_MAX_KEY_CHARS = 200
+
+
+def override(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` of ``--set``: a dotted key path (``grasp.cf_target``, ``steps.2.duration_s``) and a
+    value read as one YAML scalar or flow collection (``0.3``, ``true``, ``[0.2, 0.5]``) by the bounded
+    YAML reader."""
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or not key or len(key) > _MAX_KEY_CHARS or not all(p for p in key.split(".")):
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE with a dotted key path, got {brief(text)}")
+    try:
+        return key, parse_yaml(value, f"--set {brief(key, quote=False)}", max_bytes=4096, max_depth=4)
+    except TwinConfigError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None

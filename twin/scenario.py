@@ -21,6 +21,7 @@ when the step begins (reach starts the grasp; load follows contact by itself).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -282,9 +283,10 @@ def list_scenarios() -> list[str]:
     return list_named(SCENARIO_DIR)
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """A packaged scenario by name, or a YAML file by path."""
-    return load_named(name_or_path, SCENARIO_DIR, "scenario", parse_scenario)
+def load_scenario(name_or_path: str | Path, overrides: Sequence[tuple[str, Any]] = ()) -> Scenario:
+    """A packaged scenario by name, or a YAML file by path, with ``overrides`` (``--set key=value``:
+    dotted key paths of the scenario file, e.g. ``grasp.cf_target``) applied and checked like the file."""
+    return load_named(name_or_path, SCENARIO_DIR, "scenario", parse_scenario, overrides)
 
 
 def backend_config(scenario: Any, *, seed: int, headless: bool) -> dict[str, Any]:

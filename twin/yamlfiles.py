@@ -16,8 +16,9 @@ Scalars resolve as in YAML 1.1 (PyYAML's safe schema), plus the YAML 1.2 float f
 
 from __future__ import annotations
 
+import copy
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -27,6 +28,7 @@ from twin.errors import TwinConfigError, brief
 
 __all__ = [
     "MAX_FILE_BYTES",
+    "apply_overrides",
     "list_named",
     "load_named",
     "parse_yaml",
@@ -216,11 +218,48 @@ def _exists(p: Path) -> bool:
         return False
 
 
-def load_named(name_or_path: str | Path, directory: Path, kind: str, parse: Callable[..., T]) -> T:
-    """A packaged file (``directory/<name>.yaml``) by name, or a YAML file by path, parsed by
-    ``parse(raw, source=path)``; errors name the file, unknown names list the known ones."""
+def apply_overrides(raw: Any, overrides: Sequence[tuple[str, Any]], kind: str) -> Any:
+    """``raw`` (a mapping read from YAML) with each ``(dotted.key.path, value)`` set, creating mappings on
+    the way (a number in the path indexes a list: ``steps.2.duration_s``). One-line
+    :class:`~twin.errors.TwinConfigError` for a path through something that is neither."""
+    if not overrides:
+        return raw
+    out = copy.deepcopy(raw)
+    for key, value in overrides:
+        parts = key.split(".")
+        node = out
+        for i, part in enumerate(parts):
+            last = i == len(parts) - 1
+            where = ".".join(parts[: i + 1])
+            if isinstance(node, dict):
+                if last:
+                    node[part] = value
+                else:
+                    node = node.setdefault(part, {})
+            elif isinstance(node, list) and part.isdigit() and int(part) < len(node):
+                if last:
+                    node[int(part)] = value
+                else:
+                    node = node[int(part)]
+            else:
+                raise TwinConfigError(
+                    f"--set {brief(key, quote=False)}: the {kind} has no {brief(where, quote=False)} to set"
+                )
+    return out
+
+
+def load_named(
+    name_or_path: str | Path,
+    directory: Path,
+    kind: str,
+    parse: Callable[..., T],
+    overrides: Sequence[tuple[str, Any]] = (),
+) -> T:
+    """A packaged file (``directory/<name>.yaml``) by name, or a YAML file by path, with ``overrides``
+    (:func:`apply_overrides`) applied before it is parsed by ``parse(raw, source=path)`` (so they are
+    checked as the file is); errors name the file, unknown names list the known ones."""
     p = resolve_named(name_or_path, directory, kind)
-    raw = read_yaml(p, f"{kind} file")
+    raw = apply_overrides(read_yaml(p, f"{kind} file"), overrides, kind)
     try:
         return parse(raw, source=str(p))
     except TwinConfigError as e:

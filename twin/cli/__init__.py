@@ -29,7 +29,18 @@ from twin.cli.session import dashboard_read_only
 from twin.cliargs import OneLineParser
 from twin.errors import TwinError
 
-__all__ = ["build_parser", "dashboard_read_only", "main"]
+__all__ = ["build_parser", "dashboard_read_only", "main", "version"]
+
+
+def version() -> str:
+    """The installed distribution's version (``0+unknown`` when run from a tree that is not installed)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("gentle-grasp")
+    except PackageNotFoundError:
+        return "0+unknown"
 
 #: modules with a ``register_cli(subparsers)`` function, in the order ``--help`` lists them
 COMMAND_MODULES = ("twin.cli.run", "twin.cli.replay", "twin.cli.evaluate", "twin.cli.rig", "twin.cli.info")
@@ -38,6 +49,7 @@ COMMAND_MODULES = ("twin.cli.run", "twin.cli.replay", "twin.cli.evaluate", "twin
 def build_parser() -> OneLineParser:
     p = OneLineParser(prog="python -m twin", description="Gentle grasp: twin, real rig, tools.")
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    p.add_argument("--version", action="version", version=f"gentle-grasp {version()}")
     sub = p.add_subparsers(dest="command", required=True)
     for name in COMMAND_MODULES:
         importlib.import_module(name).register_cli(sub)

@@ -4,16 +4,57 @@ from __future__ import annotations
 
 import argparse
 
-from twin.cliargs import duration_s, output_file, port, seed
+from twin.cliargs import MAX_OVERRIDES, duration_s, output_file, override, port, seed
 
-__all__ = ["add_run_flags"]
+__all__ = ["add_run_flags", "scenario_overrides"]
+
+
+def _names(kind: str) -> str:
+    """The registered names of ``kind`` (at the time the parser is built), for the help texts."""
+    if kind == "estimator":
+        from twin.estimators import ESTIMATORS
+
+        return ", ".join(sorted(ESTIMATORS))
+    if kind == "controller":
+        from twin.estimators import CONTROLLERS
+
+        return ", ".join(sorted(CONTROLLERS))
+    from twin.scenario import list_scenarios
+
+    return ", ".join(list_scenarios())
+
+
+def scenario_overrides(args: argparse.Namespace) -> list[tuple[str, object]]:
+    """The ``--set`` pairs of a parsed command line (at most MAX_OVERRIDES; a one-line error beyond)."""
+    pairs = list(getattr(args, "set", None) or [])
+    if len(pairs) > MAX_OVERRIDES:
+        from twin.errors import TwinConfigError
+
+        raise TwinConfigError(f"--set: at most {MAX_OVERRIDES} overrides, got {len(pairs)}")
+    return pairs
 
 
 def add_run_flags(p: argparse.ArgumentParser) -> None:
     """Scenario and stack, seed and duration, the outputs (summary, trace, recording), the dashboard."""
-    p.add_argument("--scenario", default="cup_watering", help="a packaged scenario name or a YAML path")
-    p.add_argument("--estimator", default="paper", help="observation model name (see `list`); default paper")
-    p.add_argument("--controller", default="paper", help="controller name (see `list`); default paper")
+    p.add_argument(
+        "--scenario",
+        default="cup_watering",
+        help=f"a packaged scenario ({_names('scenario')}) or a YAML path; default cup_watering",
+    )
+    p.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        type=override,
+        action="append",
+        help="override a scenario key before it is checked, as in its YAML (repeatable): "
+        "grasp.cf_target=0.3, estimator.field.point_noise_n=0.001, mu=0.4, steps.3.duration_s=5",
+    )
+    p.add_argument(
+        "--estimator", default="paper", help=f"observation model: {_names('estimator')}; default paper"
+    )
+    p.add_argument(
+        "--controller", default="paper", help=f"controller: {_names('controller')}; default paper"
+    )
     p.add_argument("--seed", type=seed, default=None, help="random seed (default: the scenario's)")
     p.add_argument(
         "--duration", type=duration_s, default=None, help="stop after this many seconds of run time"

@@ -57,7 +57,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     scenario_arg = args.scenario or run.get("scenario_arg") or run.get("scenario")
     if not scenario_arg:
         raise TwinError(f"{args.recording}: no scenario in its metadata; pass --scenario")
-    scenario = load_scenario(scenario_arg)
+    # the run's own --set overrides, so the replay rebuilds the same scenario
+    scenario = load_scenario(scenario_arg, [(str(k), v) for k, v in run.get("set", [])][:64])
     seed = args.seed if args.seed is not None else int(run.get("seed", scenario.seed))
     estimator = args.estimator or run.get("estimator", "paper")
     controller = args.controller or run.get("controller", "paper")

@@ -21,7 +21,7 @@ import sys
 import time
 from typing import Any
 
-from twin.cli.flags import add_run_flags
+from twin.cli.flags import add_run_flags, scenario_overrides
 from twin.cli.session import open_recorder, run_session
 from twin.cliargs import seed
 from twin.errors import TwinError
@@ -95,7 +95,7 @@ def register_cli(sub: Any) -> None:
 def _scenario(args: argparse.Namespace) -> tuple[Any, int]:
     from twin.scenario import load_scenario
 
-    sc = load_scenario(args.scenario)
+    sc = load_scenario(args.scenario, scenario_overrides(args))
     return sc, (args.seed if args.seed is not None else sc.seed)
 
 

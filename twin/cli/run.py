@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any, Literal
 
-from twin.cli.flags import add_run_flags
+from twin.cli.flags import add_run_flags, scenario_overrides
 from twin.cli.session import open_recorder, run_session
 
 __all__ = ["cmd_run", "register_cli"]
@@ -32,7 +32,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from twin.backend import make_backend
     from twin.scenario import backend_config, load_scenario
 
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, scenario_overrides(args))
     seed = args.seed if args.seed is not None else scenario.seed
     recorder = open_recorder(args, scenario, seed)
     backend = make_backend(args.backend)

@@ -63,6 +63,7 @@ def run_metadata(args: argparse.Namespace, scenario: Any, seed: int) -> dict[str
             str(Path(args.scenario).resolve()) if Path(args.scenario).is_file() else args.scenario
         ),
         "seed": seed,
+        "set": [[k, v] for k, v in (getattr(args, "set", None) or [])],  # the --set overrides
         "estimator": args.estimator,
         "controller": args.controller,
         "backend": getattr(args, "backend", None) or getattr(args, "command", "replay"),

@@ -34,6 +34,7 @@ from controllers.particle_filter import (
     PaperObservationModel,
     ParticleFilter,
     make_observation_model,
+    register_observation_model,
     weighted_quantile,
 )
 from controllers.resampling import RESAMPLERS, get_resampler
@@ -65,6 +66,7 @@ __all__ = [
     "get_resampler",
     "grasp_contact",
     "make_observation_model",
+    "register_observation_model",
     "sensor_contact",
     "split_normal_tangential",
     "weighted_quantile",

@@ -39,6 +39,7 @@ __all__ = [
     "PaperObservationModel",
     "ParticleFilter",
     "make_observation_model",
+    "register_observation_model",
     "weighted_quantile",
 ]
 
@@ -92,6 +93,14 @@ OBSERVATION_MODELS: dict[str, Callable[..., ObservationModel]] = {
     "paper": PaperObservationModel,
     "field": FieldObservationModel,
 }
+
+
+def register_observation_model(name: str, factory: Callable[..., ObservationModel]) -> None:
+    """Add an observation model by name (``factory(**params)``, the parameters of the scenario's
+    ``estimator.<name>`` section); it is then chosen like the packaged ones (``--estimator <name>``)."""
+    if not name or not isinstance(name, str):
+        raise ValueError(f"an observation model needs a name, got {brief(name)}")
+    OBSERVATION_MODELS[name] = factory
 
 
 def make_observation_model(name: str, **params: float) -> ObservationModel:

@@ -26,6 +26,7 @@ from twin.recording import (
     encode_array,
     read_recording,
 )
+from twin.recording.foxglove import TOPIC_SCHEMAS as FOXGLOVE_TOPICS
 from twin.replay import ReplayBackend, compare_replay, recorded_ticks
 from twin.runner import Runner
 from twin.scenario import load_scenario
@@ -80,12 +81,13 @@ def test_file_opens_with_the_mcap_reader_and_lists_channels_and_schemas(recorded
         summary = reader.get_summary()
         assert summary is not None
         topics = {c.topic: c for c in summary.channels.values()}
-        assert set(topics) == EXPECTED_TOPICS
+        assert set(topics) == EXPECTED_TOPICS | set(FOXGLOVE_TOPICS)  # and Foxglove's views
         for topic, ch in topics.items():
             assert ch.message_encoding == "json"
             schema = summary.schemas[ch.schema_id]
             assert schema.encoding == "jsonschema"
-            assert json.loads(schema.data)["title"] == schema.name == SCHEMAS[topic]["title"]
+            title = FOXGLOVE_TOPICS[topic] if topic in FOXGLOVE_TOPICS else SCHEMAS[topic]["title"]
+            assert json.loads(schema.data)["title"] == schema.name == title
         n = len(result.rows)
         counts = summary.statistics.channel_message_counts
         assert counts[topics["/controller"].id] == n

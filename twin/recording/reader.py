@@ -92,11 +92,14 @@ def iter_messages(
                 schemas[rec.id] = rec.name
             elif isinstance(rec, Channel):
                 channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
-                st.schemas[rec.topic] = schemas.get(rec.schema_id, "")
+                if not channels[rec.id][1].startswith("foxglove."):  # the project's channels only
+                    st.schemas[rec.topic] = schemas.get(rec.schema_id, "")
             elif isinstance(rec, Metadata):
                 st.metadata[rec.name] = dict(rec.metadata)
             elif isinstance(rec, Message):
-                topic = channels.get(rec.channel_id, (f"#{rec.channel_id}", ""))[0]
+                topic, schema_name = channels.get(rec.channel_id, (f"#{rec.channel_id}", ""))
+                if schema_name.startswith("foxglove."):
+                    continue  # Foxglove's views of the same tick (twin.recording.foxglove), not read back
                 try:
                     body = json.loads(rec.data)
                 except ValueError as e:

@@ -13,6 +13,8 @@ from typing import Any, BinaryIO
 
 from twin.errors import brief
 from twin.recording.codec import RecordingError, clean, frame_message
+from twin.recording.foxglove import FOXGLOVE_SCHEMAS, foxglove_messages
+from twin.recording.foxglove import TOPIC_SCHEMAS as FOXGLOVE_TOPICS
 from twin.recording.schema import DATACLASS_TOPICS as DC
 from twin.recording.schema import SCHEMAS, TACTILE_TOPICS, dataclass_message, tactile_topic
 
@@ -206,8 +208,10 @@ class Recorder:
     def _channel(self, topic: str) -> int:
         cid = self._channels.get(topic)
         if cid is None:
-            key = topic if topic in SCHEMAS else TACTILE_TOPICS[0]
-            schema = SCHEMAS[key]
+            if topic in FOXGLOVE_TOPICS:
+                schema = FOXGLOVE_SCHEMAS[FOXGLOVE_TOPICS[topic]]
+            else:
+                schema = SCHEMAS[topic if topic in SCHEMAS else TACTILE_TOPICS[0]]
             name = schema["title"]
             sid = self._schema_ids.get(name)
             if sid is None:
@@ -236,6 +240,10 @@ class Recorder:
                     json.dumps(clean({**common, **body}), allow_nan=False, separators=(",", ":")).encode(),
                 )
                 for topic, body in _tick_messages(snap)
+            ]
+            encoded += [  # Foxglove's well-known types: their own fields only
+                (topic, json.dumps(clean(body), allow_nan=False, separators=(",", ":")).encode())
+                for topic, body in foxglove_messages(snap, t_ns)
             ]
         except Exception as e:  # a bug in encoding: count it, keep the loop and the file going
             self._fail(e, stop=False)

@@ -5,9 +5,9 @@
 # empty directory (scripts/wheel_check.sh) and a quick benchmark smoke run. Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-# the hardware extra (ur-rtde, pytac3d 3.3.0.9) so the vendor SDK and HIL tests run, and the ray
-# extra so the evaluation suite is tested on a local Ray instance
-scripts/setup.sh hardware ray
+# the hardware extra (ur-rtde, pytac3d 3.3.0.9) so the vendor SDK and HIL tests run, the ray extra so
+# the evaluation suite is tested on a local Ray instance, and the foxglove extra for the live view
+scripts/setup.sh hardware ray foxglove
 if ! command -v chromium >/dev/null 2>&1; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
     echo "test.sh: installing Debian's chromium for the dashboard's browser tests" >&2

@@ -73,6 +73,15 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
         help="record every tick to this MCAP file (docs/recording.md)",
     )
     p.add_argument("--dashboard", action="store_true", help="serve the live dashboard (viser)")
+    p.add_argument(
+        "--foxglove",
+        metavar="PORT",
+        type=port,
+        nargs="?",
+        const=8765,
+        default=None,
+        help="stream the run live to Foxglove on ws://--host:PORT (default 8765; the foxglove extra)",
+    )
     p.add_argument("--host", default="127.0.0.1", help="dashboard bind address; default 127.0.0.1")
     p.add_argument("--port", type=port, default=8080, help="dashboard port; default 8080")
     p.add_argument("--read-only", action="store_true", help="dashboard without controls")

@@ -150,6 +150,13 @@ def run_session(
     sinks: list[Any] = [mirror] if mirror is not None else []
     if recorder is not None:
         sinks.append(recorder)
+    live = None
+    if getattr(args, "foxglove", None) is not None:
+        from twin.recording.live import FoxgloveLive
+
+        live = FoxgloveLive(host=args.host, port=args.foxglove)
+        sinks.append(live)
+        print(f"foxglove: ws://{args.host}:{live.port}", flush=True)
     commands = None
     dashboard = None
     if args.dashboard:
@@ -235,6 +242,8 @@ def run_session(
         progress.close()
         if dashboard is not None:
             dashboard.close()
+        if live is not None:
+            live.close()
         if recorder is not None and not recorder.closed:  # interrupted
             recorder.close()
             report_recording(recorder, quiet=args.quiet)

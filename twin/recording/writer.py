@@ -18,7 +18,7 @@ from twin.recording.foxglove import TOPIC_SCHEMAS as FOXGLOVE_TOPICS
 from twin.recording.schema import DATACLASS_TOPICS as DC
 from twin.recording.schema import SCHEMAS, TACTILE_TOPICS, dataclass_message, tactile_topic
 
-__all__ = ["Recorder"]
+__all__ = ["Recorder", "tick_messages"]
 
 log = logging.getLogger(__name__)
 
@@ -28,7 +28,7 @@ _DEFAULT_CHUNK = 1 << 20  # 1 MiB, about 4 ticks of two full Tac3D frames
 _NEVER = 1 << 62  # the mcap writer's own chunk limit; we cut chunks at tick boundaries ourselves
 
 
-def _tick_messages(snap: Any) -> list[tuple[str, dict[str, Any]]]:
+def tick_messages(snap: Any) -> list[tuple[str, dict[str, Any]]]:
     """The messages of one Snapshot, (topic, body) without the common fields."""
     obs = snap.observation
     out: list[tuple[str, dict[str, Any]]] = []
@@ -239,7 +239,7 @@ class Recorder:
                     topic,
                     json.dumps(clean({**common, **body}), allow_nan=False, separators=(",", ":")).encode(),
                 )
-                for topic, body in _tick_messages(snap)
+                for topic, body in tick_messages(snap)
             ]
             encoded += [  # Foxglove's well-known types: their own fields only
                 (topic, json.dumps(clean(body), allow_nan=False, separators=(",", ":")).encode())

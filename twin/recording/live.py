@@ -1,0 +1,73 @@
+"""Live view in Foxglove: a runner sink that streams every tick over the Foxglove WebSocket protocol with
+the foxglove-sdk (``pip install 'gentle-grasp[foxglove]'``; imported here, lazily), beside the viser
+dashboard. The channels are a recording's, with the same schemas (the project's and Foxglove's own types:
+:mod:`twin.recording.foxglove`), so the layout in docs/foxglove_layout.json works live as on a file.
+Connect Foxglove to ``ws://HOST:PORT``. The server listens on loopback unless told otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from typing import Any
+
+from twin.errors import TwinError
+from twin.recording.codec import clean
+from twin.recording.foxglove import FOXGLOVE_SCHEMAS, TOPIC_SCHEMAS, foxglove_messages
+from twin.recording.schema import SCHEMAS, TACTILE_TOPICS
+from twin.recording.writer import tick_messages
+
+__all__ = ["FoxgloveLive"]
+
+log = logging.getLogger(__name__)
+
+
+class FoxgloveLive:
+    """Serve the run on ``host:port`` (port 0: any free one, see :attr:`port`); call with each Snapshot."""
+
+    def __init__(self, *, host: str = "127.0.0.1", port: int = 8765, name: str = "gentle-grasp") -> None:
+        try:
+            import foxglove
+        except ImportError as e:
+            raise TwinError(
+                f"--foxglove needs the foxglove-sdk ({e}); pip install 'gentle-grasp[foxglove]'"
+            ) from None
+        self._foxglove = foxglove
+        try:
+            self._server = foxglove.start_server(name=name, host=host, port=port)
+        except Exception as e:  # the SDK raises its own error types (address in use, ...)
+            raise TwinError(f"--foxglove: cannot serve on {host}:{port}: {e}") from None
+        self._channels: dict[str, Any] = {}
+        self.messages_sent = 0
+        self.errors = 0
+
+    @property
+    def port(self) -> int:
+        return int(self._server.port)
+
+    def _channel(self, topic: str) -> Any:
+        ch = self._channels.get(topic)
+        if ch is None:
+            if topic in TOPIC_SCHEMAS:
+                schema = FOXGLOVE_SCHEMAS[TOPIC_SCHEMAS[topic]]
+            else:
+                schema = SCHEMAS[topic if topic in SCHEMAS else TACTILE_TOPICS[0]]
+            ch = self._channels[topic] = self._foxglove.Channel(topic, schema=schema)
+        return ch
+
+    def __call__(self, snap: Any) -> None:
+        t_ns = max(0, round(float(snap.time_s) * 1e9))
+        common = {"tick": int(snap.tick), "time_s": float(snap.time_s), "wall_s": float(snap.wall_s)}
+        try:
+            messages = [(t, {**common, **b}) for t, b in tick_messages(snap)] + foxglove_messages(snap, t_ns)
+            for topic, body in messages:
+                # NaN -> null as in a recording; one encoding, so the live view and the file agree
+                self._channel(topic).log(json.loads(json.dumps(clean(body), allow_nan=False)), log_time=t_ns)
+                self.messages_sent += 1
+        except Exception:  # the live view must never stop the loop
+            self.errors += 1
+            if self.errors == 1:
+                log.exception("foxglove: a tick could not be sent (further failures are only counted)")
+
+    def close(self) -> None:
+        self._server.stop()

@@ -459,3 +459,34 @@ def test_dataclass_channels_record_exactly_their_declared_fields(recorded):
     assert rec.topic("/ground_truth")[5]["sim_time_s"] > 0.0
     with pytest.raises(KeyError, match="undeclared"):
         dataclass_message(decl, Grown(1.0, (2, 3)), extra_value=1)
+
+
+def test_hardware_recordings_log_in_epoch_time_and_keep_run_time_in_the_messages(tmp_path):
+    """The rig and hil record with epoch log times (lined up with the lab's other logs); the twin with
+    run time. Both keep run time in every message's time_s."""
+    import time as _time
+
+    from mcap.reader import make_reader
+
+    from twin.recording import Recorder
+
+    scenario = load_scenario(SCENARIO)
+    for epoch in (False, True):
+        path = tmp_path / f"epoch{epoch}.mcap"
+        b = _sim(scenario, 0)
+        t0 = _time.time()
+        with Recorder(path, epoch_log_time=epoch) as rec:
+            Runner(b, scenario, seed=0, duration_s=0.5, sinks=[rec]).run()
+        b.close()
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            meta = {m.name: m.metadata for m in reader.iter_metadata()}["run"]
+            found = reader.iter_messages(topics=["/controller"])
+            msgs = [(m.log_time, json.loads(m.data)) for _, _, m in found]
+        assert meta["log_time"] == ("epoch" if epoch else "run")
+        log_s = msgs[-1][0] / 1e9
+        assert msgs[-1][1]["time_s"] == pytest.approx(0.5, abs=0.05)
+        if epoch:
+            assert t0 - 1.0 < log_s < _time.time() + 1.0
+        else:
+            assert log_s == pytest.approx(msgs[-1][1]["time_s"], abs=1e-6)

@@ -118,7 +118,9 @@ def open_recorder(args: argparse.Namespace, scenario: Any, seed: int) -> Any:
 
     from twin.recording import Recorder
 
-    recorder = Recorder(args.record, metadata=run_metadata(args, scenario, seed))
+    # on hardware (rig, hil) log times are epoch times, so the file lines up with the lab's other logs
+    epoch = getattr(args, "command", None) in ("rig", "hil")
+    recorder = Recorder(args.record, metadata=run_metadata(args, scenario, seed), epoch_log_time=epoch)
     atexit.register(recorder.close)  # a valid file even if the backend fails to start (idempotent)
     return recorder
 

@@ -125,6 +125,8 @@ class Recorder:
         metadata: run metadata (scenario, seed, estimator, ...), written as the MCAP metadata ``run``.
         min_free_bytes: refuse to start with less free space than this on the file's disk.
         fsync: also fsync at every chunk (survives power loss, not just a killed process).
+        epoch_log_time: log times in epoch time (the rig: aligns with other logs of the lab),
+            instead of run time; the metadata's ``log_time`` says which.
     """
 
     def __init__(
@@ -137,8 +139,11 @@ class Recorder:
         metadata: Mapping[str, Any] | None = None,
         min_free_bytes: int = 64 << 20,
         fsync: bool = False,
+        epoch_log_time: bool = False,
     ) -> None:
         from mcap.writer import CompressionType, Writer
+
+        self.epoch_log_time = bool(epoch_log_time)
 
         self.path = Path(path)
         self.chunk_size = int(chunk_size)
@@ -161,7 +166,9 @@ class Recorder:
                 str(k): v if isinstance(v, str) else json.dumps(clean(v))
                 for k, v in (metadata or {}).items()
             }
-            meta.setdefault("recorder_started_unix_s", repr(time.time()))
+            self._started_unix_s = time.time()
+            meta.setdefault("recorder_started_unix_s", repr(self._started_unix_s))
+            meta["log_time"] = "epoch" if self.epoch_log_time else "run"
             self._writer.add_metadata("run", meta)
             self._schema_ids: dict[str, int] = {}
             self._channels: dict[str, int] = {}
@@ -232,7 +239,10 @@ class Recorder:
             self._calibration_written = True
             self.add_metadata("calibration", {k: str(v) for k, v in cal.items()})
         try:
-            t_ns = max(0, round(float(snap.time_s) * 1e9))
+            # the log time: run time, or on hardware the epoch time of the tick (the wall clock
+            # since the recorder started; run time stays in every message's time_s)
+            t_s = self._started_unix_s + float(snap.wall_s) if self.epoch_log_time else float(snap.time_s)
+            t_ns = max(0, round(t_s * 1e9))
             common = {"tick": int(snap.tick), "time_s": float(snap.time_s), "wall_s": float(snap.wall_s)}
             encoded = [
                 (

@@ -9,7 +9,10 @@ cd "$(dirname "$0")/.."
 root=$(pwd)
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
-.venv/bin/python -m pip wheel -q --no-deps -w "$work/dist" . 2>&1 | grep -v "is ignored" || true
+# from a copy of the tracked files, so the build leaves nothing in the checkout
+mkdir "$work/src"
+git ls-files -z controllers twin pyproject.toml README.md LICENSE 2>/dev/null | xargs -0 cp --parents -t "$work/src"
+.venv/bin/python -m pip wheel -q --no-deps -w "$work/dist" "$work/src" 2>&1 | grep -v "is ignored" || true
 wheel=$(ls "$work"/dist/gentle_grasp-*.whl)
 base=$(.venv/bin/python -c 'import sys; print(sys._base_executable)')
 "$base" -m venv "$work/venv"

@@ -38,7 +38,7 @@ BASE = {"name": "t", "trials": 4}
     [
         ({"trials": 3}, "suite name: required"),
         ({"name": "x"}, "suite trials: required"),
-        ({**BASE, "trails": 3}, "suite trails: unknown key; known: base"),
+        ({**BASE, "trails": 3}, "suite trails: unknown key; known: axes, base"),
         ({**BASE, "mu": [1.2, 0.2]}, "suite mu: must have low <= high"),
         ({**BASE, "mu": [0.2]}, "suite mu: must be a list of length >= 2"),
         ({**BASE, "wet": {"probability": 1.5}}, "suite wet.probability: must be <= 1.0"),
@@ -311,3 +311,27 @@ def test_tiny_suite_on_a_local_ray_instance(tmp_path: Path) -> None:
     assert res.meta["executor"] == "ray:local" and res.meta["errors"] == []
     rows = list(csv.DictReader((tmp_path / "trials.csv").open()))
     assert len(rows) == 2 and all(not math.isnan(float(r["sim_time_s"])) for r in rows)
+
+
+def test_parameter_axes_run_each_value_and_the_table_shows_it(tmp_path: Path) -> None:
+    from twin.evaluation.suite import build_scenario, generate_trials
+
+    suite = parse_suite({**TINY, "trials": 1, "figures": [],
+                         "methods": [{"estimator": "paper", "controller": "paper"},
+                                     {"estimator": "paper", "controller": "oracle"}],
+                         "axes": {"grasp.cf_target": [0.2, 0.35]}})  # fmt: skip
+    labels = [m.label for m in suite.methods]
+    # the truth reference is not expanded: it is the yardstick of every value
+    assert labels == ["paper/paper grasp.cf_target=0.2", "paper/paper grasp.cf_target=0.35", "paper/oracle"]
+    trial = generate_trials(suite)[0]
+    assert build_scenario(trial, overrides=[("grasp.cf_target", 0.35)]).grasp_config(0.01).cf_target == 0.35
+    res = run_suite(suite, out=tmp_path, workers=1, progress=False, figures=False)
+    assert res.meta["errors"] == []
+    md = (tmp_path / "summary.md").read_text()
+    for value in ("0.2", "0.35"):
+        assert f"| paper/paper grasp.cf_target={value} | 1 |" in md
+    rows = {r["method"]: r for r in csv.DictReader((tmp_path / "trials.csv").open())}
+    peak = [float(rows[lab]["peak_normal_force_n"]) for lab in labels[:2]]
+    assert peak[0] != peak[1]  # the value reached the run
+    with pytest.raises(TwinConfigError, match="axes"):
+        parse_suite({**TINY, "axes": {"grasp.cf_target": list(range(17))}})

@@ -56,16 +56,17 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     t0 = time.perf_counter()
     out: dict[str, Any] = {"kind": task["kind"], "key": task["key"], "pid": os.getpid(), "error": ""}
     method = task["method"]
+    overrides = [(str(k), v) for k, v in method.get("set", [])]
     try:
         if task["kind"] == "trial":
             trial = Trial(**task["trial"])
-            scenario = build_scenario(trial, suite_name=task["suite"])
+            scenario = build_scenario(trial, suite_name=task["suite"], overrides=overrides)
             res = _run(scenario, method["estimator"], method["controller"], trial.seed)
             out["metrics"] = {k: _clean(v) for k, v in trial_metrics(res.rows, res.summary, trial).items()}
         elif task["kind"] == "figure":
             from twin.scenario import load_scenario
 
-            scenario = load_scenario(task["scenario"])
+            scenario = load_scenario(task["scenario"], overrides)
             res = _run(scenario, method["estimator"], method["controller"], int(task["seed"]))
             out["trace"] = {c: [_clean(r.get(c)) for r in res.rows] for c in FIGURE_COLUMNS}
             out["summary"] = {k: _clean(v) for k, v in res.summary.items() if k not in ("events", "counters")}

@@ -53,14 +53,16 @@ def make_tasks(suite: Suite, *, figures: bool = True) -> list[dict[str, Any]]:
         for j, m in enumerate(suite.methods):
             tasks.append(
                 {"kind": "trial", "key": [t.index, j], "suite": suite.name, "trial": asdict(t),
-                 "method": {"estimator": m.estimator, "controller": m.controller}}
+                 "method": {"estimator": m.estimator, "controller": m.controller,
+                            "set": [[k, v] for k, v in m.set.items()]}}
             )  # fmt: skip
     if figures:
         for f in suite.figures:
             for j, m in enumerate(suite.methods):
                 tasks.append(
                     {"kind": "figure", "key": [f, j], "scenario": f, "seed": suite.seed,
-                     "method": {"estimator": m.estimator, "controller": m.controller}}
+                     "method": {"estimator": m.estimator, "controller": m.controller,
+                                "set": [[k, v] for k, v in m.set.items()]}}
                 )  # fmt: skip
     # the slow figure runs first, so that they do not trail at the end of a parallel run
     return sorted(tasks, key=lambda t: t["kind"] != "figure")

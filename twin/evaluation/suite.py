@@ -41,7 +41,7 @@ suites marked ``held_out`` (``stress``), which nothing is tuned on at any seed.
 from __future__ import annotations
 
 import copy
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Annotated, Any
@@ -54,7 +54,7 @@ from twin.config import Section, meta, parse
 from twin.errors import TwinConfigError, brief
 from twin.scenario import SCENARIO_DIR, Scenario, parse_scenario
 from twin.validate import MAX_DURATION_S, MAX_SEED
-from twin.yamlfiles import list_named, load_named, read_mapping, resolve_named
+from twin.yamlfiles import apply_overrides, list_named, load_named, read_mapping, resolve_named
 
 __all__ = [
     "DEFAULT_METHODS",
@@ -76,18 +76,48 @@ MAX_TRIALS = 100_000
 
 
 class Method(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """One estimator/controller pair of a suite (``{estimator, controller}`` in the YAML)."""
+    """One estimator/controller pair of a suite (``{estimator, controller}`` in the YAML), with the
+    ``set`` overrides of its runs' scenarios (``--set`` keys: ``{grasp.cf_target: 0.3}``)."""
 
     estimator: str = "paper"
     controller: str = "paper"
+    set: dict[str, Any] = msgspec.field(default_factory=dict)
 
     @property
     def label(self) -> str:
-        return f"{self.estimator}/{self.controller}"
+        base = f"{self.estimator}/{self.controller}"
+        return base + "".join(f" {k}={v}" for k, v in self.set.items())
 
 
 #: the controller that reads the ground truth: the reference the other methods are paired with
 ORACLE_CONTROLLER = "oracle"
+#: the most parameter axes, values per axis and methods after expansion a suite may have
+MAX_AXES, MAX_AXIS_VALUES, MAX_METHODS = 4, 16, 64
+
+
+def _expand(methods: tuple[Method, ...], axes: dict[str, list[Any]]) -> tuple[Method, ...]:
+    """Each method once per combination of the axes' values (the truth references once: they are the
+    yardstick the others are paired with)."""
+    import itertools
+
+    from twin.estimators import TRUTH_CONTROLLERS
+
+    for key, values in axes.items():
+        if not values or len(values) > MAX_AXIS_VALUES:
+            raise ValueError(f"axes.{brief(key, quote=False)}: 1 to {MAX_AXIS_VALUES} values")
+    combos = list(itertools.product(*axes.values()))
+    out: list[Method] = []
+    for m in methods:
+        if m.controller == ORACLE_CONTROLLER or m.controller in TRUTH_CONTROLLERS:
+            out.append(m)
+            continue
+        out.extend(
+            Method(m.estimator, m.controller, {**m.set, **dict(zip(axes, c, strict=True))}) for c in combos
+        )
+    if len(out) > MAX_METHODS:
+        raise ValueError(f"axes: {len(out)} methods after expansion (at most {MAX_METHODS})")
+    return tuple(out)
+
 
 DEFAULT_METHODS = (
     Method("paper", "paper"),
@@ -210,14 +240,24 @@ class Suite(Section, frozen=True):
         "cup_watering",
         "shake",
     )
+    axes: Annotated[
+        dict[str, list[Any]],
+        meta(
+            "parameter axes: each method (but the truth references) runs once per value of each --set "
+            "key, e.g. {grasp.cf_target: [0.2, 0.25, 0.3]}; the tables show each value",
+            max_length=MAX_AXES,
+        ),
+    ] = msgspec.field(default_factory=dict)
     source: Annotated[str, meta("where the suite was read from (set by the loader)")] = ""
 
     def __post_init__(self) -> None:
         _ranges(self, "mu", "mass_factor", "event_time_s", "sensor_noise_n")
         if not names(self.base) or not all(names(self.base)):
             raise ValueError("base: a name or a non-empty list of names")
-        if len(set(self.methods)) != len(self.methods):
-            raise ValueError("methods: each {estimator, controller} pair may appear once")
+        if self.axes:
+            msgspec.structs.force_setattr(self, "methods", _expand(self.methods, self.axes))
+        if len({m.label for m in self.methods}) != len(self.methods):
+            raise ValueError("methods: each {estimator, controller, set} may appear once")
         if (
             pair(self.event_time_s)[1] + max(pair(self.wet.ramp_s)[1], self.mass_step.ramp_s)
             > self.duration_s
@@ -470,7 +510,9 @@ def trial_scenario_dict(trial: Trial, *, suite_name: str = "suite") -> dict[str,
     return raw
 
 
-def build_scenario(trial: Trial, *, suite_name: str = "suite") -> Scenario:
-    """The trial as a validated :class:`Scenario`."""
-    raw = trial_scenario_dict(trial, suite_name=suite_name)
+def build_scenario(
+    trial: Trial, *, suite_name: str = "suite", overrides: Sequence[tuple[str, Any]] = ()
+) -> Scenario:
+    """The trial as a validated :class:`Scenario`, with a method's ``set`` ``overrides`` applied."""
+    raw = apply_overrides(trial_scenario_dict(trial, suite_name=suite_name), overrides, "scenario")
     return parse_scenario(raw, source=f"{suite_name}#{trial.index}")

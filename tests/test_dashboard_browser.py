@@ -83,6 +83,9 @@ def test_every_panel_is_live_and_cf_target_changes_the_loop(live):
         assert (
             page.get_by_text("left pad |f|").count() >= 1 and page.get_by_text("right pad |f|").count() >= 1
         )
+        # the heat maps' legend: a fixed, labelled scale and the peak of the present frame
+        assert page.get_by_text("|f| per taxel").count() >= 1
+        assert _wait(lambda: page.get_by_text("peak now", exact=False).count() >= 1, 10), "no field legend"
         first = page.evaluate(CHARTS_JS)
         time.sleep(1.5)
         second = page.evaluate(CHARTS_JS)

@@ -432,3 +432,23 @@ def test_browser_with_the_token_url_connects_and_controls_work(token_dash):
             other.close()
         assert d.refused_connections >= 1  # the page, and whatever else the browser asks for (favicon)
         assert all(reason.startswith("page request without the token") for reason in d.refusals), d.refusals
+
+
+def test_heat_maps_share_one_fixed_perceptual_scale():
+    """A colour means the same force in every frame and on both pads (viridis from 0 to FIELD_SCALE_N):
+    the same value maps to the same pixel whatever else the field holds, brighter means more, and a
+    value over the scale saturates instead of rescaling the frame."""
+    import numpy as np
+
+    from twin.dashboard import FIELD_SCALE_N, colorbar_rgb, heatmap_rgb
+
+    a = np.zeros((20, 20))
+    a[0, 0] = 0.02
+    b = a.copy()
+    b[5, 5] = 10.0 * FIELD_SCALE_N  # a hot spot elsewhere must not change the pixel at (0, 0)
+    ia, ib = heatmap_rgb(a, scale=1), heatmap_rgb(b, scale=1)
+    top = heatmap_rgb(np.full((20, 20), FIELD_SCALE_N), scale=1)[0, 0]
+    assert (ia[0, 0] == ib[0, 0]).all() and (ib[5, 5] == top).all()
+    bar = colorbar_rgb(width=64).astype(float)
+    lum = bar[0] @ np.array([0.2126, 0.7152, 0.0722])
+    assert np.all(np.diff(lum) >= -1.0)  # brighter with force all the way up: perceptually ordered

@@ -63,7 +63,7 @@ import numpy as np
 from twin.errors import TwinConfigError, TwinError, brief
 from twin.resources import urdf_path
 
-__all__ = ["Dashboard", "DashboardStartError", "heatmap_rgb"]
+__all__ = ["FIELD_SCALE_N", "Dashboard", "DashboardStartError", "colorbar_rgb", "heatmap_rgb"]
 
 log = logging.getLogger(__name__)
 TCP_OFFSET_M = 0.15  # flange -> pad centre along the tool z axis (twin/urdf/gripper_2f85_tac3d.urdf)
@@ -81,14 +81,34 @@ PANELS = (
 )
 
 
-def heatmap_rgb(values: np.ndarray, vmax: float, *, scale: int = 8) -> np.ndarray:
-    """A 20 x 20 field as an RGB uint8 image (black -> red -> yellow -> white), upscaled."""
+#: the heat maps' fixed scale: |f| per taxel [N] at the top of the colormap (more saturates). A 3 N
+#: grip over about a hundred loaded taxels puts 0.03 N on each, a firm one a few times that.
+FIELD_SCALE_N = 0.1
+_VIRIDIS: np.ndarray | None = None
+
+
+def _viridis() -> np.ndarray:
+    """matplotlib's viridis (perceptually uniform, readable in grey and by the colour-blind), 256 x 3."""
+    global _VIRIDIS
+    if _VIRIDIS is None:
+        from matplotlib import colormaps
+
+        _VIRIDIS = (colormaps["viridis"](np.linspace(0.0, 1.0, 256))[:, :3] * 255).astype(np.uint8)
+    return _VIRIDIS
+
+
+def heatmap_rgb(values: np.ndarray, vmax: float = FIELD_SCALE_N, *, scale: int = 8) -> np.ndarray:
+    """A 20 x 20 field as an RGB uint8 image on viridis from 0 to ``vmax`` (a fixed scale, so colours
+    mean the same force in every frame), upscaled."""
     v = np.clip(np.asarray(values, dtype=float) / max(vmax, 1e-9), 0.0, 1.0)
-    r = np.clip(3 * v, 0, 1)
-    g = np.clip(3 * v - 1, 0, 1)
-    b = np.clip(3 * v - 2, 0, 1)
-    img = (np.stack([r, g, b], axis=-1) * 255).astype(np.uint8)
+    img = _viridis()[np.round(v * 255).astype(int)]
     return np.repeat(np.repeat(img, scale, axis=0), scale, axis=1)
+
+
+def colorbar_rgb(width: int = 160, height: int = 10) -> np.ndarray:
+    """The heat maps' legend: the colormap from 0 (left) to the scale (right)."""
+    row = _viridis()[np.round(np.linspace(0.0, 255.0, width)).astype(int)]
+    return np.repeat(row[None, :, :], height, axis=0)
 
 
 def _rotvec_to_wxyz(rv: np.ndarray) -> np.ndarray:
@@ -305,9 +325,12 @@ class Dashboard:
             aspect=2.2,
         )
         gui.add_markdown(f"**{PANELS[6]}**")
-        blank = heatmap_rgb(np.zeros((20, 20)), 1.0)
+        blank = heatmap_rgb(np.zeros((20, 20)))
         self.field_left = gui.add_image(blank, label="left pad |f|", format="png")
         self.field_right = gui.add_image(blank, label="right pad |f|", format="png")
+        gui.add_image(colorbar_rgb(), label="|f| per taxel", format="png")
+        scale = f"0 N &rarr; {FIELD_SCALE_N / 2:g} N &rarr; {FIELD_SCALE_N:g} N per taxel"
+        self.field_legend = gui.add_markdown(f"{scale} (fixed scale; more saturates)")
         if self._show_3d:
             self._build_scene()
 
@@ -419,8 +442,12 @@ class Dashboard:
         if c is None:
             return
         fields = [np.hypot(s.point_normal_n, s.point_tangential_n) for s in c.sensors]
-        vmax = max(float(max(f.max() for f in fields)), 0.01)
-        imgs = [heatmap_rgb(f.reshape(20, 20), vmax) for f in fields if f.size == 400]
+        imgs = [heatmap_rgb(f.reshape(20, 20)) for f in fields if f.size == 400]
+        peaks = " / ".join(f"{float(f.max()):.3f}" for f in fields if f.size)
+        self.field_legend.content = (
+            f"0 N &rarr; {FIELD_SCALE_N / 2:g} N &rarr; {FIELD_SCALE_N:g} N per taxel (fixed scale); "
+            f"peak now {peaks} N" + (" (saturated)" if any(f.max() > FIELD_SCALE_N for f in fields) else "")
+        )
         if len(imgs) >= 1:
             self.field_left.image = imgs[0]
         if len(imgs) >= 2:

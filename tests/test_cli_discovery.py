@@ -65,3 +65,13 @@ def test_a_recording_keeps_its_overrides_for_the_replay(tmp_path: Path) -> None:
     r = json.loads(s2.read_text())["replay"]
     # the paper model's cf_target follows the grasp's: mu-hat is bit-exact only with the same override
     assert r["ticks_compared"] > 50 and r["mu_hat_exact_ticks"] == r["ticks_compared"]
+
+
+def test_replay_on_the_dashboard_stays_bit_exact(tmp_path: Path, capsys) -> None:
+    rec, out = tmp_path / "r.mcap", tmp_path / "s.json"
+    assert main(["run", "--scenario", "pick_cup", "--fast", "--headless", "--duration", "2", "--record", str(rec),
+                 "-q"]) == 0  # fmt: skip
+    assert main(["replay", str(rec), "--dashboard", "--port", "0", "--fast", "--summary", str(out), "-q"]) == 0
+    assert "dashboard: http://" in capsys.readouterr().out
+    r = json.loads(out.read_text())["replay"]
+    assert r["ticks_compared"] > 30 and r["mu_hat_exact_ticks"] == r["ticks_compared"]

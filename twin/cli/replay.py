@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from twin.cli.session import report_recording, run_metadata
-from twin.cliargs import output_file, seed
+from twin.cliargs import output_file, port, seed
 from twin.errors import TwinError
 from twin.tabular import jsonable, write_csv
 
@@ -30,6 +30,14 @@ def register_cli(sub: Any) -> None:
     )
     rp.add_argument("--trace", metavar="CSV", type=output_file, help="write every replayed tick here")
     rp.add_argument("--record", metavar="MCAP", type=output_file, help="record the replay too")
+    rp.add_argument(
+        "--dashboard",
+        action="store_true",
+        help="watch the replay on the dashboard (read-only, at the recorded pace unless --fast)",
+    )
+    rp.add_argument("--host", default="127.0.0.1", help="dashboard bind address; default 127.0.0.1")
+    rp.add_argument("--port", type=port, default=8080, help="dashboard port; default 8080")
+    rp.add_argument("--fast", action="store_true", help="with --dashboard: as fast as it computes")
     rp.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     rp.set_defaults(func=cmd_replay)
 
@@ -74,15 +82,24 @@ def cmd_replay(args: argparse.Namespace) -> int:
             args.record,
             metadata={**run_metadata(meta_args, scenario, seed), "replay_of": str(args.recording)},
         )
+    sinks: list[Any] = [recorder] if recorder is not None else []
+    dashboard = None
+    if args.dashboard:
+        from twin.dashboard import Dashboard
+
+        # read-only: a control would change the replayed run and its comparison with the recording
+        dashboard = Dashboard(host=args.host, port=args.port, read_only=True, estimators=(estimator,))
+        sinks.append(dashboard.publish)
+        print(f"dashboard: {dashboard.url}", flush=True)
     runner = Runner(
         backend,
         scenario,
         estimator=estimator,
         controller=controller,
         seed=seed,
-        pacing="fast",
+        pacing="realtime" if args.dashboard and not args.fast else "fast",
         duration_s=(n - 0.5) / scenario.control_hz,  # exactly the recorded ticks
-        sinks=[recorder] if recorder is not None else [],
+        sinks=sinks,
     )
     try:
         result = runner.run()
@@ -90,6 +107,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         backend.close()
         if recorder is not None:
             recorder.close()
+        if dashboard is not None:
+            dashboard.close()
     summary = jsonable(result.summary)
     summary["replay"] = jsonable(compare_replay(result.rows, rec))
     recorded = rec.metadata.get("summary")

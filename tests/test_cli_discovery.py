@@ -69,9 +69,10 @@ def test_a_recording_keeps_its_overrides_for_the_replay(tmp_path: Path) -> None:
 
 def test_replay_on_the_dashboard_stays_bit_exact(tmp_path: Path, capsys) -> None:
     rec, out = tmp_path / "r.mcap", tmp_path / "s.json"
-    assert main(["run", "--scenario", "pick_cup", "--fast", "--headless", "--duration", "2", "--record", str(rec),
-                 "-q"]) == 0  # fmt: skip
-    assert main(["replay", str(rec), "--dashboard", "--port", "0", "--fast", "--summary", str(out), "-q"]) == 0
+    run = ["run", "--scenario", "pick_cup", "--fast", "--headless", "--duration", "2"]
+    assert main([*run, "--record", str(rec), "-q"]) == 0
+    replay = ["replay", str(rec), "--dashboard", "--port", "0", "--fast"]
+    assert main([*replay, "--summary", str(out), "-q"]) == 0
     assert "dashboard: http://" in capsys.readouterr().out
     r = json.loads(out.read_text())["replay"]
     assert r["ticks_compared"] > 30 and r["mu_hat_exact_ticks"] == r["ticks_compared"]

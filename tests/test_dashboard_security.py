@@ -452,3 +452,29 @@ def test_heat_maps_share_one_fixed_perceptual_scale():
     bar = colorbar_rgb(width=64).astype(float)
     lum = bar[0] @ np.array([0.2126, 0.7152, 0.0722])
     assert np.all(np.diff(lum) >= -1.0)  # brighter with force all the way up: perceptually ordered
+
+
+def test_tangential_arrows_start_on_the_pad_and_point_along_f_t():
+    """A taxel pushed sideways (along the pad's x, the approach axis) draws a segment from its place on
+    the left pad along the world's approach direction, of length TANGENTIAL_ARROW_M_PER_N per N; a
+    taxel pressed straight draws none."""
+    import math
+
+    import numpy as np
+
+    from twin.dashboard import TANGENTIAL_ARROW_M_PER_N, tangential_segments
+
+    pos = np.zeros((400, 3))
+    forces = np.zeros((400, 3))
+    normals = np.tile([0.0, 0.0, 1.0], (400, 1))
+    forces[0] = [0.05, 0.0, 0.2]  # 0.05 N along the pad's x
+    forces[1] = [0.0, 0.0, 0.3]  # normal only
+    frame = {"3D_Positions": pos, "3D_Forces": forces, "3D_Normals": normals}
+    tcp = [0.45, 0.0, 0.1, math.pi, 0.0, 0.0]  # tool z pointing down
+    seg = tangential_segments(frame, tcp, 0, width_mm=40.0)
+    assert seg.shape == (1, 2, 3)
+    start, end = seg[0]
+    # the left pad sits 20 mm along the tool's y, which points along -y of the world when flipped about x
+    assert np.allclose(start, [0.45, -0.02, 0.1], atol=1e-9)
+    # the pad's x is the tool's z, straight down in the world
+    assert np.allclose(end - start, [0.0, 0.0, -0.05 * TANGENTIAL_ARROW_M_PER_N], atol=1e-9)

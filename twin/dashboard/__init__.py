@@ -62,8 +62,16 @@ import numpy as np
 
 from twin.errors import TwinConfigError, TwinError, brief
 from twin.resources import urdf_path
+from twin.rig_geometry import pad_in_tool
 
-__all__ = ["FIELD_SCALE_N", "Dashboard", "DashboardStartError", "colorbar_rgb", "heatmap_rgb"]
+__all__ = [
+    "FIELD_SCALE_N",
+    "Dashboard",
+    "DashboardStartError",
+    "colorbar_rgb",
+    "heatmap_rgb",
+    "tangential_segments",
+]
 
 log = logging.getLogger(__name__)
 TCP_OFFSET_M = 0.15  # flange -> pad centre along the tool z axis (twin/urdf/gripper_2f85_tac3d.urdf)
@@ -75,7 +83,7 @@ PANELS = (
     "cf (contact coefficient)",
     "friction estimate mu",
     "particle histogram",
-    "gripper width [mm]",
+    "gripper width [mm] (red: the catch reflex)",
     "normal and tangential force [N]",
     "force field (left | right) [N]",
 )
@@ -84,6 +92,9 @@ PANELS = (
 #: the heat maps' fixed scale: |f| per taxel [N] at the top of the colormap (more saturates). A 3 N
 #: grip over about a hundred loaded taxels puts 0.03 N on each, a firm one a few times that.
 FIELD_SCALE_N = 0.1
+#: the 3D view's tangential arrows: length per newton of f_t at a taxel [m/N], and the least f_t drawn [N]
+TANGENTIAL_ARROW_M_PER_N = 0.4
+TANGENTIAL_ARROW_MIN_N = 0.002
 _VIRIDIS: np.ndarray | None = None
 
 
@@ -178,7 +189,9 @@ class Dashboard:
         n = int(HISTORY_S * 30)
         self._hist: dict[str, deque[float]] = {
             k: deque(maxlen=n)
-            for k in ("t", "cf", "mu", "lo", "hi", "mu_true", "width", "width_cmd", "fn", "ft", "tick_ms")
+            for k in (
+                "t", "cf", "mu", "lo", "hi", "mu_true", "width", "width_cmd", "catch", "fn", "ft", "tick_ms",
+            )
         }
         self._dirty = False
         self.frames_drawn = 0
@@ -224,6 +237,9 @@ class Dashboard:
             h["mu_true"].append(np.nan if truth is None else float(getattr(truth, "mu", np.nan)))
             h["width"].append(snap.observation.gripper.width_mm)
             h["width_cmd"].append(snap.output.command.width_mm)
+            # the catch reflex's events (a slide or a load the slip cue saw, the hold after it) as marks
+            caught = any(str(e).startswith("catch") for e in snap.events)
+            h["catch"].append(snap.output.command.width_mm if caught else np.nan)
             h["fn"].append(np.nan if c is None else c.normal_force_n)
             h["ft"].append(np.nan if c is None else c.tangential_force_n)
             h["tick_ms"].append(snap.tick_compute_s * 1e3)
@@ -303,11 +319,17 @@ class Dashboard:
             aspect=2.2,
         )
         self.plot_width = gui.add_uplot(
-            data=(xs, z2, z2),
+            data=(xs, z2, z2, z2),
             series=(
                 U.Series(label="t [s]"),
                 U.Series(label="width", stroke="#17becf", width=2),
                 U.Series(label="command", stroke="#7f7f7f", dash=[4, 4]),
+                U.Series(
+                    label="catch",
+                    stroke="#d62728",
+                    width=0,
+                    points=U.Series_Points(show=True, size=7, fill="#d62728"),
+                ),
             ),
             scales=x_secs,
             title=PANELS[4],
@@ -404,7 +426,7 @@ class Dashboard:
         with self.server.atomic():
             self.plot_cf.data = (t, h["cf"], tgt, tgt - d, tgt + d)
             self.plot_mu.data = (t, h["mu"], h["lo"], h["hi"], h["mu_true"])
-            self.plot_width.data = (t, h["width"], h["width_cmd"])
+            self.plot_width.data = (t, h["width"], h["width_cmd"], h["catch"])
             self.plot_force.data = (t, h["fn"], h["ft"])
             est = snap.estimate
             if est is not None:
@@ -453,6 +475,19 @@ class Dashboard:
         if len(imgs) >= 2:
             self.field_right.image = imgs[1]
 
+    def _draw_tangential(self, snap: Any) -> None:
+        """Each pad's tangential field as arrows (line segments) on the pads in the 3D view."""
+        obs = snap.observation
+        for side, frame in enumerate(obs.tactile[:2]):
+            seg = tangential_segments(frame, obs.arm.tcp_pose, side, obs.gripper.width_mm)
+            if len(seg) == 0:
+                seg = np.zeros((1, 2, 3)) + np.asarray(obs.arm.tcp_pose[:3], dtype=float)
+            colors = np.broadcast_to(np.array([255, 127, 14], dtype=np.uint8), seg.shape).copy()
+            self.server.scene.add_line_segments(
+                f"/fields/{('left', 'right')[side]}", seg.astype(np.float32), colors, thickness=1.5,
+                thickness_units="screen",
+            )  # fmt: skip
+
     def _draw_rig(self, snap: Any) -> None:
         arm = snap.observation.arm
         if self.arm_urdf is not None:
@@ -464,11 +499,38 @@ class Dashboard:
             self.gripper_frame.wxyz = _rotvec_to_wxyz(pose[3:])
             half = snap.observation.gripper.width_mm / 2000.0
             self.gripper_urdf.update_cfg(np.array([half, half]))
+        self._draw_tangential(snap)
         truth = snap.truth
         if truth is not None and hasattr(truth, "object_pos_m"):
             self._ensure_object(snap)
             if self.object_node is not None:
                 self.object_node.position = tuple(truth.object_pos_m)
+
+
+def tangential_segments(frame: Any, tcp_pose: Any, side: int, width_mm: float) -> np.ndarray:
+    """The tangential force of each taxel of pad ``side`` as a line segment in the world (base) frame, from
+    the taxel along f_t at ``TANGENTIAL_ARROW_M_PER_N``; taxels under ``TANGENTIAL_ARROW_MIN_N`` are
+    left out. An (n, 2, 3) array."""
+    pos, forces = frame.get("3D_Positions"), frame.get("3D_Forces")
+    if pos is None or forces is None:
+        return np.zeros((0, 2, 3))
+    p = np.asarray(pos, dtype=float).reshape(-1, 3) * 1e-3
+    f = np.asarray(forces, dtype=float).reshape(-1, 3)
+    normals = frame.get("3D_Normals")
+    if normals is not None:
+        n = np.asarray(normals, dtype=float).reshape(-1, 3)
+    else:
+        n = np.tile([0.0, 0.0, 1.0], (len(f), 1))
+    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    ft = f - np.sum(f * n, axis=1, keepdims=True) * n
+    keep = np.linalg.norm(ft, axis=1) > TANGENTIAL_ARROW_MIN_N
+    pose = np.asarray(tcp_pose, dtype=float)
+    r_tcp = _rotvec_to_matrix(pose[3:])
+    t_pad, r_pad = pad_in_tool(side, width_mm)
+    r = r_tcp @ r_pad
+    start = pose[:3] + (r_tcp @ t_pad) + p[keep] @ r.T
+    end = start + TANGENTIAL_ARROW_M_PER_N * (ft[keep] @ r.T)
+    return np.stack([start, end], axis=1)
 
 
 def _is_loopback(host: str) -> bool:

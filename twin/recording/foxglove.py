@@ -24,12 +24,13 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["FOXGLOVE_SCHEMAS", "FRAMES", "foxglove_messages", "pad_rotation"]
+from twin.rig_geometry import PAD_FRAMES, pad_in_tool
+
+__all__ = ["FOXGLOVE_SCHEMAS", "FRAMES", "foxglove_messages"]
 
 #: the frames ``/tf`` publishes (``object`` on the twin only)
 FRAMES = ("base", "tool", "pad_left", "pad_right", "object")
 FIELD_TOPICS = ("/tactile/left/field", "/tactile/right/field")
-PAD_FRAMES = ("pad_left", "pad_right")
 _FLOAT32 = 7  # foxglove.NumericType
 _LOG_INFO, _LOG_WARNING = 2, 3
 _WARN_WORDS = ("catch", "slip", "drop", "short_hold", "halt", "watchdog")
@@ -100,17 +101,6 @@ FOXGLOVE_SCHEMAS: dict[str, dict[str, Any]] = {
 TOPIC_SCHEMAS = {"/tf": "foxglove.FrameTransform", "/log": "foxglove.Log",
                  **dict.fromkeys(FIELD_TOPICS, "foxglove.PointCloud")}  # fmt: skip
 
-#: each pad's axes in the tool frame (columns: the pad's x, y, z); its z points at the object
-_R_TOOL_PAD = (
-    np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]]),  # left, at +y: z = -y_tool, x = z_tool
-    np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]),  # right, at -y: z = +y_tool
-)
-
-
-def pad_rotation(side: int) -> np.ndarray:
-    """The rotation tool <- pad of pad ``side`` (0 left, 1 right)."""
-    return _R_TOOL_PAD[side].copy()
-
 
 def _quat_from_matrix(r: np.ndarray) -> dict[str, float]:
     w = math.sqrt(max(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2.0
@@ -176,11 +166,10 @@ def foxglove_messages(snap: Any, log_time_ns: int) -> list[tuple[str, dict[str, 
     pose = tuple(obs.arm.tcp_pose)
     if len(pose) == 6 and all(map(math.isfinite, pose)):
         out.append(("/tf", _tf(stamp, "base", "tool", pose[:3], _quat_from_rotvec(pose[3:]))))
-    half_m = float(getattr(obs.gripper, "width_mm", 0.0) or 0.0) * 0.5e-3
-    for side, (pad, sign) in enumerate(zip(PAD_FRAMES, (1.0, -1.0), strict=True)):
-        out.append(
-            ("/tf", _tf(stamp, "tool", pad, (0.0, sign * half_m, 0.0), _quat_from_matrix(_R_TOOL_PAD[side])))
-        )
+    width_mm = float(getattr(obs.gripper, "width_mm", 0.0) or 0.0)
+    for side, pad in enumerate(PAD_FRAMES):
+        t, r = pad_in_tool(side, width_mm)
+        out.append(("/tf", _tf(stamp, "tool", pad, t.tolist(), _quat_from_matrix(r))))
     truth = getattr(snap, "truth", None)
     obj = getattr(truth, "object_pos_m", None)
     if obj is not None and all(map(math.isfinite, obj)):

@@ -45,6 +45,7 @@ from twin.backend import (
 from twin.config import Section, meta, parse
 from twin.errors import BackendStateError, TwinConfigError, brief
 from twin.objects import ObjectSpec, Schedule, ScheduleSpec, get_object, load_catalogue, parse_schedule
+from twin.rig_geometry import R_TOOL_PAD
 from twin.sim.kinematics import GripperServo, TcpTrajectory, matrix_to_rotvec
 from twin.sim.patch import ObjectGeometry, PadParams, PatchModel, _sum_cross
 from twin.sim.world import GRAVITY_M_S2, TABLE_CENTRE_XY_M, TCP_OFFSET_M, SimWorld
@@ -56,12 +57,7 @@ F64 = NDArray[np.float64]
 SENSOR_SERIALS = ("AD2-0001L", "AD2-0002R")
 _GRAVITY = np.array([0.0, 0.0, -GRAVITY_M_S2])
 #: sensor-to-gripper rotations (columns: sensor x, y, z in the gripper frame); gripper y = closing axis
-_R_PAD_G = np.array(
-    [
-        [[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]],  # left: z = -y_G, x = z_G
-        [[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]],  # right: z = +y_G, x = z_G
-    ]
-)
+_R_PAD_G = R_TOOL_PAD  # the gripper frame G is the tool frame
 _SIDE_SIGN = np.array([1.0, -1.0])  # left finger at +y_G
 
 

@@ -26,6 +26,7 @@ from twin.recording import (
     encode_array,
     read_recording,
 )
+from twin.recording.foxglove import ROBOT_DESCRIPTIONS
 from twin.recording.foxglove import TOPIC_SCHEMAS as FOXGLOVE_TOPICS
 from twin.replay import ReplayBackend, compare_replay, recorded_ticks
 from twin.runner import Runner
@@ -81,12 +82,15 @@ def test_file_opens_with_the_mcap_reader_and_lists_channels_and_schemas(recorded
         summary = reader.get_summary()
         assert summary is not None
         topics = {c.topic: c for c in summary.channels.values()}
-        assert set(topics) == EXPECTED_TOPICS | set(FOXGLOVE_TOPICS)  # and Foxglove's views
+        # and Foxglove's views: its types and the URDFs (also attached to the file)
+        assert set(topics) == EXPECTED_TOPICS | set(FOXGLOVE_TOPICS) | set(ROBOT_DESCRIPTIONS)
+        assert {a.name for a in reader.iter_attachments()} == set(ROBOT_DESCRIPTIONS.values())
         for topic, ch in topics.items():
             assert ch.message_encoding == "json"
             schema = summary.schemas[ch.schema_id]
             assert schema.encoding == "jsonschema"
-            title = FOXGLOVE_TOPICS[topic] if topic in FOXGLOVE_TOPICS else SCHEMAS[topic]["title"]
+            title = (FOXGLOVE_TOPICS[topic] if topic in FOXGLOVE_TOPICS
+                     else "std_msgs/String" if topic in ROBOT_DESCRIPTIONS else SCHEMAS[topic]["title"])
             assert json.loads(schema.data)["title"] == schema.name == title
         n = len(result.rows)
         counts = summary.statistics.channel_message_counts

@@ -10,7 +10,10 @@ schemas by name; the replay reads the project's channels only, so it stays bit-e
   per taxel at its position (m), with float32 fields ``x``, ``y``, ``z``, ``fn`` and ``ft``: the normal
   and tangential force at the point (N), from the frame's forces and normals;
 * ``/log``: ``foxglove.Log``, one per controller event (level WARNING for a catch, a slip or a
-  drop, INFO otherwise).
+  drop, INFO otherwise);
+* ``/robot_description/arm`` and ``/robot_description/gripper``: the URDFs as ``std_msgs/String``, once
+  (also attached to the file), for the 3D panel's URDF layers; ``/tf`` ties their root links in
+  (``base`` -> ``base_link``, ``tool`` -> ``gripper_base``).
 
 Timestamps are ``{sec, nsec}`` of the message's log time.
 """
@@ -28,8 +31,11 @@ from twin.rig_geometry import PAD_FRAMES, pad_in_tool
 
 __all__ = ["FOXGLOVE_SCHEMAS", "FRAMES", "foxglove_messages"]
 
-#: the frames ``/tf`` publishes (``object`` on the twin only)
-FRAMES = ("base", "tool", "pad_left", "pad_right", "object")
+#: the frames ``/tf`` publishes (``object`` on the twin only; ``base_link`` and ``gripper_base`` are the
+#: URDFs' root links)
+FRAMES = ("base", "tool", "pad_left", "pad_right", "base_link", "gripper_base", "object")
+#: the gripper URDF's base to the TCP (the pads' centre), along the tool's z [m]
+GRIPPER_BASE_TO_TCP_M = 0.15
 FIELD_TOPICS = ("/tactile/left/field", "/tactile/right/field")
 _FLOAT32 = 7  # foxglove.NumericType
 _LOG_INFO, _LOG_WARNING = 2, 3
@@ -97,6 +103,14 @@ FOXGLOVE_SCHEMAS: dict[str, dict[str, Any]] = {
         ),
     },
 }
+#: the rig's URDFs, published once per recording (a ``data`` string, as ROS's std_msgs/String) for the 3D
+#: panel's URDF layers, and attached to the file
+ROBOT_DESCRIPTIONS = {
+    "/robot_description/arm": "ur5e.urdf",
+    "/robot_description/gripper": "gripper_2f85_tac3d.urdf",
+}
+STRING_SCHEMA = {"title": "std_msgs/String", "type": "object", "properties": {"data": {"type": "string"}},
+                 "required": ["data"]}  # fmt: skip
 #: topic -> schema name of every Foxglove channel
 TOPIC_SCHEMAS = {"/tf": "foxglove.FrameTransform", "/log": "foxglove.Log",
                  **dict.fromkeys(FIELD_TOPICS, "foxglove.PointCloud")}  # fmt: skip
@@ -170,6 +184,10 @@ def foxglove_messages(snap: Any, log_time_ns: int) -> list[tuple[str, dict[str, 
     for side, pad in enumerate(PAD_FRAMES):
         t, r = pad_in_tool(side, width_mm)
         out.append(("/tf", _tf(stamp, "tool", pad, t.tolist(), _quat_from_matrix(r))))
+    # the URDFs' root links on the tree: the arm's base at the base, the gripper's 0.15 m behind the TCP
+    ident = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+    out.append(("/tf", _tf(stamp, "base", "base_link", (0.0, 0.0, 0.0), ident)))
+    out.append(("/tf", _tf(stamp, "tool", "gripper_base", (0.0, 0.0, -GRIPPER_BASE_TO_TCP_M), ident)))
     truth = getattr(snap, "truth", None)
     obj = getattr(truth, "object_pos_m", None)
     if obj is not None and all(map(math.isfinite, obj)):

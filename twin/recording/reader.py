@@ -44,6 +44,8 @@ class Recording:
         return len(self.topic("/controller"))
 
 
+#: the project's own schemas' names start with this; the reader reads only those channels
+OWN_SCHEMA_PREFIX = "gentle_grasp."
 #: the bytes an MCAP file starts and ends with
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -92,14 +94,14 @@ def iter_messages(
                 schemas[rec.id] = rec.name
             elif isinstance(rec, Channel):
                 channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
-                if not channels[rec.id][1].startswith("foxglove."):  # the project's channels only
+                if channels[rec.id][1].startswith(OWN_SCHEMA_PREFIX):  # the project's channels only
                     st.schemas[rec.topic] = schemas.get(rec.schema_id, "")
             elif isinstance(rec, Metadata):
                 st.metadata[rec.name] = dict(rec.metadata)
             elif isinstance(rec, Message):
                 topic, schema_name = channels.get(rec.channel_id, (f"#{rec.channel_id}", ""))
-                if schema_name.startswith("foxglove."):
-                    continue  # Foxglove's views of the same tick (twin.recording.foxglove), not read back
+                if not schema_name.startswith(OWN_SCHEMA_PREFIX):
+                    continue  # Foxglove's views of the ticks and the URDFs (twin.recording.foxglove)
                 try:
                     body = json.loads(rec.data)
                 except ValueError as e:

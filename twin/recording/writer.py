@@ -13,10 +13,11 @@ from typing import Any, BinaryIO
 
 from twin.errors import brief
 from twin.recording.codec import RecordingError, clean, frame_message
-from twin.recording.foxglove import FOXGLOVE_SCHEMAS, foxglove_messages
+from twin.recording.foxglove import FOXGLOVE_SCHEMAS, ROBOT_DESCRIPTIONS, STRING_SCHEMA, foxglove_messages
 from twin.recording.foxglove import TOPIC_SCHEMAS as FOXGLOVE_TOPICS
 from twin.recording.schema import DATACLASS_TOPICS as DC
 from twin.recording.schema import SCHEMAS, TACTILE_TOPICS, dataclass_message, tactile_topic
+from twin.resources import urdf_path
 
 __all__ = ["Recorder", "tick_messages"]
 
@@ -185,6 +186,7 @@ class Recorder:
             raise RecordingError(f"cannot record to {self.path}: {e.strerror or e}") from None
         self.ticks_written = 0
         self._calibration_written = False
+        self._descriptions_written = False
         self.messages_written = 0
         self.chunks_written = 0
         self.errors = 0
@@ -215,11 +217,14 @@ class Recorder:
     def _channel(self, topic: str) -> int:
         cid = self._channels.get(topic)
         if cid is None:
-            if topic in FOXGLOVE_TOPICS:
+            schema: dict[str, Any]
+            if topic in ROBOT_DESCRIPTIONS:
+                schema = STRING_SCHEMA
+            elif topic in FOXGLOVE_TOPICS:
                 schema = FOXGLOVE_SCHEMAS[FOXGLOVE_TOPICS[topic]]
             else:
                 schema = SCHEMAS[topic if topic in SCHEMAS else TACTILE_TOPICS[0]]
-            name = schema["title"]
+            name = str(schema["title"])
             sid = self._schema_ids.get(name)
             if sid is None:
                 sid = self._writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
@@ -258,6 +263,18 @@ class Recorder:
         except Exception as e:  # a bug in encoding: count it, keep the loop and the file going
             self._fail(e, stop=False)
             return
+        if not self._descriptions_written:  # the URDFs once, at the first tick, for Foxglove's 3D panel
+            self._descriptions_written = True
+            try:
+                for topic, name in ROBOT_DESCRIPTIONS.items():
+                    text = urdf_path(name).read_bytes()
+                    self._writer.add_attachment(t_ns, t_ns, name, "application/xml", text)
+                    body = json.dumps({"data": text.decode("utf-8")}).encode()
+                    cid = self._channel(topic)
+                    self._writer.add_message(cid, log_time=t_ns, data=body, publish_time=t_ns)
+            except OSError as e:
+                self._fail(e, stop=True)
+                return
         try:
             for topic, data in encoded:
                 self._writer.add_message(

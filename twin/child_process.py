@@ -9,6 +9,7 @@ random key handed over in the child's environment. :func:`connect_to_parent` is 
 
 from __future__ import annotations
 
+import logging
 import os
 import subprocess
 import sys
@@ -17,7 +18,9 @@ import time
 from collections.abc import Mapping
 from multiprocessing.connection import Client, Connection, Listener
 
-__all__ = ["connect_to_parent", "start_child"]
+__all__ = ["connect_to_parent", "end_child", "start_child"]
+
+logger = logging.getLogger(__name__)
 
 _AUTHKEY_ENV = "TWIN_CHILD_AUTHKEY"
 
@@ -39,11 +42,23 @@ def start_child(
         acceptor.join(0.05)
     listener.close()
     if not accepted:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait()
+        end_child(proc)
         raise RuntimeError(f"{module}: the child process did not connect back (exit code {proc.returncode})")
     return proc, accepted[0]
+
+
+def end_child(proc: subprocess.Popen[bytes], *, timeout_s: float = 0.0, what: str = "") -> None:
+    """Wait up to ``timeout_s`` for ``proc`` to exit on its own, then kill it (logged, naming ``what``) and
+    reap it."""
+    if timeout_s > 0.0:
+        try:
+            proc.wait(timeout=timeout_s)
+            return
+        except subprocess.TimeoutExpired:
+            logger.warning("%s did not exit; killing it", what or "a child process")
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait()
 
 
 def connect_to_parent() -> Connection:

@@ -30,14 +30,13 @@ from __future__ import annotations
 import itertools
 import logging
 import os
-import subprocess
 import threading
 import time
 from collections.abc import Callable
 from multiprocessing.connection import Connection
 from typing import Any
 
-from twin.child_process import connect_to_parent, start_child
+from twin.child_process import connect_to_parent, end_child, start_child
 from twin.errors import TwinError, brief, one_line
 
 __all__ = ["ControllerProcess", "RemoteArm"]
@@ -164,11 +163,11 @@ class ControllerProcess:
             raise TwinError(f"UR controller process: {e}") from None
         self._conn.send((kwargs, drive.snapshot()))
         if not self._conn.poll(_START_TIMEOUT_S):
-            self._kill()
+            end_child(self._proc)
             raise TwinError("UR controller process: no answer at start")
         status, info = self._conn.recv()
         if status != "ready":
-            self._kill()
+            end_child(self._proc)
             raise TwinError(f"UR controller: {brief(info, limit=300, quote=False)}")
         self.ports: dict[str, Any] = info["ports"]
         self.host: str = info["host"]
@@ -248,10 +247,6 @@ class ControllerProcess:
             return f"the UR controller process exited (code {code})"
         return None
 
-    def _kill(self) -> None:
-        self._proc.kill()
-        self._proc.wait()
-
     def close(self) -> None:
         if self._closed:
             return
@@ -261,11 +256,7 @@ class ControllerProcess:
             pass
         self._closed = True
         self._conn.close()
-        try:
-            self._proc.wait(timeout=5.0)
-        except subprocess.TimeoutExpired:
-            logger.warning("UR controller process did not exit; killing it")
-            self._kill()
+        end_child(self._proc, timeout_s=5.0, what="the UR controller process")
 
 
 if __name__ == "__main__":

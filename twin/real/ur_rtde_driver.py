@@ -14,25 +14,21 @@ Why not in the backend's process:
 
 So the driver is ``python -m twin.real.ur_rtde_driver``, started by :func:`twin.child_process.start_child`
 (a private connection back to the backend's process): it builds both interfaces and runs each call it is
-sent. The
-channel's recovery (:mod:`twin.real.arm_channel`) ends a driver whose link failed (``disconnect``: a clean
-disconnect if it answers within a second, else the process is killed, and the robot controller sees the
-connections close) and starts a new one. A call that does not come back within its timeout, or a driver
-that died, raises ``RuntimeError``, which the channel counts as a lost link.
+sent. The channel's recovery (:mod:`twin.real.arm_channel`) ends a driver whose link failed
+(``disconnect``: a clean disconnect if it answers within 2.5 s, else the process is killed, and the robot
+controller sees the connections close) and starts a new one. A call that does not come back within its
+timeout, or a driver that died, raises ``RuntimeError``, which the channel counts as a lost link.
 """
 
 from __future__ import annotations
 
-import logging
-import subprocess
 import threading
 from typing import Any
 
-from twin.child_process import connect_to_parent, start_child
+from twin.child_process import connect_to_parent, end_child, start_child
+from twin.errors import one_line
 
 __all__ = ["UrRtdeDriver", "start_ur_rtde_driver"]
-
-logger = logging.getLogger(__name__)
 
 _START_TIMEOUT_S = 30.0
 #: a call's timeout: long enough for a blocking stopL or a script upload, short enough to notice a hang
@@ -51,8 +47,10 @@ def _child_main() -> None:
             "control": rtde_control.RTDEControlInterface(robot_ip, frequency_hz),
         }
     except (ImportError, RuntimeError) as e:
-        conn.send(("error", f"{type(e).__name__}: {e}"))
+        conn.send(("error", one_line(e)))
         return
+    from twin.real.arm_channel import arm_state_of
+
     conn.send(("ok", None))
     while True:
         try:
@@ -63,13 +61,11 @@ def _child_main() -> None:
             break
         try:
             if method == "__state__":
-                from twin.real.arm_channel import arm_state_of
-
                 conn.send(("ok", arm_state_of(ifaces["control"], ifaces["receive"])))
                 continue
             conn.send(("ok", getattr(ifaces[iface], method)(*args)))
         except (RuntimeError, ValueError, TypeError, AttributeError) as e:
-            conn.send(("error", f"{type(e).__name__}: {e}"))
+            conn.send(("error", one_line(e)))
     for obj in ifaces.values():
         try:
             obj.disconnect()
@@ -89,7 +85,7 @@ class UrRtdeDriver:
         self._conn.send((robot_ip, float(frequency_hz)))
         status, value = self._receive(_START_TIMEOUT_S, "connect")
         if status != "ok":
-            self._kill()
+            end_child(self._proc)
             raise RuntimeError(value)
 
     def _receive(self, timeout_s: float, what: str) -> tuple[str, Any]:
@@ -117,28 +113,20 @@ class UrRtdeDriver:
             raise RuntimeError(value)
         return value
 
-    def _kill(self) -> None:
-        if self._proc.poll() is None:
-            self._proc.kill()
-        self._proc.wait()
-
     def close(self) -> None:
-        """Disconnect cleanly if the driver answers within a second, else kill it."""
+        """Disconnect cleanly if the driver answers within 2.5 s (ur_rtde waits 0.5 s per interface), else
+        kill it."""
         if self._closed:
             return
         try:
             with self._lock:
                 if self._proc.poll() is None:
                     self._conn.send(("", "__exit__", ()))
-                    self._receive(1.0 + 1.5, "disconnect")  # ur_rtde waits 0.5 s per interface
+                    self._receive(2.5, "disconnect")
         except (RuntimeError, OSError, ValueError):
             pass
         self._closed = True
-        try:
-            self._proc.wait(timeout=1.0)
-        except subprocess.TimeoutExpired:
-            logger.warning("the ur_rtde driver did not exit; killing it")
-        self._kill()
+        end_child(self._proc, timeout_s=1.0, what="the ur_rtde driver")
         self._conn.close()
 
 

@@ -61,6 +61,7 @@ from urllib.parse import parse_qs, urlsplit
 import numpy as np
 
 from twin.errors import TwinConfigError, TwinError, brief
+from twin.recording.foxglove import point_forces
 from twin.resources import urdf_path
 from twin.rig_geometry import pad_in_tool
 
@@ -511,18 +512,11 @@ def tangential_segments(frame: Any, tcp_pose: Any, side: int, width_mm: float) -
     """The tangential force of each taxel of pad ``side`` as a line segment in the world (base) frame, from
     the taxel along f_t at ``TANGENTIAL_ARROW_M_PER_N``; taxels under ``TANGENTIAL_ARROW_MIN_N`` are
     left out. An (n, 2, 3) array."""
-    pos, forces = frame.get("3D_Positions"), frame.get("3D_Forces")
-    if pos is None or forces is None:
+    pos, split = frame.get("3D_Positions"), point_forces(frame)
+    if pos is None or split is None:
         return np.zeros((0, 2, 3))
     p = np.asarray(pos, dtype=float).reshape(-1, 3) * 1e-3
-    f = np.asarray(forces, dtype=float).reshape(-1, 3)
-    normals = frame.get("3D_Normals")
-    if normals is not None:
-        n = np.asarray(normals, dtype=float).reshape(-1, 3)
-    else:
-        n = np.tile([0.0, 0.0, 1.0], (len(f), 1))
-    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    ft = f - np.sum(f * n, axis=1, keepdims=True) * n
+    ft = split[1]
     keep = np.linalg.norm(ft, axis=1) > TANGENTIAL_ARROW_MIN_N
     pose = np.asarray(tcp_pose, dtype=float)
     r_tcp = _rotvec_to_matrix(pose[3:])

@@ -27,9 +27,10 @@ from typing import Any
 
 import numpy as np
 
+from controllers import InvalidFrameError, split_normal_tangential
 from twin.rig_geometry import PAD_FRAMES, pad_in_tool
 
-__all__ = ["FOXGLOVE_SCHEMAS", "FRAMES", "foxglove_messages"]
+__all__ = ["FOXGLOVE_SCHEMAS", "FRAMES", "foxglove_messages", "point_forces"]
 
 #: the frames ``/tf`` publishes (``object`` on the twin only; ``base_link`` and ``gripper_base`` are the
 #: URDFs' root links)
@@ -144,22 +145,34 @@ def _tf(
             "rotation": q}  # fmt: skip
 
 
+def point_forces(frame: dict[str, Any]) -> tuple[np.ndarray, np.ndarray] | None:
+    """Each taxel's normal and tangential force vectors (N x 3 each, sensor frame) of a Tac3D frame, split
+    by the contact metrics' own :func:`controllers.split_normal_tangential` (normals along the pad's z
+    where the frame has none); None for a frame that cannot be split (non-finite values, zero normals)."""
+    forces = frame.get("3D_Forces")
+    if forces is None:
+        return None
+    f = np.asarray(forces, dtype=np.float64).reshape(-1, 3)
+    normals = frame.get("3D_Normals")
+    n = np.tile([0.0, 0.0, 1.0], (len(f), 1)) if normals is None else np.asarray(normals, dtype=np.float64)
+    try:
+        return split_normal_tangential(f, n.reshape(-1, 3))
+    except InvalidFrameError:
+        return None
+
+
 def _field_cloud(stamp: dict[str, int], frame: dict[str, Any], pad: str) -> dict[str, Any] | None:
     pos = frame.get("3D_Positions")
     forces = frame.get("3D_Forces")
     if pos is None or forces is None:
         return None
     p = np.asarray(pos, dtype=np.float64).reshape(-1, 3) * 1e-3  # mm -> m
-    f = np.asarray(forces, dtype=np.float64).reshape(-1, 3)
-    normals = frame.get("3D_Normals")
-    if normals is not None:
-        n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
-        n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    else:
-        n = np.tile([0.0, 0.0, 1.0], (len(f), 1))
-    fn_signed = np.sum(f * n, axis=1)
-    ft = np.linalg.norm(f - fn_signed[:, None] * n, axis=1)
-    data = np.column_stack([p, np.abs(fn_signed), ft]).astype("<f4")
+    split = point_forces(frame)
+    if split is None:
+        return None
+    f_normal, f_tangential = split
+    fn, ft = np.linalg.norm(f_normal, axis=1), np.linalg.norm(f_tangential, axis=1)
+    data = np.column_stack([p, fn, ft]).astype("<f4")
     return {
         "timestamp": stamp,
         "frame_id": pad,

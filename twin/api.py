@@ -49,6 +49,7 @@ def run_scenario(
     ``record`` also writes an MCAP recording of the run."""
     from twin.backend import make_backend
     from twin.recording import Recorder
+    from twin.recording.writer import replay_metadata
     from twin.runner import Runner
     from twin.scenario import Scenario, backend_config, load_scenario
 
@@ -60,20 +61,17 @@ def run_scenario(
         backend.configure(backend_config(sc, seed=seed, headless=True))
         sinks = []
         if record is not None:
-            # what a replay needs (python -m twin replay FILE rebuilds the scenario from it)
-            metadata = {
-                "scenario": sc.name,
-                "scenario_arg": sc.name if isinstance(scenario, Scenario) else str(scenario),
-                "seed": seed,
-                "set": [list(p) for p in overrides],
-                "estimator": estimator,
-                "controller": controller,
-                "backend": "sim",
-                "duration_s": duration_s,
-                "control_hz": sc.control_hz,
-                "object": sc.object,
-                "pacing": "fast",
-            }
+            metadata = replay_metadata(
+                sc,
+                scenario_arg=sc.name if isinstance(scenario, Scenario) else str(scenario),
+                seed=seed,
+                overrides=overrides,
+                estimator=estimator,
+                controller=controller,
+                backend="sim",
+                duration_s=duration_s,
+                pacing="fast",
+            )
             recorder = Recorder(Path(record), metadata=metadata)
             sinks.append(recorder)
         runner = Runner(backend, sc, estimator=estimator, controller=controller, seed=seed,

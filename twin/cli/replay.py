@@ -7,9 +7,10 @@ import json
 from pathlib import Path
 from typing import Any
 
-from twin.cli.session import report_recording, run_metadata
-from twin.cliargs import output_file, port, seed
+from twin.cli.session import report_recording
+from twin.cliargs import MAX_OVERRIDES, output_file, port, seed
 from twin.errors import TwinError
+from twin.recording.writer import replay_metadata
 from twin.tabular import jsonable, write_csv
 
 __all__ = ["cmd_plot", "cmd_replay", "register_cli"]
@@ -66,7 +67,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if not scenario_arg:
         raise TwinError(f"{args.recording}: no scenario in its metadata; pass --scenario")
     # the run's own --set overrides, so the replay rebuilds the same scenario
-    scenario = load_scenario(scenario_arg, [(str(k), v) for k, v in run.get("set", [])][:64])
+    overrides = [(str(k), v) for k, v in run.get("set", [])][:MAX_OVERRIDES]
+    scenario = load_scenario(scenario_arg, overrides)
     seed = args.seed if args.seed is not None else int(run.get("seed", scenario.seed))
     estimator = args.estimator or run.get("estimator", "paper")
     controller = args.controller or run.get("controller", "paper")
@@ -75,13 +77,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if args.record:
         from twin.recording import Recorder
 
-        meta_args = argparse.Namespace(
-            scenario=scenario_arg, estimator=estimator, controller=controller, duration=None
-        )
-        recorder = Recorder(
-            args.record,
-            metadata={**run_metadata(meta_args, scenario, seed), "replay_of": str(args.recording)},
-        )
+        meta = replay_metadata(
+            scenario, scenario_arg=scenario_arg, seed=seed, overrides=overrides, estimator=estimator,
+            controller=controller, backend="replay", duration_s=None, pacing="fast",
+        )  # fmt: skip
+        recorder = Recorder(args.record, metadata={**meta, "replay_of": str(args.recording)})
     sinks: list[Any] = [recorder] if recorder is not None else []
     dashboard = None
     if args.dashboard:

@@ -56,23 +56,20 @@ class Progress:
 
 
 def run_metadata(args: argparse.Namespace, scenario: Any, seed: int) -> dict[str, Any]:
-    """What a replay needs to rebuild the run: scenario (name and the --scenario given), seed, ..."""
-    return {
-        "scenario": scenario.name,
-        "scenario_arg": (
-            str(Path(args.scenario).resolve()) if Path(args.scenario).is_file() else args.scenario
-        ),
-        "seed": seed,
-        "set": [[k, v] for k, v in (getattr(args, "set", None) or [])],  # the --set overrides
-        "estimator": args.estimator,
-        "controller": args.controller,
-        "backend": getattr(args, "backend", None) or getattr(args, "command", "replay"),
-        "duration_s": args.duration,
-        "control_hz": scenario.control_hz,
-        "object": scenario.object,
-        "pacing": "realtime" if getattr(args, "realtime", False) else "fast",
-        "argv": sys.argv[1:],
-    }
+    """:func:`~twin.recording.replay_metadata` of a parsed command line."""
+    from twin.recording.writer import replay_metadata
+
+    return replay_metadata(
+        scenario,
+        scenario_arg=args.scenario,
+        seed=seed,
+        overrides=getattr(args, "set", None) or [],
+        estimator=args.estimator,
+        controller=args.controller,
+        backend=str(getattr(args, "backend", None) or getattr(args, "command", "replay")),
+        duration_s=args.duration,
+        pacing="realtime" if getattr(args, "realtime", False) else "fast",
+    )
 
 
 def report_recording(recorder: Any, *, quiet: bool) -> None:

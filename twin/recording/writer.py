@@ -6,8 +6,9 @@ import contextlib
 import json
 import logging
 import os
+import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -19,7 +20,7 @@ from twin.recording.schema import DATACLASS_TOPICS as DC
 from twin.recording.schema import SCHEMAS, TACTILE_TOPICS, dataclass_message, tactile_topic
 from twin.resources import urdf_path
 
-__all__ = ["Recorder", "tick_messages"]
+__all__ = ["Recorder", "replay_metadata", "tick_messages"]
 
 log = logging.getLogger(__name__)
 
@@ -27,6 +28,38 @@ PROFILE = ""  # no ROS profile: plain JSON messages
 LIBRARY = "gentle-grasp twin.recording"
 _DEFAULT_CHUNK = 1 << 20  # 1 MiB, about 4 ticks of two full Tac3D frames
 _NEVER = 1 << 62  # the mcap writer's own chunk limit; we cut chunks at tick boundaries ourselves
+
+
+def replay_metadata(
+    scenario: Any,
+    *,
+    scenario_arg: str,
+    seed: int,
+    overrides: Sequence[Sequence[Any]] = (),
+    estimator: str,
+    controller: str,
+    backend: str,
+    duration_s: float | None,
+    pacing: str,
+) -> dict[str, Any]:
+    """The ``run`` metadata a replay needs to rebuild the run: the scenario (name, and the name or absolute
+    path it was loaded by), seed, the ``--set`` overrides, estimator, controller, backend, duration,
+    rate, object, pacing and the command line."""
+    p = Path(scenario_arg)
+    return {
+        "scenario": scenario.name,
+        "scenario_arg": str(p.resolve()) if p.is_file() else scenario_arg,
+        "seed": seed,
+        "set": [[k, v] for k, v in overrides],
+        "estimator": estimator,
+        "controller": controller,
+        "backend": backend,
+        "duration_s": duration_s,
+        "control_hz": scenario.control_hz,
+        "object": scenario.object,
+        "pacing": pacing,
+        "argv": sys.argv[1:],
+    }
 
 
 def tick_messages(snap: Any) -> list[tuple[str, dict[str, Any]]]:

@@ -176,9 +176,9 @@ def cmd_hil(args: argparse.Namespace) -> int:
 
 
 def _require_ur_rtde() -> None:
-    import importlib.util
+    from twin.real.arm_channel import ur_rtde_installed
 
-    if importlib.util.find_spec("rtde_control") is None:
+    if not ur_rtde_installed():
         raise TwinError(
             "hil: the arm over RTDE needs ur_rtde (pip install 'gentle-grasp[hardware]'); "
             "or run with --arm-wire adapter"

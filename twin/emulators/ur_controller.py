@@ -72,7 +72,7 @@ from twin.errors import TwinError, brief
 __all__ = [
     "RTDE_PORT",
     "ArmSnapshot",
-    "TwinArmDrive",
+    "ControllerArm",
     "URControllerEmulator",
 ]
 
@@ -134,7 +134,7 @@ class ArmSnapshot:
     moving: bool
 
 
-class TwinArmDrive(ArmDrive, Protocol):
+class ControllerArm(ArmDrive, Protocol):
     """The arm the controller serves: the script's motions plus a snapshot read without waiting."""
 
     def snapshot(self) -> ArmSnapshot: ...
@@ -157,8 +157,6 @@ class _RtdeClient:
         self.closed = False
         self.pending = bytearray()
         self.send_lock = threading.Lock()
-        self.packages_sent = 0
-        self.packages_dropped = 0
         self.log: list[tuple[str, bytes]] | None = None  # the captured bytes, if capturing
 
     def record(self, direction: str, data: bytes) -> None:
@@ -195,7 +193,7 @@ class URControllerEmulator:
 
     def __init__(
         self,
-        arm: TwinArmDrive,
+        arm: ControllerArm,
         *,
         host: str = "127.0.0.1",
         rtde_port: int = RTDE_PORT,
@@ -255,39 +253,18 @@ class URControllerEmulator:
         self.lateness_s: deque[float] = deque(maxlen=20_000)  #: the latest cycles' lateness
         self.text_log: list[str] = []
         self._stop = threading.Event()
-        self._start_s = clock()
         self._services: list[TcpService] = []
+
+        def serve(name: str, handler: Any, port: int) -> TcpService:
+            service = TcpService(name, handler, host=host, port=port, max_connections=max_connections,
+                                 allowed=allowed)  # fmt: skip
+            self._services.append(service)
+            return service
+
         try:
-            self.rtde = TcpService(
-                "RTDE server",
-                self._serve_rtde,
-                host=host,
-                port=rtde_port,
-                max_connections=max_connections,
-                allowed=allowed,
-            )
-            self._services.append(self.rtde)
-            self.dashboard = TcpService(
-                "dashboard server",
-                self._serve_dashboard,
-                host=host,
-                port=dashboard_port,
-                max_connections=max_connections,
-                allowed=allowed,
-            )
-            self._services.append(self.dashboard)
-            self.script_servers = []
-            for p in script_ports:
-                s = TcpService(
-                    f"script port {p}",
-                    self._serve_script,
-                    host=host,
-                    port=p,
-                    max_connections=max_connections,
-                    allowed=allowed,
-                )
-                self._services.append(s)
-                self.script_servers.append(s)
+            self.rtde = serve("RTDE server", self._serve_rtde, rtde_port)
+            self.dashboard = serve("dashboard server", self._serve_dashboard, dashboard_port)
+            self.script_servers = [serve(f"script port {p}", self._serve_script, p) for p in script_ports]
         except BaseException:
             self.close()
             raise
@@ -359,10 +336,8 @@ class URControllerEmulator:
                 if k % every:
                     continue
                 if c.send(recipe.pack(values)):
-                    c.packages_sent += 1
                     self.counters["packages_sent"] += 1
                 else:
-                    c.packages_dropped += 1
                     self.counters["packages_dropped"] += 1
                     if not c.closed and len(c.pending) > _MAX_PENDING_BYTES:
                         self.counters["slow_clients"] += 1

@@ -50,7 +50,7 @@ _ARM_METHODS = ("move_l", "speed_l", "servo_l", "stop")
 
 
 class RemoteArm:
-    """The controller's arm (:class:`~twin.emulators.ur_controller.TwinArmDrive`) in the child: motions go
+    """The controller's arm (:class:`~twin.emulators.ur_controller.ControllerArm`) in the child: motions go
     to the emulators' process, snapshots come back."""
 
     def __init__(self, conn: Connection, send_lock: threading.Lock, snapshot: Any) -> None:

@@ -36,7 +36,7 @@ from twin.real.errors import RigConnectionError
 from twin.real.limits import limit_arm
 from twin.real.rig_config import RigConfig
 
-__all__ = ["ArmChannel", "ArmFactory", "arm_state_of", "ur_rtde_factory"]
+__all__ = ["ArmChannel", "ArmFactory", "arm_state_of", "ur_rtde_factory", "ur_rtde_installed"]
 
 logger = logging.getLogger(__name__)
 
@@ -54,11 +54,16 @@ _SAFETY_MODE_NAMES = {
 }  # fmt: skip
 
 
-def ur_rtde_factory(robot_ip: str, *, frequency_hz: float = -1.0) -> tuple[Any, Any]:
-    """ur_rtde's control and receive interfaces for ``robot_ip``, in a driver process."""
+def ur_rtde_installed() -> bool:
+    """Whether ur_rtde's modules can be imported (without importing them: the driver process does)."""
     import importlib.util
 
-    if importlib.util.find_spec("rtde_control") is None or importlib.util.find_spec("rtde_receive") is None:
+    return all(importlib.util.find_spec(m) is not None for m in ("rtde_control", "rtde_receive"))
+
+
+def ur_rtde_factory(robot_ip: str, *, frequency_hz: float = -1.0) -> tuple[Any, Any]:
+    """ur_rtde's control and receive interfaces for ``robot_ip``, in a driver process."""
+    if not ur_rtde_installed():
         raise RigConnectionError(
             "ur_rtde is not installed; install the hardware extra: pip install 'gentle-grasp[hardware]'"
         )

@@ -65,3 +65,11 @@ def test_the_live_view_advertises_a_recordings_channels_and_streams_ticks() -> N
     assert channels["/controller"]["schemaName"] == "gentle_grasp.Controller"
     assert controller["phase"] in ("reach", "load", "lift", "hold") and "cf_target" in controller
     assert live.errors == 0 and live.messages_sent > 0
+
+
+def test_the_live_view_refuses_a_non_loopback_address() -> None:
+    """The Foxglove server authenticates nobody: loopback only, a one-line error otherwise."""
+    from twin.errors import TwinError
+
+    with pytest.raises(TwinError, match="loopback only"):
+        FoxgloveLive(host="0.0.0.0", port=0)

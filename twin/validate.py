@@ -3,6 +3,7 @@ error is a TwinConfigError that names the key."""
 
 from __future__ import annotations
 
+import ipaddress
 import math
 from collections.abc import Iterable, Mapping
 from typing import Any
@@ -14,6 +15,7 @@ __all__ = [
     "MAX_SEED",
     "check_keys",
     "integer",
+    "is_loopback_host",
     "key_names",
     "mapping",
     "network_port",
@@ -47,6 +49,16 @@ def number(
     if maximum is not None and v > maximum:
         raise TwinConfigError(f"{key} must be <= {maximum}{because}, got {brief(v)}")
     return float(v)
+
+
+def is_loopback_host(host: str) -> bool:
+    """Whether a bind address only ever serves this machine: ``localhost`` or a loopback IP."""
+    if host in ("localhost", ""):
+        return host == "localhost"
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def _finite(v: int | float) -> bool:

@@ -44,7 +44,6 @@ from __future__ import annotations
 import errno
 import hmac
 import http
-import ipaddress
 import logging
 import operator
 import queue
@@ -64,6 +63,7 @@ from twin.errors import TwinConfigError, TwinError, brief
 from twin.recording.foxglove import point_forces
 from twin.resources import urdf_path
 from twin.rig_geometry import pad_in_tool
+from twin.validate import is_loopback_host
 
 __all__ = [
     "FIELD_SCALE_N",
@@ -169,7 +169,7 @@ class Dashboard:
         self._viser = viser
         port = _check_port(port)
         self.token: str | None = _resolve_token(host, token)
-        if not _is_loopback(host):
+        if not is_loopback_host(host):
             print(
                 f"WARNING: the dashboard listens on {host}: anyone who can reach this address and has "
                 f"its URL (it carries the token) can {'watch' if read_only else 'watch and control'} "
@@ -205,7 +205,7 @@ class Dashboard:
 
     @property
     def url(self) -> str:
-        host = "localhost" if _is_loopback(self.host) else self.host
+        host = "localhost" if is_loopback_host(self.host) else self.host
         if ":" in host:
             host = f"[{host}]"
         base = f"http://{host}:{self.port}"
@@ -527,20 +527,11 @@ def tangential_segments(frame: Any, tcp_pose: Any, side: int, width_mm: float) -
     return np.stack([start, end], axis=1)
 
 
-def _is_loopback(host: str) -> bool:
-    if host in ("localhost", ""):
-        return host == "localhost"
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
 def _is_loopback_name(name: str | None) -> bool:
     """A ``Host`` name that only ever means this machine: no DNS answer can re-point it."""
     if not name:
         return False
-    return name == "localhost" or name.endswith(".localhost") or _is_loopback(name)
+    return name == "localhost" or name.endswith(".localhost") or is_loopback_host(name)
 
 
 # -- who may connect --------------------------------------------------------------------------------
@@ -566,7 +557,7 @@ def _check_port(port: Any) -> int:
 def _resolve_token(host: str, token: str | None) -> str | None:
     """The token the dashboard enforces: ``token`` itself, checked; a fresh one beyond loopback."""
     if token is None:
-        return None if _is_loopback(host) else secrets.token_urlsafe(16)
+        return None if is_loopback_host(host) else secrets.token_urlsafe(16)
     if not isinstance(token, str) or not TOKEN_RE.fullmatch(token):
         got = f"{len(token)} characters" if isinstance(token, str) else f"a {type(token).__name__}"
         # the value itself is not shown: it is meant to be a secret

@@ -2,7 +2,8 @@
 the foxglove-sdk (``pip install 'gentle-grasp[foxglove]'``; imported here, lazily), beside the viser
 dashboard. The channels are a recording's, with the same schemas (the project's and Foxglove's own types:
 :mod:`twin.recording.foxglove`), so the layout in docs/foxglove_layout.json works live as on a file.
-Connect Foxglove to ``ws://HOST:PORT``. The server listens on loopback unless told otherwise.
+Connect Foxglove to ``ws://HOST:PORT``. The server authenticates nobody, so it listens on loopback
+only; reach it from elsewhere through an SSH tunnel.
 """
 
 from __future__ import annotations
@@ -11,11 +12,12 @@ import json
 import logging
 from typing import Any
 
-from twin.errors import TwinError
+from twin.errors import TwinError, brief
 from twin.recording.codec import clean
 from twin.recording.foxglove import FOXGLOVE_SCHEMAS, TOPIC_SCHEMAS, foxglove_messages
 from twin.recording.schema import SCHEMAS, TACTILE_TOPICS
 from twin.recording.writer import tick_messages
+from twin.validate import is_loopback_host
 
 __all__ = ["FoxgloveLive"]
 
@@ -26,6 +28,9 @@ class FoxgloveLive:
     """Serve the run on ``host:port`` (port 0: any free one, see :attr:`port`); call with each Snapshot."""
 
     def __init__(self, *, host: str = "127.0.0.1", port: int = 8765, name: str = "gentle-grasp") -> None:
+        if not is_loopback_host(host):
+            # the Foxglove server authenticates nobody (the dashboard asks for a token off loopback)
+            raise TwinError(f"--foxglove serves on loopback only (no authentication), not on {brief(host)}")
         try:
             import foxglove
         except ImportError as e:

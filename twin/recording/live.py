@@ -8,15 +8,11 @@ only; reach it from elsewhere through an SSH tunnel.
 
 from __future__ import annotations
 
-import json
 import logging
 from typing import Any
 
 from twin.errors import TwinError, brief
-from twin.recording.codec import clean
-from twin.recording.foxglove import FOXGLOVE_SCHEMAS, TOPIC_SCHEMAS, foxglove_messages
-from twin.recording.schema import SCHEMAS, TACTILE_TOPICS
-from twin.recording.writer import tick_messages
+from twin.recording.writer import encode_tick, schema_for
 from twin.validate import is_loopback_host
 
 __all__ = ["FoxgloveLive"]
@@ -53,21 +49,14 @@ class FoxgloveLive:
     def _channel(self, topic: str) -> Any:
         ch = self._channels.get(topic)
         if ch is None:
-            if topic in TOPIC_SCHEMAS:
-                schema = FOXGLOVE_SCHEMAS[TOPIC_SCHEMAS[topic]]
-            else:
-                schema = SCHEMAS[topic if topic in SCHEMAS else TACTILE_TOPICS[0]]
-            ch = self._channels[topic] = self._foxglove.Channel(topic, schema=schema)
+            ch = self._channels[topic] = self._foxglove.Channel(topic, schema=schema_for(topic))
         return ch
 
     def __call__(self, snap: Any) -> None:
         t_ns = max(0, round(float(snap.time_s) * 1e9))
-        common = {"tick": int(snap.tick), "time_s": float(snap.time_s), "wall_s": float(snap.wall_s)}
         try:
-            messages = [(t, {**common, **b}) for t, b in tick_messages(snap)] + foxglove_messages(snap, t_ns)
-            for topic, body in messages:
-                # NaN -> null as in a recording; one encoding, so the live view and the file agree
-                self._channel(topic).log(json.loads(json.dumps(clean(body), allow_nan=False)), log_time=t_ns)
+            for topic, data in encode_tick(snap, t_ns):  # the bytes a recording holds
+                self._channel(topic).log(data, log_time=t_ns)
                 self.messages_sent += 1
         except Exception:  # the live view must never stop the loop
             self.errors += 1

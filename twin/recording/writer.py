@@ -20,7 +20,7 @@ from twin.recording.schema import DATACLASS_TOPICS as DC
 from twin.recording.schema import SCHEMAS, TACTILE_TOPICS, dataclass_message, tactile_topic
 from twin.resources import urdf_path
 
-__all__ = ["Recorder", "replay_metadata", "tick_messages"]
+__all__ = ["Recorder", "encode_tick", "replay_metadata", "schema_for", "tick_messages"]
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +60,23 @@ def replay_metadata(
         "pacing": pacing,
         "argv": sys.argv[1:],
     }
+
+
+def schema_for(topic: str) -> dict[str, Any]:
+    """The JSON schema of a topic: the project's, Foxglove's, or the URDFs' string."""
+    if topic in ROBOT_DESCRIPTIONS:
+        return STRING_SCHEMA
+    if topic in FOXGLOVE_TOPICS:
+        return FOXGLOVE_SCHEMAS[FOXGLOVE_TOPICS[topic]]
+    return SCHEMAS[topic if topic in SCHEMAS else TACTILE_TOPICS[0]]
+
+
+def encode_tick(snap: Any, log_time_ns: int) -> list[tuple[str, bytes]]:
+    """Every message of one Snapshot as (topic, JSON bytes): the project's channels with the common
+    fields (tick, time_s, wall_s), then Foxglove's types with their own fields only; NaN and inf as null."""
+    common = {"tick": int(snap.tick), "time_s": float(snap.time_s), "wall_s": float(snap.wall_s)}
+    messages = [(t, {**common, **b}) for t, b in tick_messages(snap)] + foxglove_messages(snap, log_time_ns)
+    return [(t, json.dumps(clean(b), allow_nan=False, separators=(",", ":")).encode()) for t, b in messages]
 
 
 def tick_messages(snap: Any) -> list[tuple[str, dict[str, Any]]]:
@@ -250,13 +267,7 @@ class Recorder:
     def _channel(self, topic: str) -> int:
         cid = self._channels.get(topic)
         if cid is None:
-            schema: dict[str, Any]
-            if topic in ROBOT_DESCRIPTIONS:
-                schema = STRING_SCHEMA
-            elif topic in FOXGLOVE_TOPICS:
-                schema = FOXGLOVE_SCHEMAS[FOXGLOVE_TOPICS[topic]]
-            else:
-                schema = SCHEMAS[topic if topic in SCHEMAS else TACTILE_TOPICS[0]]
+            schema = schema_for(topic)
             name = str(schema["title"])
             sid = self._schema_ids.get(name)
             if sid is None:
@@ -281,18 +292,7 @@ class Recorder:
             # since the recorder started; run time stays in every message's time_s)
             t_s = self._started_unix_s + float(snap.wall_s) if self.epoch_log_time else float(snap.time_s)
             t_ns = max(0, round(t_s * 1e9))
-            common = {"tick": int(snap.tick), "time_s": float(snap.time_s), "wall_s": float(snap.wall_s)}
-            encoded = [
-                (
-                    topic,
-                    json.dumps(clean({**common, **body}), allow_nan=False, separators=(",", ":")).encode(),
-                )
-                for topic, body in tick_messages(snap)
-            ]
-            encoded += [  # Foxglove's well-known types: their own fields only
-                (topic, json.dumps(clean(body), allow_nan=False, separators=(",", ":")).encode())
-                for topic, body in foxglove_messages(snap, t_ns)
-            ]
+            encoded = encode_tick(snap, t_ns)
         except Exception as e:  # a bug in encoding: count it, keep the loop and the file going
             self._fail(e, stop=False)
             return

@@ -22,6 +22,11 @@ from twin.emulators.hil import Emulators, start_emulators  # noqa: E402
 from twin.emulators.ur_controller import pick_loopback_host  # noqa: E402
 
 
+def _arm(ems: Emulators) -> Any:
+    assert ems.arm_drive is not None
+    return ems.arm_drive
+
+
 def wait_for(pred: Callable[[], Any], timeout_s: float = 3.0) -> Any:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -83,7 +88,7 @@ def test_receive_interface_streams_the_twins_tcp_at_500_hz(rig, ur) -> None:
     assert rate == pytest.approx(500.0, rel=0.02)  # the controller's clock: 2 ms a package
     assert len(seen) > 400  # a Python poller sees most of them
     pose = receive.getActualTCPPose()
-    assert pose == pytest.approx(list(ems.arm_drive.snapshot().tcp_pose), abs=1e-9)
+    assert pose == pytest.approx(list(_arm(ems).snapshot().tcp_pose), abs=1e-9)
     assert receive.getRobotMode() == 7 and receive.getSafetyMode() == 1
     assert receive.getRuntimeState() == 2  # the control script is playing
     assert len(receive.getActualQ()) == 6
@@ -102,7 +107,7 @@ def test_movel_reaches_its_target_and_returns_when_done(rig, ur) -> None:
     # UR's trapezoid: 3 cm at 0.1 m/s and 0.5 m/s^2 takes 0.2 + 0.1 + 0.2 = 0.5 s, give or take the twin's
     # 33 ms frames (it moves a frame at a time)
     assert 0.5 - 0.034 <= elapsed <= 0.5 + 0.12
-    snap = ems.arm_drive.snapshot()
+    snap = _arm(ems).snapshot()
     assert not snap.moving
     assert math.dist(snap.tcp_pose[:3], target[:3]) < 1e-4  # within 0.1 mm
     assert control.moveL(start, 0.25, 1.2) is True
@@ -119,7 +124,7 @@ def test_stopl_stops_an_asynchronous_move_short_of_its_target(rig, ur) -> None:
     assert wait_for(lambda: control.getAsyncOperationProgress() >= 0, 1.0)  # the script's move thread runs
     time.sleep(0.3)
     control.stopL(2.0)
-    snap = ems.arm_drive.snapshot()
+    snap = _arm(ems).snapshot()
     assert not snap.moving and max(map(abs, snap.tcp_speed)) == 0.0
     assert 0.005 < snap.tcp_pose[2] - start[2] < 0.05  # it moved, and stopped well before the target
     assert wait_for(lambda: control.getAsyncOperationProgress() < 0, 1.0)

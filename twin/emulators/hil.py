@@ -214,10 +214,12 @@ class Emulators:
         self.robotiq: RobotiqSocketServer | None = None
         self.tac3d: Tac3DEmulator | None = None
         self.ur: ControllerProcess | None = None
-        self.arm_drive = TwinArmDrive(self.sim, self.lock)
+        #: the controller's view of the twin's arm (with the arm on its wire only)
+        self.arm_drive: TwinArmDrive | None = None
         self.ur_host = ur_host or host
         try:
             if arm_wire == "rtde":
+                self.arm_drive = TwinArmDrive(self.sim, self.lock)
                 options = dict(ur_options or {})
                 self.ur = ControllerProcess(self.arm_drive, self.lock, host=self.ur_host, **options)
                 self.arm_drive.on_snapshot = self.ur.publish
@@ -283,7 +285,8 @@ class Emulators:
             if sn == self.sensors[0]:  # the emulator asks for the sensors in order, once per period
                 self.sim.step(self.frame_period_s)
                 self._obs = self.sim.read()
-                self.arm_drive.refresh(self._obs)
+                if self.arm_drive is not None:
+                    self.arm_drive.refresh(self._obs)
                 self.frames_served += 1
             frame = self._obs.tactile[self.sensors.index(sn)]
         # the emulator numbers the frames and stamps them with its own clock, like a sensor core

@@ -22,6 +22,7 @@ timeout, or a driver that died, raises ``RuntimeError``, which the channel count
 
 from __future__ import annotations
 
+import os
 import threading
 from typing import Any
 
@@ -31,6 +32,12 @@ from twin.errors import one_line
 __all__ = ["UrRtdeDriver", "start_ur_rtde_driver"]
 
 _START_TIMEOUT_S = 30.0
+#: the RTDE outputs the receive interface asks for: what the arm channel reads (``arm_state_of``), not
+#: every output ur_rtde knows (about 50 by default, parsed 500 times a second in its receive thread)
+RECEIVED_VARIABLES = (
+    "timestamp", "actual_TCP_pose", "actual_TCP_speed", "actual_q", "robot_mode", "safety_mode",
+    "safety_status_bits", "runtime_state",
+)  # fmt: skip
 #: a call's timeout: long enough for a blocking stopL or a script upload, short enough to notice a hang
 CALL_TIMEOUT_S = 10.0
 
@@ -43,7 +50,7 @@ def _child_main() -> None:
         import rtde_receive
 
         ifaces = {
-            "receive": rtde_receive.RTDEReceiveInterface(robot_ip, frequency_hz),
+            "receive": rtde_receive.RTDEReceiveInterface(robot_ip, frequency_hz, list(RECEIVED_VARIABLES)),
             "control": rtde_control.RTDEControlInterface(robot_ip, frequency_hz),
         }
     except (ImportError, RuntimeError) as e:
@@ -72,6 +79,10 @@ def _child_main() -> None:
         except RuntimeError:
             pass
     conn.send(("ok", None))
+    conn.close()
+    # out at once: the interfaces' destructors would disconnect again at interpreter exit (0.5 s each),
+    # past the parent's wait, which then kills the process
+    os._exit(0)
 
 
 class UrRtdeDriver:

@@ -372,13 +372,65 @@ class FieldObservationModel:
     ) -> NDArray[np.float64]:
         """Sum over points of the soft bound |f_t,i| <= mu |f_n,i| on ``grid``, for per-point
         magnitudes averaged over ``frames`` frames (their noise is sigma / sqrt(frames))."""
+        return self._bound_sum(grid, ((pn, pt, frames, 1.0),))
+
+    def _bound_sum(
+        self,
+        grid: NDArray[np.float64],
+        fields: tuple[tuple[NDArray[np.float64], NDArray[np.float64], int, float], ...],
+    ) -> NDArray[np.float64]:
+        """sum_k w_k bound(f_n, f_t averaged over n frames) over ``fields`` of (f_n, f_t, n, w_k),
+        in one pass (see :meth:`_bound`; :meth:`_bound_reference` is the plain evaluation).
+
+        A point only counts against a mu its force clearly exceeds. log 2 Phi is 0 at its
+        argument 0 and capped there, so being inside the cone earns nothing (plain log Phi would
+        reward every mu above the bound and push the estimate to mu_max); the margin keeps the
+        noise of points sitting at their cap from creeping the bound up (a hair's violation is
+        noise, not evidence). log 2 Phi(x) is >= 0 for x >= 0, so capped to 0 there, and < 0
+        below: only the violating entries are evaluated.
+
+        The argument x = (mu f_n - f_t) / s(mu) + margin, s(mu) = sigma sqrt((1 + mu^2) / n), rises
+        with mu (its derivative has the sign of f_n + mu f_t), so a point violates its bound on a
+        prefix of the grid: below the root of x = 0,
+        mu* = (f_n f_t - c sqrt(f_n^2 + f_t^2 - c^2)) / (f_n^2 - c^2), c = margin sigma / sqrt(n)
+        (for f_n > c; otherwise the whole grid is evaluated). Each point's prefix, one grid value
+        longer for rounding, is evaluated and its entries with x < 0 are kept, as on the full grid:
+        a held field violates on a few per cent of the grid x point matrix.
+        """
+        m = self.bound_margin_sigmas
+        n_grid = len(grid)
+        g2 = 1.0 + grid * grid
+        parts = []
+        for pn, pt, frames, weight in fields:
+            c = m * self.point_noise_n / np.sqrt(frames)
+            den = pn * pn - c * c
+            ok = den > 0.0
+            root = np.sqrt(np.maximum(pn * pn + pt * pt - c * c, 0.0))
+            root = np.where(ok, (pn * pt - c * root) / np.where(ok, den, 1.0), np.inf)
+            counts = np.minimum(np.searchsorted(grid, root) + 1, n_grid)
+            parts.append((pn, pt, frames, weight, counts))
+        total = sum(int(p[4].sum()) for p in parts)
+        out = np.zeros(n_grid)
+        if total == 0:
+            return out
+        for pn, pt, frames, weight, counts in parts:
+            k = int(counts.sum())
+            if k == 0:
+                continue
+            cols = np.repeat(np.arange(len(pn)), counts)
+            rows = np.arange(k) - np.repeat(np.cumsum(counts) - counts, counts)
+            sd = self.point_noise_n * np.sqrt(g2 / frames)
+            x = (grid[rows] * pn[cols] - pt[cols]) / sd[rows] + m
+            viol = x < 0.0
+            pen = log_ndtr(x[viol]) + _LOG2
+            out += np.bincount(rows[viol], weights=pen if weight == 1.0 else weight * pen, minlength=n_grid)
+        return out
+
+    def _bound_reference(
+        self, grid: NDArray[np.float64], pn: NDArray[np.float64], pt: NDArray[np.float64], frames: int
+    ) -> NDArray[np.float64]:
+        """:meth:`_bound` evaluated on every point and grid value (the reference it is tested against)."""
         sd = self.point_noise_n * np.sqrt((1.0 + grid * grid) / frames)[:, None]
-        # a point only counts against a mu its force clearly exceeds. log 2 Phi is 0 at its
-        # argument 0 and capped there, so being inside the cone earns nothing (plain log Phi
-        # would reward every mu above the bound and push the estimate to mu_max); the margin
-        # keeps the noise of points sitting at their cap from creeping the bound up (a hair's
-        # violation is noise, not evidence). log 2 Phi(x) is >= 0 for x >= 0, so capped to 0
-        # there, and < 0 below: only the violating entries need the costly log_ndtr
         x = (grid[:, None] * pn[None, :] - pt[None, :]) / sd + self.bound_margin_sigmas
         viol = x < 0.0
         pen = np.zeros_like(x)
@@ -445,12 +497,11 @@ class FieldObservationModel:
         mv = st.bound_sum_v[loaded] / n
         pn_w = mean_n[loaded]
         pt_w = np.sqrt(np.maximum(np.einsum("ij,ij->i", mv, mv) - 2.0 * s2 / n, 0.0))
-        now = self._bound(grid, pn_w, pt_w, n)
         prev = st.bound_prev
         st.bound_prev = (pn_w, pt_w, n)
         if prev is None:
-            return now
-        return now - self._bound(grid, *prev)
+            return self._bound(grid, pn_w, pt_w, n)
+        return self._bound_sum(grid, ((pn_w, pt_w, n, 1.0), (*prev, -1.0)))
 
     # -- likelihood --------------------------------------------------------------------------
     def sensor_log_likelihood(

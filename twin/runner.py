@@ -15,12 +15,13 @@ real rig); ``fast`` runs as fast as the backend allows (tests, sweeps). Each
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import queue
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, is_dataclass, replace
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -84,11 +85,18 @@ class RunResult:
     events: list[tuple[float, str]] = field(default_factory=list)
 
 
+@functools.cache
+def _field_names(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in fields(cls))
+
+
 def _truth_dict(truth: Any) -> dict[str, Any]:
+    """The truth as a flat dict (its values are immutable: numbers, tuples, booleans)."""
     if truth is None:
         return {}
-    d = asdict(truth) if is_dataclass(truth) and not isinstance(truth, type) else dict(truth)
-    return d
+    if is_dataclass(truth) and not isinstance(truth, type):
+        return {name: getattr(truth, name) for name in _field_names(type(truth))}
+    return dict(truth)
 
 
 class Runner:

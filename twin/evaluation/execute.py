@@ -2,9 +2,9 @@
 
 A task is a plain dict (picklable, JSON-able): ``{"kind": "trial", "trial": {...}, "method":
 {...}, "suite": name}`` or ``{"kind": "figure", "scenario": name, "method": {...}, "seed": n}``.
-Each worker builds its own backend per task (PyBullet DIRECT, one client per process) and
-returns a plain dict; an exception inside a task is returned as ``error`` and does not stop the
-suite.
+Each worker keeps one twin (PyBullet DIRECT, one client per process) and reconfigures it for
+every task, and returns a plain dict; an exception inside a task is returned as ``error`` and
+does not stop the suite.
 """
 
 from __future__ import annotations
@@ -27,17 +27,31 @@ FIGURE_COLUMNS = (
 )  # fmt: skip
 
 
+#: this worker's twin, kept between tasks: configuring it again replaces the object in the same
+#: PyBullet world (SimWorld.reset) instead of building a new one
+_WARM: dict[str, Any] = {}
+
+
+def _warm_backend() -> Any:
+    from twin.backend import LifecycleState, make_backend
+
+    backend = _WARM.get("sim")
+    if backend is None or backend.state is LifecycleState.FINALIZED:
+        backend = _WARM["sim"] = make_backend("sim")
+    return backend
+
+
 def _run(scenario: Any, estimator: str, controller: str, seed: int) -> Any:
-    from twin.backend import make_backend
     from twin.runner import Runner
     from twin.scenario import backend_config
 
-    backend = make_backend("sim")
+    backend = _warm_backend()
     try:
         backend.configure(backend_config(scenario, seed=seed, headless=True))
         return Runner(backend, scenario, estimator=estimator, controller=controller, seed=seed).run()
-    finally:
-        backend.close()
+    except BaseException:
+        backend.close()  # a failed run leaves no state for the next task
+        raise
 
 
 def _clean(x: Any) -> Any:

@@ -118,6 +118,13 @@ class SimConfig(Section, frozen=True):
             "rest in the grip and no frame is due (the per-point model then runs at half the physics rate)"
         ),
     ] = True
+    tactile_kernel: Annotated[
+        Literal["numba", "numpy"],
+        meta(
+            "the patch model's per-point step: numba (compiled) or numpy (the reference it is tested "
+            "against, a few times slower)"
+        ),
+    ] = "numba"
     update_arm_ik: Annotated[bool, meta("compute ArmState.q by IK on every read")] = True
     gui: Annotated[bool, meta("PyBullet's GUI instead of DIRECT")] = False
 
@@ -194,21 +201,30 @@ class SimBackend(BackendBase):
         width0 = c.gripper_start_width_mm
         start = c.tcp_start_pose or (xy[0], xy[1], spec.half_extent_z_m, math.pi, 0.0, 0.0)
 
-        if self._world is not None:
-            self._world.close()
         self.spec: ObjectSpec = spec
         self._mu: Schedule = spec.mu
         self._mass: Schedule = spec.mass_kg
-        self._world = SimWorld(
-            spec,
-            physics_hz=self.physics_hz,
-            object_xy_m=xy,
-            object_yaw_rad=yaw,
-            table_mu=table_mu,
-            gui=c.gui,
-        )
+        if self._world is not None and self._world.gui == c.gui:
+            # configured again: the same pybullet client, with the new object (SimWorld.reset)
+            self._world.reset(
+                spec, physics_hz=self.physics_hz, object_xy_m=xy, object_yaw_rad=yaw, table_mu=table_mu
+            )
+        else:
+            if self._world is not None:
+                self._world.close()
+            self._world = SimWorld(
+                spec,
+                physics_hz=self.physics_hz,
+                object_xy_m=xy,
+                object_yaw_rad=yaw,
+                table_mu=table_mu,
+                gui=c.gui,
+            )
         self.patch = PatchModel(
-            self.pad, ObjectGeometry(spec.shape, spec.size), object_compliance_mm_per_n=compliance
+            self.pad,
+            ObjectGeometry(spec.shape, spec.size),
+            object_compliance_mm_per_n=compliance,
+            kernel=c.tactile_kernel,
         )
         self.patch.set_pad_layout(_R_PAD_G, self.pad.apex_height_mm * 1e-3)
         self.tcp = TcpTrajectory(start)

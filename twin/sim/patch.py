@@ -30,6 +30,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twin.errors import TwinConfigError, brief
+from twin.sim import patch_kernel as _kernel
+from twin.sim.patch_kernel import SHAPE_CODES as _SHAPE_CODES
 
 __all__ = [
     "ObjectGeometry",
@@ -42,6 +44,9 @@ __all__ = [
 F64 = NDArray[np.float64]
 #: points farther than this outside the object are skipped until the object moves (m)
 CANDIDATE_MARGIN_M = 0.6e-3
+#: the per-point step's implementations: compiled (twin.sim.patch_kernel) and this module's numpy
+#: code, the reference the compiled one is tested against
+KERNELS = ("numba", "numpy")
 
 
 @dataclass(frozen=True, slots=True)
@@ -251,8 +256,16 @@ class PatchModel:
     """Two pads (index 0 = left, 1 = right) against one object; holds the per-point stick anchors."""
 
     def __init__(
-        self, pad: PadParams, geometry: ObjectGeometry, *, object_compliance_mm_per_n: float = 0.0
+        self,
+        pad: PadParams,
+        geometry: ObjectGeometry,
+        *,
+        object_compliance_mm_per_n: float = 0.0,
+        kernel: str = "numba",
     ) -> None:
+        if kernel not in KERNELS:
+            raise TwinConfigError(f"tactile kernel must be one of {', '.join(KERNELS)}; got {brief(kernel)}")
+        self.kernel = kernel
         self.pad = pad
         self.geometry = geometry
         ref_mm, nrm = pad_reference(pad)
@@ -290,6 +303,8 @@ class PatchModel:
         self._cand_ref: tuple[F64, F64, float] | None = None
         self._H: F64 | None = None
         self._lin_ok = False
+        if hasattr(self, "_istate"):
+            self._istate[:] = 0
 
     # -- one step ---------------------------------------------------------------------------------
     def set_pad_layout(self, pad_rot_g: F64, apex_offset_m: float) -> None:
@@ -320,6 +335,27 @@ class PatchModel:
         self._r_aug = np.ones((2 * self.n_per_pad, 4))
         self._N_g = np.concatenate([self.ref_normals @ self._pad_rot_g[k].T for k in range(2)])
         self._N_cand = self._N_g.copy()
+        # the compiled kernel's state (twin.sim.patch_kernel): candidate reference and placement,
+        # candidates, H and its inverse, the last full step's linearisation
+        n2 = 2 * self.n_per_pad
+        self._fstate = np.zeros(14)
+        self._istate = np.zeros(7, dtype=np.int64)
+        self._cand_buf = np.empty(n2, dtype=np.intp)
+        self._N_buf = np.empty((n2, 3))
+        self._H_buf = np.zeros((6, 6))
+        self._A_inv_buf = np.eye(6)
+        self._lin_buf = np.zeros(15)
+        self._zero6 = np.zeros(6)
+        g = self.geometry
+        self._shape_code = _SHAPE_CODES[g.shape]
+        self._shape_p = np.array(
+            [g._r, 0.0, 0.0]
+            if g.shape == "sphere"
+            else [g._r, g._h, 0.0]
+            if g.shape == "cylinder"
+            else list(g._b if g.shape == "box" else g._e),
+            dtype=np.float64,
+        )
 
     def step_gripper(
         self,
@@ -357,6 +393,12 @@ class PatchModel:
                 by the implicit solve so that its equilibrium is exact.
             implicit: False = explicit forces at the current state (quasi-static use).
         """
+        if self.kernel == "numba":
+            return self._step_compiled(
+                grip_rot, grip_pos, grip_lin_vel, grip_ang_vel, half_width_m, finger_speed_m_s,
+                obj_pos, obj_rot, obj_lin_vel, obj_ang_vel, mu, dt_s, mass_kg, inertia_diag,
+                external_wrench, implicit,
+            )  # fmt: skip
         Rg = grip_rot
         P = self._P_g
         if half_width_m != self._half_width:
@@ -530,6 +572,11 @@ class PatchModel:
         anchors are not moved: a point that would start to slip does so at the next full step, one
         step late. The per-point forces of :attr:`last` stay those of the full step.
         """
+        if self.kernel == "numba":
+            return self._linear_compiled(
+                grip_rot, grip_pos, grip_lin_vel, grip_ang_vel, obj_pos, obj_lin_vel, obj_ang_vel, dt_s,
+                external_wrench, max_rel_speed_m_s, max_rel_rate_rad_s,
+            )  # fmt: skip
         if not self._lin_ok or self._lin is None or self._H is None:
             return None
         if self.last is None or len(self.last.idx) == 0:
@@ -562,6 +609,69 @@ class PatchModel:
         prev = self.last
         step = PatchStep(
             prev.idx, prev.stick, wrench, pad_force, lazy=lambda: prev.force_on_object_n, normals=prev.normals
+        )
+        self.last = step
+        return step
+
+    def _step_compiled(
+        self, Rg: F64, grip_pos: F64, grip_lin_vel: F64, grip_ang_vel: F64, half_width_m: float,
+        finger_speed_m_s: float, obj_pos: F64, obj_rot: F64, obj_lin_vel: F64, obj_ang_vel: F64, mu: float,
+        dt_s: float, mass_kg: float, inertia_diag: F64, external_wrench: F64 | None, implicit: bool,
+    ) -> PatchStep:  # fmt: skip
+        """:meth:`step_gripper` through the compiled kernel (same state, same results)."""
+        idx, stick, pts, out = _kernel.full_step(
+            Rg, grip_pos, grip_lin_vel, grip_ang_vel, float(half_width_m), float(finger_speed_m_s),
+            obj_pos, obj_rot, obj_lin_vel, obj_ang_vel, float(mu), float(dt_s), float(mass_kg),
+            inertia_diag, self._zero6 if external_wrench is None else external_wrench,
+            external_wrench is not None, bool(implicit), self._base_g, self._sign, self._N_g,
+            self.n_per_pad, self._shape_code, self._shape_p, CANDIDATE_MARGIN_M, self.kn, self.cn,
+            self.kt, self.ct, self.pad.normal_damping_s, self._proportional, self._P_g, self._fstate,
+            self._istate, self._cand_buf, self._N_buf, self.in_contact, self.anchors_obj, self._H_buf,
+            self._A_inv_buf, self._last_dV, self._lin_buf,
+        )  # fmt: skip
+        self._Rg = Rg
+        wrench, pad_force, Nc = out[:6], out[6:].reshape(2, 3), pts[:, 0:3]
+        if len(idx) == 0:
+            step = PatchStep(idx, stick, wrench, pad_force, f=np.zeros((0, 3)), normals=Nc)
+        elif implicit:
+            dV = self._last_dV.copy()
+            kn, cn = self.kn, self.cn
+
+            def per_point() -> F64:
+                return np.asarray(_kernel.per_point_forces(dV, pts, dt_s, kn, cn, mu))
+
+            step = PatchStep(idx, stick, wrench, pad_force, lazy=per_point, normals=Nc)
+            self._lin_ok = self._proportional
+        else:
+            step = PatchStep(idx, stick, wrench, pad_force, f=pts[:, 3:4] * Nc + pts[:, 4:7], normals=Nc)
+        self.last = step
+        return step
+
+    def _linear_compiled(
+        self, Rg: F64, grip_pos: F64, grip_lin_vel: F64, grip_ang_vel: F64, obj_pos: F64, obj_lin_vel: F64,
+        obj_ang_vel: F64, dt_s: float, external_wrench: F64, max_speed: float, max_rate: float,
+    ) -> PatchStep | None:  # fmt: skip
+        """:meth:`step_linear` through the compiled kernel."""
+        if not self._lin_ok or self._istate[_kernel.HAVE_H] == 0:
+            return None
+        prev = self.last
+        if prev is None or len(prev.idx) == 0:
+            return None
+        ok, out = _kernel.linear_step(
+            Rg, grip_lin_vel, grip_ang_vel, obj_pos, grip_pos, obj_lin_vel, obj_ang_vel, float(dt_s),
+            external_wrench, self.pad.normal_damping_s, float(max_speed), float(max_rate), self._H_buf,
+            self._A_inv_buf, self._lin_buf,
+        )  # fmt: skip
+        if not ok:
+            return None
+        self._lin_ok = False
+        step = PatchStep(
+            prev.idx,
+            prev.stick,
+            out[:6],
+            out[6:].reshape(2, 3),
+            lazy=lambda: prev.force_on_object_n,
+            normals=prev.normals,
         )
         self.last = step
         return step
@@ -675,6 +785,16 @@ class PatchModel:
     def sensor_arrays(self) -> list[tuple[F64, F64, F64]]:
         """Per pad, in the sensor frame: (force on the sensor N x 3 in N, elastomer displacement N x 3
         in mm, surface normals N x 3: the dome's, or the conformed surface's where in contact)."""
+        if self.kernel == "numba":
+            st = self.last
+            if st is None:
+                idx, f, Nc = np.zeros(0, dtype=np.intp), np.zeros((0, 3)), np.zeros((0, 3))
+            else:
+                idx, f, Nc = st.idx, st.force_on_object_n, st.normals
+            force, disp, normals = _kernel.sensor_arrays(
+                idx, f, Nc, self._N_g, self._pad_rot_g, self.kn_pad, self.kt_pad
+            )
+            return [(force[0], disp[0], normals[0]), (force[1], disp[1], normals[1])]
         n = self.n_per_pad
         force_g = np.zeros((2 * n, 3))
         disp_g = np.zeros((2 * n, 3))

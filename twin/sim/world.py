@@ -73,9 +73,7 @@ class SimWorld:
         if self.cid < 0:
             raise TwinConfigError("pybullet could not connect (gui=True needs a display)")
         c = self.cid
-        self.dt_s = 1.0 / physics_hz
         pb.setGravity(0.0, 0.0, -GRAVITY_M_S2, physicsClientId=c)
-        pb.setTimeStep(self.dt_s, physicsClientId=c)
         self.table = pb.loadURDF(
             str(urdf_path("table.urdf")), [*TABLE_CENTRE_XY_M, 0.0], useFixedBase=True, physicsClientId=c
         )
@@ -90,6 +88,32 @@ class SimWorld:
                 pb.setCollisionFilterGroupMask(body, link, 0, 0, physicsClientId=c)
         self.arm_joints = list(range(6))
         self.tool0_link = 6
+        self.gui = gui
+        self.object = -1
+        self._place_object(spec, physics_hz, object_xy_m, object_yaw_rad, table_mu)
+
+    def reset(
+        self,
+        spec: ObjectSpec,
+        *,
+        physics_hz: float,
+        object_xy_m: tuple[float, float] = TABLE_CENTRE_XY_M,
+        object_yaw_rad: float = 0.0,
+        table_mu: float = 0.5,
+    ) -> None:
+        """Start a new run in this client: the object is replaced and the time step set; the table,
+        the arm and the gripper stay loaded (building them is most of a new world's cost). The arm
+        and the gripper are kinematic, placed by their owner on every frame."""
+        pb.removeBody(self.object, physicsClientId=self.cid)
+        self._place_object(spec, physics_hz, object_xy_m, object_yaw_rad, table_mu)
+
+    def _place_object(
+        self, spec: ObjectSpec, physics_hz: float, object_xy_m: tuple[float, float], object_yaw_rad: float,
+        table_mu: float,
+    ) -> None:  # fmt: skip
+        c = self.cid
+        self.dt_s = 1.0 / physics_hz
+        pb.setTimeStep(self.dt_s, physicsClientId=c)
         self.spec = spec
         self.object = self._make_object(spec, object_xy_m, object_yaw_rad)
         # Bullet multiplies the two bodies' friction coefficients: the table's is 1, the pair's is table_mu.

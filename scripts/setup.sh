@@ -18,7 +18,7 @@ stamp=".venv/.installed-$(sha1sum pyproject.toml | cut -c1-12)-${extras//,/_}"
 if [ ! -f "$stamp" ]; then
   .venv/bin/python -m pip install -q --upgrade pip 2>&1 | grep -v "is ignored" || true
   .venv/bin/python -m pip install -q -e ".[${extras}]" 2>&1 | grep -v "is ignored" || true
-  .venv/bin/python -c "import controllers, twin, numpy, pybullet, viser, filterpy, yaml" 2>/dev/null \
+  .venv/bin/python -c "import controllers, twin, numpy, numba, pybullet, viser, filterpy, yaml" 2>/dev/null \
     || { echo "setup: installation failed" >&2; exit 1; }
   rm -f .venv/.installed-*; touch "$stamp"
 fi

@@ -246,3 +246,58 @@ def test_the_parameters_are_a_frozen_config_apart_from_the_state():
     assert FieldObservationModel(cfg, tempering=0.5).config == dataclasses.replace(cfg, tempering=0.5)
     m.config = dataclasses.replace(cfg, point_noise_n=0.004)  # e.g. the noise measured at start-up
     assert m.point_noise_n == 0.004 and m.config.point_noise_n == 0.004
+
+
+class _ReferenceBound(FieldObservationModel):
+    """The field model with its bound evaluated on the whole grid x point matrix."""
+
+    def _bound_sum(self, grid, fields):
+        return sum(w * self._bound_reference(grid, pn, pt, n) for pn, pt, n, w in fields)
+
+
+@pytest.mark.parametrize("frames", [1, 7, 30])
+def test_the_bound_on_violating_prefixes_equals_the_full_grid_evaluation(frames):
+    rng = np.random.default_rng(frames)
+    model = FieldObservationModel()
+    s = model.point_noise_n
+    for _ in range(50):
+        n = int(rng.integers(1, 300))
+        pn = rng.uniform(0.0, 0.05, n)
+        pn[: n // 10] = rng.uniform(0.0, 2 * s, n // 10)  # points loaded at the noise level
+        pt = pn * rng.uniform(0.0, 1.6, n) + rng.normal(0.0, s, n).clip(0.0)
+        lo = rng.uniform(0.01, 1.4)
+        grid = np.linspace(lo, lo + rng.choice([1e-9, 0.05, 1.0]), 200)
+        ref = model._bound_reference(grid, pn, pt, frames)  # sums of up to 1e7: rounding is relative
+        np.testing.assert_allclose(model._bound(grid, pn, pt, frames), ref, rtol=1e-12, atol=1e-9)
+        pn2, pt2 = pn * 1.01, pt * 0.99
+        pair = model._bound_sum(grid, ((pn, pt, frames, 1.0), (pn2, pt2, frames + 1, -1.0)))
+        ref_prev = model._bound_reference(grid, pn2, pt2, frames + 1)
+        scale = np.abs(ref).max() + np.abs(ref_prev).max()  # a difference of two large sums
+        np.testing.assert_allclose(pair, ref - ref_prev, rtol=0, atol=1e-9 + 1e-12 * scale)
+
+
+def test_the_filter_follows_the_reference_bound_tick_by_tick():
+    """Same log-likelihoods within 1e-9 and the same estimates over a load ramp that opens a slip
+    ring (the filter's random draws are seeded alike)."""
+    runs = []
+    for cls in (FieldObservationModel, _ReferenceBound):
+        rng = np.random.default_rng(4)
+        model = cls()
+        lls = []
+        inner = model.log_likelihood
+
+        def recorded(mu, contact, inner=inner, lls=lls):
+            ll = inner(mu, contact)
+            lls.append(ll)
+            return ll
+
+        model.log_likelihood = recorded
+        pf = ParticleFilter(model, FilterConfig(sigma_p=0.005), rng=np.random.default_rng(5))
+        means = []
+        for q in ramp(0.1, 0.9, 60):
+            contact = grasp_contact([brush_frame(0.6, 3.0, q, noise_n=NOISE, rng=rng) for _ in range(2)])
+            means.append(pf.update(contact).mean)
+        runs.append((np.array(lls), np.array(means)))
+    assert np.ptp(runs[1][0]) > 1.0  # the bound does shape the posterior
+    np.testing.assert_allclose(runs[0][0], runs[1][0], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(runs[0][1], runs[1][1], rtol=0, atol=1e-9)

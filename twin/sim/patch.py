@@ -44,6 +44,10 @@ __all__ = [
 F64 = NDArray[np.float64]
 #: points farther than this outside the object are skipped until the object moves (m)
 CANDIDATE_MARGIN_M = 0.6e-3
+#: a point slips when its spring force exceeds the friction cap by more than this (N): a point
+#: pressed with no force (f_n clipped to 0) has a cap of 0 and, just touched, a spring of rounding
+#: size (1e-19 m), and which side of 0 that rounding falls on must not decide its state
+SLIP_TIE_N = 1e-12
 #: the per-point step's implementations: compiled (twin.sim.patch_kernel) and this module's numpy
 #: code, the reference the compiled one is tested against
 KERNELS = ("numba", "numpy")
@@ -493,7 +497,7 @@ class PatchModel:
         ft = ut * (-self.kt)
         fe_mag = np.sqrt(np.einsum("ij,ij->i", ft, ft))
         cap = mu * fn
-        slip = fe_mag > cap
+        slip = fe_mag > cap + SLIP_TIE_N
         stick = ~slip
         if slip.any():
             # the anchors of slipping points slide back so that |k_t u_t| = mu f_n
@@ -624,7 +628,7 @@ class PatchModel:
             obj_pos, obj_rot, obj_lin_vel, obj_ang_vel, float(mu), float(dt_s), float(mass_kg),
             inertia_diag, self._zero6 if external_wrench is None else external_wrench,
             external_wrench is not None, bool(implicit), self._base_g, self._sign, self._N_g,
-            self.n_per_pad, self._shape_code, self._shape_p, CANDIDATE_MARGIN_M, self.kn, self.cn,
+            self.n_per_pad, self._shape_code, self._shape_p, CANDIDATE_MARGIN_M, SLIP_TIE_N, self.kn, self.cn,
             self.kt, self.ct, self.pad.normal_damping_s, self._proportional, self._P_g, self._fstate,
             self._istate, self._cand_buf, self._N_buf, self.in_contact, self.anchors_obj, self._H_buf,
             self._A_inv_buf, self._last_dV, self._lin_buf,

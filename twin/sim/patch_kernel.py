@@ -72,7 +72,7 @@ def _outward(code: int, p: np.ndarray, q0: float, q1: float, q2: float) -> tuple
 def full_step(
     Rg, grip_pos, grip_lin_vel, grip_ang_vel, half_width, finger_speed,
     obj_pos, obj_rot, obj_lin_vel, obj_ang_vel, mu, dt, mass, inertia_diag, ext, has_ext, implicit,
-    base_g, sign, N_g, n_per_pad, shape, shape_p, margin, kn, cn, kt, ct, tau_n, proportional,
+    base_g, sign, N_g, n_per_pad, shape, shape_p, margin, slip_tie, kn, cn, kt, ct, tau_n, proportional,
     P, fstate, istate, cand, N_cand, in_contact, anchors, H, A_inv, last_dV, lin,
 ):  # fmt: skip
     """One full step of :meth:`PatchModel.step_gripper`; updates the state arrays in place.
@@ -230,7 +230,7 @@ def full_step(
         t0, t1, t2 = -kt * ut0, -kt * ut1, -kt * ut2
         fe = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
         cap = mu * f_n
-        if fe > cap:
+        if fe > cap + slip_tie:
             stick[i] = False
             scale = min(cap / max(fe, 1e-300), 1.0)
             t0, t1, t2 = t0 * scale, t1 * scale, t2 * scale

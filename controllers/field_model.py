@@ -12,6 +12,8 @@ docs/field_model.md; the parameters in :class:`FieldModelConfig`.
 
 from __future__ import annotations
 
+import itertools
+import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -41,9 +43,7 @@ class _SensorState:
     age: int
     score: NDArray[np.float64]  # per point, 0 = sticks ... 1 = slips
     # (F_n, ratio, band tangential sums, band normal sums, band point counts) of recent frames
-    history: list[tuple[float, float, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]] = field(
-        default_factory=list
-    )
+    history: list[tuple[float, float, list[float], list[float], list[float]]] = field(default_factory=list)
     sliding: bool = False
     flat_run: int = 0  # consecutive frames whose field was flat
     since_varied: int = _NEVER  # frames since the field's ratio clearly varied over the patch
@@ -55,6 +55,20 @@ class _SensorState:
     bound_sum_v: NDArray[np.float64] | None = None
     bound_count: int = 0
     bound_prev: tuple[NDArray[np.float64], NDArray[np.float64], int] | None = None
+
+
+def _quantile(a: NDArray[np.float64], q: float) -> float:
+    """``numpy.quantile(a, q)`` (its default linear method, bit for bit) by a partial sort of the
+    two neighbours only: numpy's general path costs ten times more on a field's few hundred points."""
+    n = len(a)
+    v = (n - 1) * q
+    lo = math.floor(v)
+    hi = min(lo + 1, n - 1)
+    part = np.partition(a, (lo, hi))
+    x, y = part[lo], part[hi]
+    g = v - lo
+    d = y - x
+    return float(y - d * (1.0 - g) if g >= 0.5 else x + d * g)
 
 
 @dataclass(frozen=True, slots=True)
@@ -271,14 +285,20 @@ class FieldObservationModel:
         return count * self.point_noise_n**2 * (1.0 + ratio * ratio) / (normal_sum * normal_sum)
 
     def _flatness(
-        self, bt: NDArray[np.float64], bn: NDArray[np.float64], count: NDArray[np.float64], ratio: float
+        self, bt: list[float], bn: list[float], count: list[float], ratio: float
     ) -> tuple[float, float]:
         """(chi-square of the band ratios about ``ratio``, the largest band-ratio variance) for
-        bands with tangential sums ``bt``, normal sums ``bn`` over ``count`` point-frames."""
-        rb = bt / bn
-        var = self._ratio_variance(count, bn, rb)
+        bands with tangential sums ``bt``, normal sums ``bn`` over ``count`` point-frames (a few
+        bands: plain floats cost less than numpy calls here)."""
         tol2 = (self.slide_tolerance * ratio) ** 2
-        return float(np.sum((rb - ratio) ** 2 / (var + tol2))), float(var.max())
+        stat = 0.0
+        worst = -math.inf
+        for t, n, c in zip(bt, bn, count, strict=True):
+            rb = t / n
+            var = self._ratio_variance(c, n, rb)
+            stat += (rb - ratio) ** 2 / (var + tol2)
+            worst = max(worst, var)
+        return stat, worst
 
     def _slide_test(
         self, index: int, pn: NDArray[np.float64], pt: NDArray[np.float64]
@@ -296,10 +316,16 @@ class FieldObservationModel:
             st.history.clear()
             st.flat_run = 0
             return None
-        bands = np.array_split(np.argsort(pn), g)  # by load: rim ... core
-        bt = np.array([pt[i].sum() for i in bands])
-        bn = np.array([pn[i].sum() for i in bands])
-        bc = np.array([float(len(i)) for i in bands])
+        # bands by load (rim ... core), sized as numpy.array_split sizes them
+        order = np.argsort(pn)
+        ps, ts = pn[order], pt[order]
+        size, extra = divmod(len(pn), g)
+        bounds = [0]
+        for k in range(g):
+            bounds.append(bounds[-1] + size + (k < extra))
+        bt = [float(ts[a:b].sum()) for a, b in itertools.pairwise(bounds)]
+        bn = [float(ps[a:b].sum()) for a, b in itertools.pairwise(bounds)]
+        bc = [float(b - a) for a, b in itertools.pairwise(bounds)]
         hist = st.history
         hist.append((fn, ratio, bt, bn, bc))
         del hist[: -(self.slide_window_frames + 1)]
@@ -321,10 +347,10 @@ class FieldObservationModel:
             return None  # a contact's first frames, or one flat frame among varied ones, are no verdict
         # the window's frames together: a slide is steady, so their sums show flatness with half
         # the noise of one frame (a stuck field's rim-to-core variation stands out of it)
-        tw = np.sum([h[2] for h in hist], axis=0)
-        nw = np.sum([h[3] for h in hist], axis=0)
-        cw = np.sum([h[4] for h in hist], axis=0)
-        stat_w, _ = self._flatness(tw, nw, cw, float(tw.sum() / nw.sum()))
+        tw = [sum(col) for col in zip(*(h[2] for h in hist), strict=True)]
+        nw = [sum(col) for col in zip(*(h[3] for h in hist), strict=True)]
+        cw = [sum(col) for col in zip(*(h[4] for h in hist), strict=True)]
+        stat_w, _ = self._flatness(tw, nw, cw, sum(tw) / sum(nw))
         if stat_w > self._flat_limit:
             return None
         var_r = float(self._ratio_variance(len(pn), fn, ratio))
@@ -399,32 +425,35 @@ class FieldObservationModel:
         """
         m = self.bound_margin_sigmas
         n_grid = len(grid)
-        g2 = 1.0 + grid * grid
-        parts = []
-        for pn, pt, frames, weight in fields:
-            c = m * self.point_noise_n / np.sqrt(frames)
-            den = pn * pn - c * c
-            ok = den > 0.0
-            root = np.sqrt(np.maximum(pn * pn + pt * pt - c * c, 0.0))
-            root = np.where(ok, (pn * pt - c * root) / np.where(ok, den, 1.0), np.inf)
-            counts = np.minimum(np.searchsorted(grid, root) + 1, n_grid)
-            parts.append((pn, pt, frames, weight, counts))
-        total = sum(int(p[4].sum()) for p in parts)
-        out = np.zeros(n_grid)
+        if len(fields) == 1:
+            pn, pt, frames, weight = fields[0]
+            nf = np.full(len(pn), float(frames))
+            wf = None if weight == 1.0 else np.full(len(pn), weight)
+        else:  # the fields' points side by side, each with its frame count and weight
+            pn = np.concatenate([f[0] for f in fields])
+            pt = np.concatenate([f[1] for f in fields])
+            nf = np.concatenate([np.full(len(f[0]), float(f[2])) for f in fields])
+            wf = np.concatenate([np.full(len(f[0]), f[3]) for f in fields])
+        c = m * self.point_noise_n / np.sqrt(nf)
+        den = pn * pn - c * c
+        ok = den > 0.0
+        root = np.sqrt(np.maximum(pn * pn + pt * pt - c * c, 0.0))
+        root = np.where(ok, (pn * pt - c * root) / np.where(ok, den, 1.0), np.inf)
+        counts = np.minimum(np.searchsorted(grid, root) + 1, n_grid)
+        total = int(counts.sum())
         if total == 0:
-            return out
-        for pn, pt, frames, weight, counts in parts:
-            k = int(counts.sum())
-            if k == 0:
-                continue
-            cols = np.repeat(np.arange(len(pn)), counts)
-            rows = np.arange(k) - np.repeat(np.cumsum(counts) - counts, counts)
-            sd = self.point_noise_n * np.sqrt(g2 / frames)
-            x = (grid[rows] * pn[cols] - pt[cols]) / sd[rows] + m
-            viol = x < 0.0
-            pen = log_ndtr(x[viol]) + _LOG2
-            out += np.bincount(rows[viol], weights=pen if weight == 1.0 else weight * pen, minlength=n_grid)
-        return out
+            return np.zeros(n_grid)
+        cols = np.repeat(np.arange(len(pn)), counts)
+        rows = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+        g = grid[rows]
+        x = (g * pn[cols] - pt[cols]) / (self.point_noise_n * np.sqrt((1.0 + g * g) / nf[cols])) + m
+        viol = x < 0.0
+        if not viol.any():
+            return np.zeros(n_grid)
+        pen = log_ndtr(x[viol]) + _LOG2
+        if wf is not None:
+            pen *= wf[cols[viol]]
+        return np.bincount(rows[viol], weights=pen, minlength=n_grid)
 
     def _bound_reference(
         self, grid: NDArray[np.float64], pn: NDArray[np.float64], pt: NDArray[np.float64], frames: int
@@ -518,17 +547,18 @@ class FieldObservationModel:
         # a slipping point sits on its cap, so it is among the highest ratios of the field; a
         # sticking point misjudged by a noisy window is usually not, and must not pull mu down
         ratio = pt / pn
-        top = float(np.quantile(ratio, 0.95))
+        top = _quantile(ratio, 0.95)
         w = np.where((w > self.slip_score) & (ratio >= self.ring_ratio_fraction * top), w, 0.0)
         if self.bound_pull > 0.0:
             # a weak "the highest ratios may be on their cap" pull: without it a posterior that is
             # only bounded below drifts optimistic while the surface wets and nothing moves
             w = np.maximum(w, np.where(ratio >= 0.9 * top, self.bound_pull, 0.0))
         ll = self._bound_increment(grid, s, index, pn, pt)
-        if w.any():
+        eq = np.flatnonzero(w)
+        if len(eq):  # the points scored as slipping (a few): the equality term on their columns
             sd = self.point_noise_n * np.sqrt(1.0 + grid * grid)[:, None]
-            z = (grid[:, None] * pn[None, :] - pt[None, :]) / sd
-            ll -= 0.5 * ((z * z) * w[None, :]).sum(axis=1)
+            z = (grid[:, None] * pn[eq][None, :] - pt[eq][None, :]) / sd
+            ll -= 0.5 * ((z * z) * w[eq][None, :]).sum(axis=1)
         ll *= self.tempering
         slide = self._slide_test(index, pn, pt)
         if slide is not None:

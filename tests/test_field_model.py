@@ -301,3 +301,22 @@ def test_the_filter_follows_the_reference_bound_tick_by_tick():
     assert np.ptp(runs[1][0]) > 1.0  # the bound does shape the posterior
     np.testing.assert_allclose(runs[0][0], runs[1][0], rtol=0, atol=1e-9)
     np.testing.assert_allclose(runs[0][1], runs[1][1], rtol=0, atol=1e-9)
+
+
+def test_the_quantile_and_flatness_shortcuts_equal_numpy_bit_for_bit():
+    from controllers.field_model import _quantile
+
+    rng = np.random.default_rng(0)
+    for _ in range(2000):
+        a = rng.uniform(0.0, 2.0, int(rng.integers(1, 400)))
+        if rng.random() < 0.3:
+            a = np.round(a, 1)  # ties
+        q = float(rng.choice([0.05, 0.5, 0.95, 1.0]))
+        assert _quantile(a, q) == float(np.quantile(a, q))
+    model = FieldObservationModel()
+    bt, bn, bc = rng.uniform(0.1, 1.0, 3), rng.uniform(1.0, 3.0, 3), rng.integers(20, 80, 3).astype(float)
+    ratio = float(bt.sum() / bn.sum())
+    rb = bt / bn
+    var = model._ratio_variance(bc, bn, rb)
+    stat = float(np.sum((rb - ratio) ** 2 / (var + (model.slide_tolerance * ratio) ** 2)))
+    assert model._flatness(bt.tolist(), bn.tolist(), bc.tolist(), ratio) == (stat, float(var.max()))

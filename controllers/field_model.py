@@ -19,8 +19,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import log_ndtr
-from scipy.stats import chi2
+from scipy.special import gammaincinv, log_ndtr
 
 from controllers.contact import GraspContact, SensorContact
 from controllers.errors import require
@@ -55,6 +54,12 @@ class _SensorState:
     bound_sum_v: NDArray[np.float64] | None = None
     bound_count: int = 0
     bound_prev: tuple[NDArray[np.float64], NDArray[np.float64], int] | None = None
+
+
+def _chi2_quantile(p: float, dof: int) -> float:
+    """The chi-square distribution's p-quantile, as ``scipy.stats.chi2.ppf`` computes it (importing
+    scipy.stats costs more than half a second; its special function does not)."""
+    return float(2.0 * gammaincinv(dof / 2.0, p))
 
 
 def _quantile(a: NDArray[np.float64], q: float) -> float:
@@ -212,8 +217,8 @@ class FieldObservationModel:
         for name in _PARAMETERS:  # plain attributes, for the per-frame code's speed
             object.__setattr__(self, name, getattr(config, name))
         object.__setattr__(self, "_change_limits", {})
-        object.__setattr__(self, "_flat_limit", float(chi2.ppf(0.99, config.slide_groups - 1)))
-        object.__setattr__(self, "_varied_limit", float(chi2.ppf(0.9999, config.slide_groups - 1)))
+        object.__setattr__(self, "_flat_limit", _chi2_quantile(0.99, config.slide_groups - 1))
+        object.__setattr__(self, "_varied_limit", _chi2_quantile(0.9999, config.slide_groups - 1))
 
     def __setattr__(self, name: str, value: Any) -> None:
         if name in _PARAMETERS:
@@ -469,7 +474,7 @@ class FieldObservationModel:
     def _change_limit(self, dof: int) -> float:
         lim = self._change_limits.get(dof)
         if lim is None:
-            lim = self._change_limits[dof] = float(chi2.ppf(1.0 - self.bound_change_p, dof))
+            lim = self._change_limits[dof] = _chi2_quantile(1.0 - self.bound_change_p, dof)
         return lim
 
     def _bound_increment(

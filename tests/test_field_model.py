@@ -304,7 +304,13 @@ def test_the_filter_follows_the_reference_bound_tick_by_tick():
 
 
 def test_the_quantile_and_flatness_shortcuts_equal_numpy_bit_for_bit():
-    from controllers.field_model import _quantile
+    from scipy.stats import chi2
+
+    from controllers.field_model import _chi2_quantile, _quantile
+
+    for dof in range(1, 1500):
+        for p in (0.99, 0.9999, 0.999):
+            assert _chi2_quantile(p, dof) == float(chi2.ppf(p, dof))
 
     rng = np.random.default_rng(0)
     for _ in range(2000):

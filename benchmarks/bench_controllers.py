@@ -204,12 +204,18 @@ def main() -> None:
         f"control tick (2 frames -> metrics -> PF M=1000 -> command): median {res['tick_median_us']:.1f} us, "
         f"p99 {res['tick_p99_us']:.1f} us   (targets 200 / 1000 us)"
     )
-    res["filter_m1000_us"] = bench_filter(1000, n)
-    res["filter_m10000_us"] = bench_filter(10000, max(n // 5, 50))
+    # the paper filter before and after the field-aware one: their ratio is read from one period
+    paper = [bench_filter(1000, n)]
     res["filter_field_m1000_us"] = bench_field_filter(1000, n)
+    paper.append(bench_filter(1000, n))
+    res["filter_m1000_us"] = float(np.mean(paper))
+    res["filter_m10000_us"] = bench_filter(10000, max(n // 5, 50))
+    res["field_vs_paper_x"] = res["filter_field_m1000_us"] / res["filter_m1000_us"]
+    res["field_vs_paper_ok"] = str(res["field_vs_paper_x"] <= 3.0)
     print(
         f"filter update: M=1000 {res['filter_m1000_us']:.1f} us, M=10000 {res['filter_m10000_us']:.1f} us; "
-        f"field-aware model, M=1000: {res['filter_field_m1000_us']:.1f} us"
+        f"field-aware model, M=1000: {res['filter_field_m1000_us']:.1f} us = "
+        f"{res['field_vs_paper_x']:.1f}x the paper filter (target <= 3)"
     )
     res.update(bench_same_work(1000, 60 if args.quick else 300))
     print(

@@ -1,9 +1,13 @@
 """Benchmark of the PyBullet twin: cost of a twin step and the headless real-time factor of a grasp,
-side by side with bare PyBullet stepping of the same scene (same bodies, same rate) in the same run.
+side by side with bare PyBullet stepping of the same scene (same bodies, same rate) in the same run,
+with the compiled tactile kernel and with its numpy reference.
 
 Usage: ``.venv/bin/python benchmarks/bench_twin.py [--object cup] [--physics-hz 240] [--repeats 3]``.
-Prints figures; the last line is JSON. Targets: real-time factor >= 20 in one process,
-tactile overhead (twin step - bare step) <= 3x the bare step.
+Prints figures; the last line is JSON. Targets: tactile overhead (twin step - bare step) <= 1.5x
+the bare step; the twin's real-time factor >= 0.6x bare stepping's. The run also measures the work
+a twin must do beyond bare stepping whatever its kernel (each step: read the object's state from
+PyBullet and apply the patch's wrench; each frame: draw the two fields' sensor noise) and prints
+the real-time factor that work alone would leave, the ceiling of the second ratio.
 """
 
 from __future__ import annotations
@@ -19,11 +23,11 @@ from twin.objects import get_object
 from twin.sim.world import SimWorld
 
 
-def grasp_run(obj: str, physics_hz: float) -> dict[str, float]:
+def grasp_run(obj: str, physics_hz: float, kernel: str) -> dict[str, float]:
     """Reach (close by one POS count per frame until both pads exceed the object's threshold), squeeze
     two counts more, lift 10 cm and hold; a read() per 30 Hz frame, as the real loop."""
     be = make_backend("sim")
-    be.configure({"object": obj, "physics_hz": physics_hz, "seed": 0})
+    be.configure({"object": obj, "physics_hz": physics_hz, "seed": 0, "tactile_kernel": kernel})
     be.activate()
     spec = be.spec
     t0 = time.perf_counter()
@@ -83,35 +87,71 @@ def bare_run(obj: str, physics_hz: float, sim_s: float) -> dict[str, float]:
     return dict(bare_step_us=step_s * 1e6, bare_rtf=sim_s / wall)
 
 
+def floor_run(obj: str, physics_hz: float) -> dict[str, float]:
+    """The per-step PyBullet traffic (object state in, wrench out) and the per-frame noise draws."""
+    w = SimWorld(get_object(obj), physics_hz=physics_hz)
+    wrench, com = np.zeros(6), np.zeros(3)
+    m = 2000
+    io_s = float("inf")
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(m):
+            st = w.object_state()
+            w.apply_wrench(wrench, st.pos)
+        io_s = min(io_s, (time.perf_counter() - t0) / m)
+    w.close()
+    rng = np.random.default_rng(0)
+    field = np.zeros((400, 3))
+    noise_s = float("inf")
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(200):
+            for _ in range(2):  # per pad: forces and displacements
+                _ = field + rng.normal(0.0, 0.002, size=field.shape)
+                _ = field + rng.normal(0.0, 0.001, size=field.shape)
+        noise_s = min(noise_s, (time.perf_counter() - t0) / 200)
+    _ = com
+    return dict(io_us=io_s * 1e6, noise_frame_us=noise_s * 1e6)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--object", default="cup")
     ap.add_argument("--physics-hz", type=float, default=240.0)
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
-    runs, bares = [], []
-    for _ in range(args.repeats):
-        g = grasp_run(args.object, args.physics_hz)
-        runs.append(g)
-        bares.append(bare_run(args.object, args.physics_hz, g["sim_s"]))
+    runs: dict[str, list[dict[str, float]]] = {"numba": [], "numpy": []}
+    bares = []
+    for _ in range(args.repeats):  # interleaved: the machine is shared and its speed drifts
+        for kernel in runs:
+            runs[kernel].append(grasp_run(args.object, args.physics_hz, kernel))
+        bares.append(bare_run(args.object, args.physics_hz, runs["numba"][-1]["sim_s"]))
+    floor = floor_run(args.object, args.physics_hz)
     # best of the repeats: the machine is shared and noisy
-    rtf = max(r["rtf"] for r in runs)
-    twin_us = min(r["twin_step_us"] for r in runs)
     bare_us = min(b["bare_step_us"] for b in bares)
     bare_rtf = max(b["bare_rtf"] for b in bares)
+    best = {k: (max(r["rtf"] for r in v), min(r["twin_step_us"] for r in v)) for k, v in runs.items()}
+    rtf, twin_us = best["numba"]
     overhead = (twin_us - bare_us) / bare_us
+    overhead_ref = (best["numpy"][1] - bare_us) / bare_us
+    frame_steps = args.physics_hz / 30.0
+    floor_step_us = floor["io_us"] + floor["noise_frame_us"] / frame_steps
+    ceiling_ratio = bare_us / (bare_us + floor_step_us)
+    r0 = runs["numba"][0]
     print(f"object {args.object}, physics {args.physics_hz:g} Hz, frames 30 Hz, best of {args.repeats}")
-    print(
-        f"grasp run: {runs[0]['sim_s']:.2f} s simulated, held={bool(runs[0]['held'])}, "
-        f"{runs[0]['contact_points']:.0f} contact points while holding"
-    )
-    print(f"real-time factor, twin grasp (read per frame, IK, frames, noise): {rtf:8.1f}   (target >= 20)")
-    print(f"real-time factor, bare PyBullet stepping of the same scene:       {bare_rtf:8.1f}")
-    print(f"one physics step, twin (patch + implicit solve + pybullet):        {twin_us:8.1f} us")
-    print(f"one physics step, bare PyBullet:                                   {bare_us:8.1f} us")
-    print(
-        f"tactile overhead (twin - bare) / bare:                             {overhead:8.2f} x (target <= 3)"
-    )
+    print(f"grasp run: {r0['sim_s']:.2f} s simulated, held={bool(r0['held'])}, "
+          f"{r0['contact_points']:.0f} contact points while holding")  # fmt: skip
+    print(f"one physics step, bare PyBullet:                         {bare_us:8.1f} us")
+    print(f"one physics step, twin, compiled kernel:                 {twin_us:8.1f} us")
+    print(f"one physics step, twin, numpy reference kernel:          {best['numpy'][1]:8.1f} us")
+    print(f"tactile overhead (twin - bare) / bare, compiled:         {overhead:8.2f} x (target <= 1.5)")
+    print(f"tactile overhead, numpy reference:                       {overhead_ref:8.2f} x")
+    print(f"real-time factor, bare PyBullet stepping of the scene:   {bare_rtf:8.1f}")
+    print(f"real-time factor, twin grasp (read per frame, IK, noise): {rtf:7.1f} = "
+          f"{rtf / bare_rtf:.2f} x bare (target >= 0.6; numpy reference {best['numpy'][0]:.1f})")  # fmt: skip
+    print(f"work beyond bare stepping a twin cannot skip: {floor['io_us']:.1f} us/step of PyBullet state "
+          f"and wrench, {floor['noise_frame_us']:.0f} us/frame of noise = {floor_step_us:.1f} us/step: "
+          f"alone it caps the step-rate ratio at {ceiling_ratio:.2f} x bare")  # fmt: skip
     print(
         json.dumps(
             {
@@ -119,19 +159,25 @@ def main() -> None:
                 "physics_hz": args.physics_hz,
                 "rtf": round(rtf, 2),
                 "bare_rtf": round(bare_rtf, 2),
+                "rtf_ratio": round(rtf / bare_rtf, 3),
+                "rtf_ratio_ok": rtf / bare_rtf >= 0.6,
+                "rtf_numpy_kernel": round(best["numpy"][0], 2),
                 "twin_step_us": round(twin_us, 1),
+                "twin_step_numpy_kernel_us": round(best["numpy"][1], 1),
                 "bare_step_us": round(bare_us, 1),
                 "overhead_x": round(overhead, 2),
-                "held": bool(runs[0]["held"]),
-                "rtf_ok": rtf >= 20,
-                "overhead_ok": overhead <= 3.0,
-                "rtf_all": [round(r["rtf"], 2) for r in runs],
-                "twin_step_us_all": [round(r["twin_step_us"], 1) for r in runs],
+                "overhead_ok": overhead <= 1.5,
+                "overhead_numpy_kernel_x": round(overhead_ref, 2),
+                "floor_io_us_per_step": round(floor["io_us"], 2),
+                "floor_noise_us_per_frame": round(floor["noise_frame_us"], 1),
+                "step_rate_ceiling_ratio": round(ceiling_ratio, 3),
+                "held": bool(r0["held"]),
+                "rtf_all": [round(r["rtf"], 2) for r in runs["numba"]],
+                "twin_step_us_all": [round(r["twin_step_us"], 1) for r in runs["numba"]],
             }
         )
     )
 
 
 if __name__ == "__main__":
-    _ = np
     main()

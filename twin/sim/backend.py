@@ -248,6 +248,8 @@ class SimBackend(BackendBase):
         self._dropped = False
         self._held = False
         self._z_let_go: float | None = None
+        self._configured = getattr(self, "_configured", 0) + 1
+        self._truth: tuple[tuple[int, int, int, int], GroundTruth] | None = None
         self._cur_mu = self._mu(0.0)
         self._world.set_mass(self._mass(0.0))
         self._update_display()
@@ -318,6 +320,16 @@ class SimBackend(BackendBase):
         return self._world
 
     def ground_truth(self) -> GroundTruth:
+        # the truth changes only with the physics: asked again within a step (a truth-reading
+        # controller and the runner's row both ask), it is the same
+        key = (self._configured, self._step_count, self._frame_index, id(self.patch.last))
+        if self._truth is not None and self._truth[0] == key:
+            return self._truth[1]
+        truth = self._ground_truth()
+        self._truth = (key, truth)
+        return truth
+
+    def _ground_truth(self) -> GroundTruth:
         w = self.world
         st = w.object_state()
         fn, ft = self._pad_fn_ft()
@@ -350,20 +362,11 @@ class SimBackend(BackendBase):
         )
 
     # -- physics ------------------------------------------------------------------------------------
-    def _pad_frames(self) -> tuple[F64, F64, F64, F64]:
-        """(rot 2x3x3, pos 2x3, lin vel 2x3, ang vel 2x3) of the sensor frames in the world."""
+    def _pad_poses(self) -> tuple[F64, F64]:
+        """(rot 2x3x3, pos 2x3) of the sensor frames in the world."""
         R = self.tcp.rot
         half = self.servo.width_mm * 5e-4 + self.pad.apex_height_mm * 1e-3
-        y = R[:, 1]
-        pos = self.tcp.pos + np.outer(_SIDE_SIGN * half, y)
-        rot = R @ _R_PAD_G
-        w = self.tcp.ang_vel
-        v = (
-            self.tcp.lin_vel
-            + np.cross(w, pos - self.tcp.pos)
-            + np.outer(_SIDE_SIGN * self.servo.velocity_mm_s * 5e-4, y)
-        )
-        return rot, pos, v, np.stack([w, w])
+        return R @ _R_PAD_G, self.tcp.pos + np.outer(_SIDE_SIGN * half, R[:, 1])
 
     def _patch_step(self, st: Any, mu: float, ext: F64 | None, implicit: bool) -> Any:
         w = self.world
@@ -480,7 +483,7 @@ class SimBackend(BackendBase):
         self._held = held
 
     def _object_in_pads(self, obj_pos: F64) -> F64:
-        rot, pos, _, _ = self._pad_frames()
+        rot, pos = self._pad_poses()
         return np.einsum("kji,kj->ki", rot, obj_pos - pos)
 
     def _slip_mm(self, obj_pos: F64) -> tuple[float, float]:

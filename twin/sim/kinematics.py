@@ -39,13 +39,24 @@ MAX_LIN_SPEED_M_S = 3.0
 MAX_ANG_SPEED_RAD_S = math.pi
 
 
+_I3 = np.eye(3)
+_I3.flags.writeable = False
+
+
+def _norm(v: F64) -> float:
+    """``numpy.linalg.norm`` of a vector, bit for bit (its sqrt of the dot product), without its
+    dispatch."""
+    v = np.asarray(v, dtype=np.float64)
+    return math.sqrt(v.dot(v))
+
+
 def rotvec_to_matrix(rv: F64) -> F64:
-    th = float(np.linalg.norm(rv))
+    th = _norm(rv)
     if th < 1e-12:
         return np.eye(3)
     k = np.asarray(rv, dtype=np.float64) / th
     K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(th) * K + (1.0 - math.cos(th)) * (K @ K)
+    return _I3 + math.sin(th) * K + (1.0 - math.cos(th)) * (K @ K)
 
 
 def matrix_to_rotvec(R: F64) -> F64:
@@ -55,7 +66,7 @@ def matrix_to_rotvec(R: F64) -> F64:
         return np.zeros(3)
     if th > math.pi - 1e-6:
         # axis from the symmetric part
-        M = (R + np.eye(3)) / 2.0
+        M = (R + _I3) / 2.0
         i = int(np.argmax(np.diag(M)))
         k = M[:, i] / math.sqrt(max(M[i, i], 1e-300))
         return k * th
@@ -109,9 +120,9 @@ class TcpTrajectory:
         tgt = np.asarray(target, dtype=np.float64)
         p1, R1 = tgt[:3], rotvec_to_matrix(tgt[3:])
         dp = p1 - self.pos
-        lin = float(np.linalg.norm(dp))
+        lin = _norm(dp)
         drv = matrix_to_rotvec(R1 @ self.rot.T)
-        ang = float(np.linalg.norm(drv))
+        ang = _norm(drv)
         speed = min(abs(speed), MAX_LIN_SPEED_M_S)
         acceleration = abs(acceleration)
         if lin > 1e-7:
@@ -156,7 +167,7 @@ class TcpTrajectory:
     def speed_l(self, twist: tuple[float, ...], acceleration: float, time_s: float) -> None:
         xd = np.asarray(twist, dtype=np.float64)
         v = xd[:3]
-        n = float(np.linalg.norm(v))
+        n = _norm(v)
         if n > MAX_LIN_SPEED_M_S:
             v = v * (MAX_LIN_SPEED_M_S / n)
         self._mode = "speedL"
@@ -229,7 +240,7 @@ class TcpTrajectory:
 
 
 def _clip_norm(v: F64, n: float) -> F64:
-    m = float(np.linalg.norm(v))
+    m = _norm(v)
     return v if m <= n or m == 0.0 else v * (n / m)
 
 

@@ -287,6 +287,7 @@ class PatchModel:
         self.anchors_obj = np.zeros((n2, 3))
         self.in_contact = np.zeros(n2, dtype=bool)
         self.last: PatchStep | None = None
+        self._normal_forces: tuple[PatchStep, NDArray[np.float64], int] | None = None
         self.last_P = np.zeros((n2, 3))
 
     def set_object_compliance(self, compliance_mm_per_n: float) -> None:
@@ -820,23 +821,29 @@ class PatchModel:
             out.append((force_g[sl] @ R, disp_g[sl] @ R * 1e3, normals_g[sl] @ R))
         return out
 
-    def _last_normal_forces(self) -> tuple[PatchStep, NDArray[np.float64], NDArray[np.bool_]] | None:
-        """(last step, per-point f_n,i, True for the right pad's points), None without contact."""
+    def _last_normal_forces(self) -> tuple[PatchStep, NDArray[np.float64], int] | None:
+        """(last step, per-point f_n,i, the number of its points on the left pad: they come first),
+        None without contact; computed once per step."""
         st = self.last
         if st is None or len(st.idx) == 0:
             return None
-        return st, np.einsum("ij,ij->i", st.force_on_object_n, st.normals), st.idx >= self.n_per_pad
+        cached = self._normal_forces
+        if cached is not None and cached[0] is st:
+            return cached
+        fn = np.einsum("ij,ij->i", st.force_on_object_n, st.normals)
+        self._normal_forces = (st, fn, int(np.searchsorted(st.idx, self.n_per_pad)))
+        return self._normal_forces
 
     def pad_normal_tangential_n(self) -> tuple[tuple[float, float], tuple[float, float]]:
         """Per pad (F_n = sum f_n,i, F_t = sum |f_t,i|) of the last step, noise-free."""
         last = self._last_normal_forces()
         if last is None:
             return (0.0, 0.0), (0.0, 0.0)
-        st, fn, side = last
+        st, fn, k1 = last
         ft = np.linalg.norm(st.force_on_object_n - fn[:, None] * st.normals, axis=1)
         return (
-            (float(fn[~side].sum()), float(fn[side].sum())),
-            (float(ft[~side].sum()), float(ft[side].sum())),
+            (float(fn[:k1].sum()), float(fn[k1:].sum())),
+            (float(ft[:k1].sum()), float(ft[k1:].sum())),
         )
 
     def slip_load_fraction(self) -> tuple[float, float]:
@@ -844,13 +851,13 @@ class PatchModel:
         last = self._last_normal_forces()
         if last is None:
             return (0.0, 0.0)
-        st, fn, side = last
+        st, fn, k1 = last
         out = [0.0, 0.0]
-        for k in range(2):
-            m = side == bool(k)
-            tot = float(np.abs(fn[m]).sum())
+        for k, sl in enumerate((slice(0, k1), slice(k1, None))):
+            a = np.abs(fn[sl])
+            tot = float(a.sum())
             if tot > 0.0:
-                out[k] = float(np.abs(fn[m & ~st.stick]).sum()) / tot
+                out[k] = float(a[~st.stick[sl]].sum()) / tot
         return (out[0], out[1])
 
     def slipping_points(self) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
@@ -868,10 +875,9 @@ class PatchModel:
         out = [1.0, 1.0]
         if st is None or len(st.idx) == 0:
             return (1.0, 1.0)
-        side = st.idx >= self.n_per_pad
-        for k in range(2):
-            m = side == bool(k)
-            cnt = int(m.sum())
+        k1 = int(np.searchsorted(st.idx, self.n_per_pad))  # the left pad's points come first
+        for k, sl in enumerate((slice(0, k1), slice(k1, None))):
+            cnt = len(st.stick[sl])
             if cnt:
-                out[k] = float(st.stick[m].sum()) / cnt
+                out[k] = float(np.count_nonzero(st.stick[sl])) / cnt
         return (out[0], out[1])

@@ -90,6 +90,7 @@ class SimWorld:
         self.tool0_link = 6
         self.gui = gui
         self.object = -1
+        self._arm_q: F64 | None = None  # the joint angles arm_ik last set
         self._place_object(spec, physics_hz, object_xy_m, object_yaw_rad, table_mu)
 
     def reset(
@@ -105,6 +106,7 @@ class SimWorld:
         the arm and the gripper stay loaded (building them is most of a new world's cost). The arm
         and the gripper are kinematic, placed by their owner on every frame."""
         pb.removeBody(self.object, physicsClientId=self.cid)
+        self._arm_q = None
         self._place_object(spec, physics_hz, object_xy_m, object_yaw_rad, table_mu)
 
     def _place_object(
@@ -227,8 +229,9 @@ class SimWorld:
     def arm_ik(self, flange_pos: F64, flange_quat: tuple[float, ...], q_seed: F64) -> F64:
         """Joint angles (rad) putting tool0 at the flange pose; also sets the displayed arm."""
         c = self.cid
-        for j, qj in zip(self.arm_joints, q_seed, strict=True):
-            pb.resetJointState(self.arm, j, float(qj), physicsClientId=c)
+        if self._arm_q is None or not np.array_equal(q_seed, self._arm_q):  # else the arm is there
+            for j, qj in zip(self.arm_joints, q_seed, strict=True):
+                pb.resetJointState(self.arm, j, float(qj), physicsClientId=c)
         q = pb.calculateInverseKinematics(
             self.arm,
             self.tool0_link,
@@ -241,6 +244,7 @@ class SimWorld:
         q = np.array(q[:6])
         for j, qj in zip(self.arm_joints, q, strict=True):
             pb.resetJointState(self.arm, j, float(qj), physicsClientId=c)
+        self._arm_q = q.copy()
         return q
 
     def tool0_pose(self) -> tuple[F64, F64]:

@@ -285,6 +285,28 @@ def test_tiny_suite_end_to_end_on_a_process_pool(tmp_path: Path) -> None:
     assert "| paper/fixed_force | 2 |" in md
 
 
+def test_a_warm_worker_gives_the_results_of_a_fresh_one() -> None:
+    """A worker keeps its twin between tasks (the object replaced in the same PyBullet world); a
+    task run after others of other objects and methods gives what it gives in a fresh process."""
+    from twin.evaluation import execute
+
+    tasks = make_tasks(load_suite("standard"), figures=False)
+    task = tasks[9]
+    execute._WARM.clear()
+    fresh = execute.run_task(task)
+    world = execute._WARM["sim"].world
+    for other in (tasks[3], tasks[20]):
+        assert execute.run_task(other)["error"] == ""
+    warm = execute.run_task(task)
+    assert execute._WARM["sim"].world is world  # one world for all four tasks
+    assert fresh["error"] == warm["error"] == ""
+    a, b = fresh["metrics"], warm["metrics"]
+    a.pop("wall_time_s"), b.pop("wall_time_s")
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k] == b[k] or (isinstance(a[k], float) and math.isnan(a[k]) and math.isnan(b[k])), k
+
+
 def test_cli_registers_evaluate() -> None:
     from twin.cli import build_parser
 

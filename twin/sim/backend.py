@@ -47,7 +47,7 @@ from twin.errors import BackendStateError, TwinConfigError, brief
 from twin.objects import ObjectSpec, Schedule, ScheduleSpec, get_object, load_catalogue, parse_schedule
 from twin.rig_geometry import R_TOOL_PAD
 from twin.sim.kinematics import GripperServo, TcpTrajectory, matrix_to_rotvec
-from twin.sim.patch import ObjectGeometry, PadParams, PatchModel, _sum_cross
+from twin.sim.patch import ObjectGeometry, PadParams, PatchModel, _sum_cross, compile_kernel
 from twin.sim.world import GRAVITY_M_S2, TABLE_CENTRE_XY_M, TCP_OFFSET_M, SimWorld
 from twin.validate import key_names
 
@@ -220,6 +220,8 @@ class SimBackend(BackendBase):
                 table_mu=table_mu,
                 gui=c.gui,
             )
+        if c.tactile_kernel == "numba":
+            compile_kernel()  # here, not in the first steps of a run
         self.patch = PatchModel(
             self.pad,
             ObjectGeometry(spec.shape, spec.size),

@@ -1,4 +1,5 @@
-"""Soft tactile patch model: two domed 20 x 20 Tac3D pads against a primitive object (pure numpy).
+"""Soft tactile patch model: two domed 20 x 20 Tac3D pads against a primitive object (numpy; the
+same step compiled is in :mod:`twin.sim.patch_kernel`).
 
 Per sensing point i (reference surface point p_i, outward unit normal n_i of the domed elastomer):
 
@@ -30,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twin.errors import TwinConfigError, brief
+from twin.rig_geometry import R_TOOL_PAD
 from twin.sim import patch_kernel as _kernel
 from twin.sim.patch_kernel import SHAPE_CODES as _SHAPE_CODES
 
@@ -104,6 +106,32 @@ class PadParams:
     @property
     def n_points(self) -> int:
         return self.rows * self.cols
+
+
+_COMPILED = False
+
+
+def compile_kernel() -> None:
+    """Compile the numba kernel's functions (or load them from numba's disk cache) by running each
+    once on a sphere squeezed between the pads, so that a twin's first steps do not pay for it
+    (compiling takes seconds on a machine's first run, loading about half a second). Once per
+    process."""
+    global _COMPILED
+    if _COMPILED:
+        return
+    pad = PadParams()
+    pm = PatchModel(pad, ObjectGeometry("sphere", {"radius_m": 0.0302}), kernel="numba")
+    pm.set_pad_layout(R_TOOL_PAD, pad.apex_height_mm * 1e-3)
+    z3, i3 = np.zeros(3), np.eye(3)
+    state = dict(grip_rot=i3, grip_pos=z3, grip_lin_vel=z3, grip_ang_vel=z3, obj_pos=z3, obj_rot=i3,
+                 obj_lin_vel=z3, obj_ang_vel=z3, dt_s=1 / 240)  # fmt: skip
+    for implicit in (False, True):
+        pm.step_gripper(**state, half_width_m=0.03, finger_speed_m_s=0.0, mu=0.5, mass_kg=0.02,
+                        inertia_diag=np.full(3, 7e-6), external_wrench=np.zeros(6),
+                        implicit=implicit)  # fmt: skip
+    pm.sensor_arrays()
+    pm.step_linear(**state, external_wrench=np.zeros(6))
+    _COMPILED = True
 
 
 def pad_reference(params: PadParams) -> tuple[F64, F64]:

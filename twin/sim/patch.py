@@ -122,6 +122,7 @@ def compile_kernel() -> None:
     pad = PadParams()
     pm = PatchModel(pad, ObjectGeometry("sphere", {"radius_m": 0.0302}), kernel="numba")
     pm.set_pad_layout(R_TOOL_PAD, pad.apex_height_mm * 1e-3)
+    pm.sensor_arrays()
     z3, i3 = np.zeros(3), np.eye(3)
     state = dict(grip_rot=i3, grip_pos=z3, grip_lin_vel=z3, grip_ang_vel=z3, obj_pos=z3, obj_rot=i3,
                  obj_lin_vel=z3, obj_ang_vel=z3, dt_s=1 / 240)  # fmt: skip
@@ -824,9 +825,10 @@ class PatchModel:
                 idx, f, Nc = np.zeros(0, dtype=np.intp), np.zeros((0, 3)), np.zeros((0, 3))
             else:
                 idx, f, Nc = st.idx, st.force_on_object_n, st.normals
-            force, disp, normals = _kernel.sensor_arrays(
-                idx, f, Nc, self._N_g, self._pad_rot_g, self.kn_pad, self.kt_pad
-            )
+            force, disp, normals = _kernel.sensor_arrays(  # C-ordered: one compiled signature
+                idx, np.ascontiguousarray(f), np.ascontiguousarray(Nc), self._N_g, self._pad_rot_g,
+                self.kn_pad, self.kt_pad,
+            )  # fmt: skip
             return [(force[0], disp[0], normals[0]), (force[1], disp[1], normals[1])]
         n = self.n_per_pad
         force_g = np.zeros((2 * n, 3))

@@ -458,7 +458,7 @@ class FieldObservationModel:
         pen = log_ndtr(x[viol]) + _LOG2
         if wf is not None:
             pen *= wf[cols[viol]]
-        return np.bincount(rows[viol], weights=pen, minlength=n_grid)
+        return np.asarray(np.bincount(rows[viol], weights=pen, minlength=n_grid), dtype=np.float64)
 
     def _bound_reference(
         self, grid: NDArray[np.float64], pn: NDArray[np.float64], pt: NDArray[np.float64], frames: int

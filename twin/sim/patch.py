@@ -124,8 +124,8 @@ def compile_kernel() -> None:
     pm.set_pad_layout(R_TOOL_PAD, pad.apex_height_mm * 1e-3)
     pm.sensor_arrays()
     z3, i3 = np.zeros(3), np.eye(3)
-    state = dict(grip_rot=i3, grip_pos=z3, grip_lin_vel=z3, grip_ang_vel=z3, obj_pos=z3, obj_rot=i3,
-                 obj_lin_vel=z3, obj_ang_vel=z3, dt_s=1 / 240)  # fmt: skip
+    state: dict[str, Any] = dict(grip_rot=i3, grip_pos=z3, grip_lin_vel=z3, grip_ang_vel=z3, obj_pos=z3,
+                                 obj_rot=i3, obj_lin_vel=z3, obj_ang_vel=z3, dt_s=1 / 240)  # fmt: skip
     for implicit in (False, True):
         pm.step_gripper(**state, half_width_m=0.03, finger_speed_m_s=0.0, mu=0.5, mass_kg=0.02,
                         inertia_diag=np.full(3, 7e-6), external_wrench=np.zeros(6),

@@ -31,6 +31,12 @@ REF_X, REF_RO, REF_HW, HALF_WIDTH = 0, 3, 12, 13
 
 
 @njit(cache=True, inline="always")
+def _vR(v, R, j):
+    """Component j of the row vector v times R (v @ R)."""
+    return v[0] * R[0, j] + v[1] * R[1, j] + v[2] * R[2, j]
+
+
+@njit(cache=True, inline="always")
 def _sdf(code: int, p: np.ndarray, q0: float, q1: float, q2: float) -> float:
     if code == 0:
         return math.sqrt(q0 * q0 + q1 * q1 + q2 * q2) - p[0]
@@ -88,7 +94,7 @@ def full_step(
     d = obj_pos - grip_pos
     x = np.empty(3)
     for j in range(3):
-        x[j] = d[0] * Rg[0, j] + d[1] * Rg[1, j] + d[2] * Rg[2, j]
+        x[j] = _vR(d, Rg, j)
     Ro = np.empty((3, 3))
     for a in range(3):
         for b in range(3):
@@ -192,9 +198,9 @@ def full_step(
     dvl = obj_lin_vel - grip_lin_vel
     c0 = np.empty(3)
     for jj in range(3):
-        w_o[jj] = obj_ang_vel[0] * Rg[0, jj] + obj_ang_vel[1] * Rg[1, jj] + obj_ang_vel[2] * Rg[2, jj]
-        w_g[jj] = grip_ang_vel[0] * Rg[0, jj] + grip_ang_vel[1] * Rg[1, jj] + grip_ang_vel[2] * Rg[2, jj]
-        c0[jj] = dvl[0] * Rg[0, jj] + dvl[1] * Rg[1, jj] + dvl[2] * Rg[2, jj]
+        w_o[jj] = _vR(obj_ang_vel, Rg, jj)
+        w_g[jj] = _vR(grip_ang_vel, Rg, jj)
+        c0[jj] = _vR(dvl, Rg, jj)
     c0[0] -= w_o[1] * x[2] - w_o[2] * x[1]
     c0[1] -= w_o[2] * x[0] - w_o[0] * x[2]
     c0[2] -= w_o[0] * x[1] - w_o[1] * x[0]
@@ -388,7 +394,7 @@ def _implicit(
     rhs = W_end0.copy()
     if has_ext:
         for a in range(3):
-            rhs[a] += ext[0] * Rg[0, a] + ext[1] * Rg[1, a] + ext[2] * Rg[2, a]
+            rhs[a] += _vR(ext, Rg, a)
             rhs[3 + a] += ext[3] * Rg[0, a] + ext[4] * Rg[1, a] + ext[5] * Rg[2, a]
     for a in range(6):
         acc = 0.0
@@ -465,10 +471,10 @@ def linear_step(
     dvl = obj_lin_vel - grip_lin_vel
     dv = np.empty(3)
     for j in range(3):
-        x[j] = d[0] * Rg[0, j] + d[1] * Rg[1, j] + d[2] * Rg[2, j]
-        w_o[j] = obj_ang_vel[0] * Rg[0, j] + obj_ang_vel[1] * Rg[1, j] + obj_ang_vel[2] * Rg[2, j]
-        w_gg[j] = grip_ang_vel[0] * Rg[0, j] + grip_ang_vel[1] * Rg[1, j] + grip_ang_vel[2] * Rg[2, j]
-        dv[j] = dvl[0] * Rg[0, j] + dvl[1] * Rg[1, j] + dvl[2] * Rg[2, j]
+        x[j] = _vR(d, Rg, j)
+        w_o[j] = _vR(obj_ang_vel, Rg, j)
+        w_gg[j] = _vR(grip_ang_vel, Rg, j)
+        dv[j] = _vR(dvl, Rg, j)
     dv[0] -= w_gg[1] * x[2] - w_gg[2] * x[1]
     dv[1] -= w_gg[2] * x[0] - w_gg[0] * x[2]
     dv[2] -= w_gg[0] * x[1] - w_gg[1] * x[0]
@@ -483,7 +489,7 @@ def linear_step(
     for j in range(3):
         e[j] = sum_col(obj_lin_vel, lin, 9, Rg, j)
         e[3 + j] = sum_col(obj_ang_vel, lin, 12, Rg, j)
-        Wn[j] = lin[0] * Rg[0, j] + lin[1] * Rg[1, j] + lin[2] * Rg[2, j]
+        Wn[j] = _vR(lin, Rg, j)
         Wn[3 + j] = lin[3] * Rg[0, j] + lin[4] * Rg[1, j] + lin[5] * Rg[2, j]
     rel = np.empty(6)
     rel[:3] = dv
@@ -499,7 +505,7 @@ def linear_step(
         W_end0[a] = (Wn[a] - he / dt) - s * hr
     rhs = np.empty(6)
     for a in range(3):
-        rhs[a] = W_end0[a] + (ext[0] * Rg[0, a] + ext[1] * Rg[1, a] + ext[2] * Rg[2, a])
+        rhs[a] = W_end0[a] + (_vR(ext, Rg, a))
         rhs[3 + a] = W_end0[3 + a] + (ext[3] * Rg[0, a] + ext[4] * Rg[1, a] + ext[5] * Rg[2, a])
     dV = np.empty(6)
     for a in range(6):

@@ -47,7 +47,11 @@ def _run(scenario: Any, estimator: str, controller: str, seed: int) -> Any:
 
     backend = _warm_backend()
     try:
-        backend.configure(backend_config(scenario, seed=seed, headless=True))
+        config = backend_config(scenario, seed=seed, headless=True)
+        # nothing a trial scores reads the arm's joint angles (the twin's arm is kinematic and
+        # collides with nothing), so the twin skips their IK on every read
+        config["update_arm_ik"] = False
+        backend.configure(config)
         return Runner(backend, scenario, estimator=estimator, controller=controller, seed=seed).run()
     except BaseException:
         backend.close()  # a failed run leaves no state for the next task

@@ -46,7 +46,7 @@ from twin.config import Section, meta, parse
 from twin.errors import BackendStateError, TwinConfigError, brief
 from twin.objects import ObjectSpec, Schedule, ScheduleSpec, get_object, load_catalogue, parse_schedule
 from twin.rig_geometry import R_TOOL_PAD
-from twin.sim.kinematics import GripperServo, TcpTrajectory, matrix_to_rotvec
+from twin.sim.kinematics import GripperServo, TcpTrajectory
 from twin.sim.patch import ObjectGeometry, PadParams, PatchModel, _sum_cross, compile_kernel
 from twin.sim.world import GRAVITY_M_S2, TABLE_CENTRE_XY_M, TCP_OFFSET_M, SimWorld
 from twin.validate import key_names
@@ -555,7 +555,7 @@ class SimBackend(BackendBase):
     def _flange(self) -> tuple[F64, tuple[float, ...]]:
         R = self.tcp.rot
         pos = self.tcp.pos - R[:, 2] * TCP_OFFSET_M
-        rv = matrix_to_rotvec(R)
+        rv = self.tcp.rotvec()
         th = float(np.linalg.norm(rv))
         axis = rv / th if th > 1e-12 else np.array([1.0, 0.0, 0.0])
         quat = (*(axis * math.sin(th / 2)), math.cos(th / 2))

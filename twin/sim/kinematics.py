@@ -103,13 +103,23 @@ class TcpTrajectory:
         self.lin_acc = np.zeros(3)
         self._mode = "idle"
         self._p: dict[str, Any] = {}  # mode parameters
+        self._rv_of: F64 | None = None
+        self._rv = np.zeros(3)
 
     @property
     def mode(self) -> str:
         return self._mode
 
+    def rotvec(self) -> F64:
+        """The rotation as a rotation vector (computed once per rotation: ``rot`` is replaced, never
+        modified, when it changes). Read-only."""
+        if self._rv_of is not self.rot:
+            self._rv = matrix_to_rotvec(self.rot)
+            self._rv_of = self.rot
+        return self._rv
+
     def pose(self) -> tuple[float, float, float, float, float, float]:
-        rv = matrix_to_rotvec(self.rot)
+        rv = self.rotvec()
         return (*map(float, self.pos), *map(float, rv))  # type: ignore[return-value]
 
     def twist(self) -> tuple[float, float, float, float, float, float]:
@@ -230,7 +240,10 @@ class TcpTrajectory:
         s = min(s, L)
         frac = s / L
         self.pos = p["p0"] + p["dir"] * (frac * L if p["dir"].any() else 0.0)
-        self.rot = rotvec_to_matrix(p["drv"] * frac) @ p["R0"]
+        if p["drv"].any():
+            self.rot = rotvec_to_matrix(p["drv"] * frac) @ p["R0"]
+        else:  # a pure translation keeps the start's rotation (the same matrix, not recomputed)
+            self.rot = p["R0"]
         self.lin_vel = p["dir"] * sd
         self.ang_vel = p["drv"] * (sd / L)
         if s >= L:

@@ -90,7 +90,7 @@ def bare_run(obj: str, physics_hz: float, sim_s: float) -> dict[str, float]:
 def floor_run(obj: str, physics_hz: float) -> dict[str, float]:
     """The per-step PyBullet traffic (object state in, wrench out) and the per-frame noise draws."""
     w = SimWorld(get_object(obj), physics_hz=physics_hz)
-    wrench, com = np.zeros(6), np.zeros(3)
+    wrench = np.zeros(6)
     m = 2000
     io_s = float("inf")
     for _ in range(5):
@@ -110,7 +110,6 @@ def floor_run(obj: str, physics_hz: float) -> dict[str, float]:
                 _ = field + rng.normal(0.0, 0.002, size=field.shape)
                 _ = field + rng.normal(0.0, 0.001, size=field.shape)
         noise_s = min(noise_s, (time.perf_counter() - t0) / 200)
-    _ = com
     return dict(io_us=io_s * 1e6, noise_frame_us=noise_s * 1e6)
 
 

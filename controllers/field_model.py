@@ -408,9 +408,9 @@ class FieldObservationModel:
     def _bound_sum(
         self,
         grid: NDArray[np.float64],
-        fields: tuple[tuple[NDArray[np.float64], NDArray[np.float64], int, float], ...],
+        windows: tuple[tuple[NDArray[np.float64], NDArray[np.float64], int, float], ...],
     ) -> NDArray[np.float64]:
-        """sum_k w_k bound(f_n, f_t averaged over n frames) over ``fields`` of (f_n, f_t, n, w_k),
+        """sum_k w_k bound(f_n, f_t averaged over n frames) over ``windows`` of (f_n, f_t, n, w_k),
         in one pass (see :meth:`_bound`; :meth:`_bound_reference` is the plain evaluation).
 
         A point only counts against a mu its force clearly exceeds. log 2 Phi is 0 at its
@@ -430,15 +430,15 @@ class FieldObservationModel:
         """
         m = self.bound_margin_sigmas
         n_grid = len(grid)
-        if len(fields) == 1:
-            pn, pt, frames, weight = fields[0]
+        if len(windows) == 1:
+            pn, pt, frames, weight = windows[0]
             nf = np.full(len(pn), float(frames))
             wf = None if weight == 1.0 else np.full(len(pn), weight)
-        else:  # the fields' points side by side, each with its frame count and weight
-            pn = np.concatenate([f[0] for f in fields])
-            pt = np.concatenate([f[1] for f in fields])
-            nf = np.concatenate([np.full(len(f[0]), float(f[2])) for f in fields])
-            wf = np.concatenate([np.full(len(f[0]), f[3]) for f in fields])
+        else:  # the windows' points side by side, each with its frame count and weight
+            pn = np.concatenate([f[0] for f in windows])
+            pt = np.concatenate([f[1] for f in windows])
+            nf = np.concatenate([np.full(len(f[0]), float(f[2])) for f in windows])
+            wf = np.concatenate([np.full(len(f[0]), f[3]) for f in windows])
         c = m * self.point_noise_n / np.sqrt(nf)
         den = pn * pn - c * c
         ok = den > 0.0

@@ -251,8 +251,8 @@ def test_the_parameters_are_a_frozen_config_apart_from_the_state():
 class _ReferenceBound(FieldObservationModel):
     """The field model with its bound evaluated on the whole grid x point matrix."""
 
-    def _bound_sum(self, grid, fields):
-        return sum(w * self._bound_reference(grid, pn, pt, n) for pn, pt, n, w in fields)
+    def _bound_sum(self, grid, windows):
+        return sum(w * self._bound_reference(grid, pn, pt, n) for pn, pt, n, w in windows)
 
 
 @pytest.mark.parametrize("frames", [1, 7, 30])

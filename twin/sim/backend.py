@@ -172,6 +172,7 @@ class SimBackend(BackendBase):
     def __init__(self, name: str = "sim") -> None:
         super().__init__(name=name, state=LifecycleState.UNCONFIGURED)
         self._world: SimWorld | None = None
+        self._configured = 0  # how often configured: the truth cache's generation
 
     # -- lifecycle hooks ----------------------------------------------------------------------------
     def _on_configure(self, config: dict[str, Any]) -> None:
@@ -250,8 +251,8 @@ class SimBackend(BackendBase):
         self._dropped = False
         self._held = False
         self._z_let_go: float | None = None
-        self._configured = getattr(self, "_configured", 0) + 1
-        self._truth: tuple[tuple[int, int, int, int], GroundTruth] | None = None
+        self._configured += 1
+        self._truth: tuple[tuple[int, int, int], Any, GroundTruth] | None = None
         self._cur_mu = self._mu(0.0)
         self._world.set_mass(self._mass(0.0))
         self._update_display()
@@ -324,11 +325,12 @@ class SimBackend(BackendBase):
     def ground_truth(self) -> GroundTruth:
         # the truth changes only with the physics: asked again within a step (a truth-reading
         # controller and the runner's row both ask), it is the same
-        key = (self._configured, self._step_count, self._frame_index, id(self.patch.last))
-        if self._truth is not None and self._truth[0] == key:
-            return self._truth[1]
+        key = (self._configured, self._step_count, self._frame_index)
+        cached = self._truth
+        if cached is not None and cached[0] == key and cached[1] is self.patch.last:
+            return cached[2]
         truth = self._ground_truth()
-        self._truth = (key, truth)
+        self._truth = (key, self.patch.last, truth)
         return truth
 
     def _ground_truth(self) -> GroundTruth:

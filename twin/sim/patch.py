@@ -160,17 +160,24 @@ class ObjectGeometry:
         self.shape = shape
         if shape == "sphere":
             self._r = float(size["radius_m"])
+            params = [self._r, 0.0, 0.0]
         elif shape == "cylinder":  # axis = object z
             self._r = float(size["radius_m"])
             self._h = float(size["height_m"]) / 2.0
+            params = [self._r, self._h, 0.0]
         elif shape == "box":
             self._b = np.asarray(size["half_extents_m"], dtype=np.float64)
+            params = list(self._b)
         elif shape == "ellipsoid":
             self._e = np.asarray(size["semi_axes_m"], dtype=np.float64)
+            params = list(self._e)
         else:
             raise TwinConfigError(
                 f"object shape must be one of sphere, cylinder, box, ellipsoid; got {brief(shape)}"
             )
+        #: the shape's three numbers as the compiled kernel reads them (twin.sim.patch_kernel): the
+        #: radius; the radius and half height; the half extents; the semi-axes
+        self.params = np.array(params, dtype=np.float64)
 
     def sdf(self, q: F64) -> F64:
         """Signed distance, exact inside (where the indentation is read) and a lower bound outside."""
@@ -317,6 +324,7 @@ class PatchModel:
         self.in_contact = np.zeros(n2, dtype=bool)
         self.last: PatchStep | None = None
         self._normal_forces: tuple[PatchStep, NDArray[np.float64], int] | None = None
+        self._istate = np.zeros(7, dtype=np.int64)  # the compiled kernel's integer state
         self.last_P = np.zeros((n2, 3))
 
     def set_object_compliance(self, compliance_mm_per_n: float) -> None:
@@ -337,8 +345,7 @@ class PatchModel:
         self._cand_ref: tuple[F64, F64, float] | None = None
         self._H: F64 | None = None
         self._lin_ok = False
-        if hasattr(self, "_istate"):
-            self._istate[:] = 0
+        self._istate[:] = 0
 
     # -- one step ---------------------------------------------------------------------------------
     def set_pad_layout(self, pad_rot_g: F64, apex_offset_m: float) -> None:
@@ -373,23 +380,14 @@ class PatchModel:
         # candidates, H and its inverse, the last full step's linearisation
         n2 = 2 * self.n_per_pad
         self._fstate = np.zeros(14)
-        self._istate = np.zeros(7, dtype=np.int64)
+        self._istate[:] = 0
         self._cand_buf = np.empty(n2, dtype=np.intp)
         self._N_buf = np.empty((n2, 3))
         self._H_buf = np.zeros((6, 6))
         self._A_inv_buf = np.eye(6)
         self._lin_buf = np.zeros(15)
         self._zero6 = np.zeros(6)
-        g = self.geometry
-        self._shape_code = _SHAPE_CODES[g.shape]
-        self._shape_p = np.array(
-            [g._r, 0.0, 0.0]
-            if g.shape == "sphere"
-            else [g._r, g._h, 0.0]
-            if g.shape == "cylinder"
-            else list(g._b if g.shape == "box" else g._e),
-            dtype=np.float64,
-        )
+        self._shape_code = _SHAPE_CODES[self.geometry.shape]
 
     def step_gripper(
         self,
@@ -658,10 +656,10 @@ class PatchModel:
             obj_pos, obj_rot, obj_lin_vel, obj_ang_vel, float(mu), float(dt_s), float(mass_kg),
             inertia_diag, self._zero6 if external_wrench is None else external_wrench,
             external_wrench is not None, bool(implicit), self._base_g, self._sign, self._N_g,
-            self.n_per_pad, self._shape_code, self._shape_p, CANDIDATE_MARGIN_M, SLIP_TIE_N, self.kn, self.cn,
-            self.kt, self.ct, self.pad.normal_damping_s, self._proportional, self._P_g, self._fstate,
-            self._istate, self._cand_buf, self._N_buf, self.in_contact, self.anchors_obj, self._H_buf,
-            self._A_inv_buf, self._last_dV, self._lin_buf,
+            self.n_per_pad, self._shape_code, self.geometry.params, CANDIDATE_MARGIN_M, SLIP_TIE_N,
+            self.kn, self.cn, self.kt, self.ct, self.pad.normal_damping_s, self._proportional,
+            self._P_g, self._fstate, self._istate, self._cand_buf, self._N_buf, self.in_contact,
+            self.anchors_obj, self._H_buf, self._A_inv_buf, self._last_dV, self._lin_buf,
         )  # fmt: skip
         self._Rg = Rg
         wrench, pad_force, Nc = out[:6], out[6:].reshape(2, 3), pts[:, 0:3]

@@ -37,6 +37,32 @@ def _vR(v, R, j):
 
 
 @njit(cache=True, inline="always")
+def _in_gripper(Rg, grip_pos, grip_lin_vel, grip_ang_vel, obj_pos, obj_lin_vel, obj_ang_vel):
+    """The object's position and velocity relative to the TCP, and both angular velocities, in the
+    gripper frame G: (x, v, w_object, w_gripper)."""
+    d = obj_pos - grip_pos
+    dvl = obj_lin_vel - grip_lin_vel
+    x = np.empty(3)
+    v = np.empty(3)
+    w_o = np.empty(3)
+    w_g = np.empty(3)
+    for j in range(3):
+        x[j] = _vR(d, Rg, j)
+        w_o[j] = _vR(obj_ang_vel, Rg, j)
+        w_g[j] = _vR(grip_ang_vel, Rg, j)
+        v[j] = _vR(dvl, Rg, j)
+    return x, v, w_o, w_g
+
+
+@njit(cache=True, inline="always")
+def _sub_cross(a, w, x):
+    """a -= w x x, in place."""
+    a[0] -= w[1] * x[2] - w[2] * x[1]
+    a[1] -= w[2] * x[0] - w[0] * x[2]
+    a[2] -= w[0] * x[1] - w[1] * x[0]
+
+
+@njit(cache=True, inline="always")
 def _sdf(code: int, p: np.ndarray, q0: float, q1: float, q2: float) -> float:
     if code == 0:
         return math.sqrt(q0 * q0 + q1 * q1 + q2 * q2) - p[0]
@@ -91,10 +117,7 @@ def full_step(
         for k in range(n2):
             P[k, 1] = base_g[k, 1] + sign[k] * half_width
         fstate[HALF_WIDTH] = half_width
-    d = obj_pos - grip_pos
-    x = np.empty(3)
-    for j in range(3):
-        x[j] = _vR(d, Rg, j)
+    x, c0, w_o, w_g = _in_gripper(Rg, grip_pos, grip_lin_vel, grip_ang_vel, obj_pos, obj_lin_vel, obj_ang_vel)
     Ro = np.empty((3, 3))
     for a in range(3):
         for b in range(3):
@@ -193,17 +216,7 @@ def full_step(
     out = np.zeros(12)  # wrench on the object (world), then the force on each pad (world)
     if n == 0:
         return idx, stick, pts, out
-    w_o = np.empty(3)
-    w_g = np.empty(3)
-    dvl = obj_lin_vel - grip_lin_vel
-    c0 = np.empty(3)
-    for jj in range(3):
-        w_o[jj] = _vR(obj_ang_vel, Rg, jj)
-        w_g[jj] = _vR(grip_ang_vel, Rg, jj)
-        c0[jj] = _vR(dvl, Rg, jj)
-    c0[0] -= w_o[1] * x[2] - w_o[2] * x[1]
-    c0[1] -= w_o[2] * x[0] - w_o[0] * x[2]
-    c0[2] -= w_o[0] * x[1] - w_o[1] * x[0]
+    _sub_cross(c0, w_o, x)  # the object's centre velocity relative to G, less its rotation about x
     dw0, dw1, dw2 = w_o[0] - w_g[0], w_o[1] - w_g[1], w_o[2] - w_g[2]
     rotating = max(abs(dw0), abs(dw1), abs(dw2)) > 1e-4
     # Ro^T columns: anchors (object frame) back to G
@@ -464,20 +477,10 @@ def linear_step(
     ``lin`` holds the last full step's end-of-step force, torque and pad 1's force, and the object's
     predicted velocity and rate, all in the world frame."""
     out = np.empty(12)
-    d = obj_pos - grip_pos
-    x = np.empty(3)
-    w_o = np.empty(3)
-    w_gg = np.empty(3)
-    dvl = obj_lin_vel - grip_lin_vel
-    dv = np.empty(3)
-    for j in range(3):
-        x[j] = _vR(d, Rg, j)
-        w_o[j] = _vR(obj_ang_vel, Rg, j)
-        w_gg[j] = _vR(grip_ang_vel, Rg, j)
-        dv[j] = _vR(dvl, Rg, j)
-    dv[0] -= w_gg[1] * x[2] - w_gg[2] * x[1]
-    dv[1] -= w_gg[2] * x[0] - w_gg[0] * x[2]
-    dv[2] -= w_gg[0] * x[1] - w_gg[1] * x[0]
+    x, dv, w_o, w_gg = _in_gripper(
+        Rg, grip_pos, grip_lin_vel, grip_ang_vel, obj_pos, obj_lin_vel, obj_ang_vel
+    )
+    _sub_cross(dv, w_gg, x)
     dw = w_o - w_gg
     if (
         dv[0] ** 2 + dv[1] ** 2 + dv[2] ** 2 > max_speed**2

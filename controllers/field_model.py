@@ -8,6 +8,9 @@ slipping one stays on its cap), and a patch that slides as a whole from its flat
 after an event. The log-likelihood is tempered and evaluated on a mu grid. Only sensor data
 enters. The model, its cues, its noise handling and its limits are described in
 docs/field_model.md; the parameters in :class:`FieldModelConfig`.
+
+The per-frame arithmetic runs compiled (:mod:`controllers.field_kernel`, numba) unless the model
+is built with ``kernel="numpy"``: the numpy path here is the reference the tests compare it with.
 """
 
 from __future__ import annotations
@@ -24,7 +27,10 @@ from scipy.special import gammaincinv, log_ndtr
 from controllers.contact import GraspContact, SensorContact
 from controllers.errors import require
 
-__all__ = ["FieldModelConfig", "FieldObservationModel"]
+__all__ = ["KERNELS", "FieldModelConfig", "FieldObservationModel"]
+
+#: The implementations of the per-frame arithmetic: compiled, or the numpy reference.
+KERNELS = ("numba", "numpy")
 
 _LOG2 = float(np.log(2.0))
 _NEVER = 1 << 30  # a frame count that stands for "not since the contact began"
@@ -54,6 +60,15 @@ class _SensorState:
     bound_sum_v: NDArray[np.float64] | None = None
     bound_count: int = 0
     bound_prev: tuple[NDArray[np.float64], NDArray[np.float64], int] | None = None
+
+
+def _c(a: NDArray[Any]) -> NDArray[np.float64]:
+    """``a`` as the compiled path's functions were compiled for: writable, C-ordered float64 (a frame
+    replayed from a recording may be read-only, a sliced one strided: either would make numba
+    compile another specialisation on the spot)."""
+    if a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(a, dtype=np.float64, order="C")
 
 
 def _chi2_quantile(p: float, dof: int) -> float:
@@ -197,15 +212,32 @@ class FieldObservationModel:
     ``FieldObservationModel(config)`` or ``FieldObservationModel(**parameters)`` (over the
     defaults of :class:`FieldModelConfig`). The parameters read as attributes of the model and
     are read-only there; assign :attr:`config` to change them (the history is kept). The
-    per-sensor history since the contact began is the model's only state.
+    per-sensor history since the contact began is the model's only state. ``kernel`` picks the
+    implementation of the per-frame arithmetic (:data:`KERNELS`); the compiled one is loaded, or
+    compiled, here rather than on the first tick.
     """
 
     name = "field"
 
-    def __init__(self, config: FieldModelConfig | None = None, **parameters: Any) -> None:
+    def __init__(
+        self, config: FieldModelConfig | None = None, *, kernel: str = "numba", **parameters: Any
+    ) -> None:
+        if kernel not in KERNELS:
+            raise ValueError(f"kernel must be one of {', '.join(KERNELS)}")
         base = config if config is not None else FieldModelConfig()
         self.config = replace(base, **parameters) if parameters else base
         self._state: dict[int, _SensorState] = {}
+        self._kernel: Any = None
+        if kernel == "numba":
+            from controllers import field_kernel  # numba is imported only for the compiled path
+
+            field_kernel.compile_kernel()
+            self._kernel = field_kernel
+
+    @property
+    def kernel(self) -> str:
+        """The implementation of the per-frame arithmetic (see :data:`KERNELS`)."""
+        return "numpy" if self._kernel is None else "numba"
 
     @property
     def config(self) -> FieldModelConfig:
@@ -217,6 +249,12 @@ class FieldObservationModel:
         for name in _PARAMETERS:  # plain attributes, for the per-frame code's speed
             object.__setattr__(self, name, getattr(config, name))
         object.__setattr__(self, "_change_limits", {})
+        # the compiled path's scalars, as floats (an int would compile another specialisation)
+        noise = float(config.point_noise_n)
+        constants = (config.min_load_sigmas * noise, noise**2, config.slip_score, config.ring_ratio_fraction,
+                     config.bound_pull)  # fmt: skip
+        object.__setattr__(self, "_frame_constants", tuple(float(c) for c in constants))
+        object.__setattr__(self, "_noise_margin", (noise, float(config.bound_margin_sigmas)))
         object.__setattr__(self, "_flat_limit", _chi2_quantile(0.99, config.slide_groups - 1))
         object.__setattr__(self, "_varied_limit", _chi2_quantile(0.9999, config.slide_groups - 1))
 
@@ -229,7 +267,7 @@ class FieldObservationModel:
         raise AttributeError(name)
 
     def __repr__(self) -> str:
-        return f"FieldObservationModel({self._config!r})"
+        return f"FieldObservationModel({self._config!r}, kernel={self.kernel!r})"
 
     # -- the slip cue ------------------------------------------------------------------------
     def _loaded(self, s: SensorContact) -> NDArray[np.bool_]:
@@ -252,7 +290,7 @@ class FieldObservationModel:
         else:
             self._state.pop(index, None)
 
-    def _update_scores(self, index: int, s: SensorContact, loaded: NDArray[np.bool_]) -> NDArray[np.float64]:
+    def _update_scores(self, index: int, s: SensorContact) -> NDArray[np.float64]:
         v = (
             s.tangential_vectors[:, :2]
             if s.tangential_vectors is not None
@@ -266,7 +304,7 @@ class FieldObservationModel:
         st.age += 1
         if st.age < self.window_frames:
             return st.score
-        idx = np.flatnonzero(loaded)
+        idx = np.flatnonzero(self._loaded(s))
         k = max(8, int(self.stick_fraction * len(idx)))
         if len(idx) >= k and s.tangential_vectors is not None:
             dv = v[idx] - st.ref[idx]
@@ -321,16 +359,7 @@ class FieldObservationModel:
             st.history.clear()
             st.flat_run = 0
             return None
-        # bands by load (rim ... core), sized as numpy.array_split sizes them
-        order = np.argsort(pn)
-        ps, ts = pn[order], pt[order]
-        size, extra = divmod(len(pn), g)
-        bounds = [0]
-        for k in range(g):
-            bounds.append(bounds[-1] + size + (k < extra))
-        bt = [float(ts[a:b].sum()) for a, b in itertools.pairwise(bounds)]
-        bn = [float(ps[a:b].sum()) for a, b in itertools.pairwise(bounds)]
-        bc = [float(b - a) for a, b in itertools.pairwise(bounds)]
+        bt, bn, bc = self._bands(pn, pt, g)
         hist = st.history
         hist.append((fn, ratio, bt, bn, bc))
         del hist[: -(self.slide_window_frames + 1)]
@@ -397,12 +426,34 @@ class FieldObservationModel:
         st.sliding = True
         return ratio, var_r + (self.slide_tolerance * ratio) ** 2
 
+    def _bands(
+        self, pn: NDArray[np.float64], pt: NDArray[np.float64], g: int
+    ) -> tuple[list[float], list[float], list[float]]:
+        """(tangential sums, normal sums, point counts) of ``g`` bands of the points by load (rim ...
+        core), sized as numpy.array_split sizes them."""
+        if self._kernel is not None:
+            bt_a, bn_a, bc_a = self._kernel.bands(pn, pt, g)
+            return bt_a.tolist(), bn_a.tolist(), bc_a.tolist()
+        order = np.argsort(pn)
+        ps, ts = pn[order], pt[order]
+        size, extra = divmod(len(pn), g)
+        bounds = [0]
+        for k in range(g):
+            bounds.append(bounds[-1] + size + (k < extra))
+        bt = [float(ts[a:b].sum()) for a, b in itertools.pairwise(bounds)]
+        bn = [float(ps[a:b].sum()) for a, b in itertools.pairwise(bounds)]
+        bc = [float(b - a) for a, b in itertools.pairwise(bounds)]
+        return bt, bn, bc
+
     # -- the bound ----------------------------------------------------------------------------
     def _bound(
         self, grid: NDArray[np.float64], pn: NDArray[np.float64], pt: NDArray[np.float64], frames: int
     ) -> NDArray[np.float64]:
         """Sum over points of the soft bound |f_t,i| <= mu |f_n,i| on ``grid``, for per-point
         magnitudes averaged over ``frames`` frames (their noise is sigma / sqrt(frames))."""
+        if self._kernel is not None and frames == 1:
+            k = self._kernel
+            return np.asarray(k.frame_bound(grid, pn, pt, *self._noise_margin, k.LOG_NDTR_TABLE))
         return self._bound_sum(grid, ((pn, pt, frames, 1.0),))
 
     def _bound_sum(
@@ -510,19 +561,32 @@ class FieldObservationModel:
             st.bound_sum_n, st.bound_sum_v = np.zeros(len(fn)), np.zeros(v.shape)
             st.bound_count, st.bound_prev = 0, None
         n = st.bound_count
+        k = self._kernel
         if n > 0:
             # does this frame belong to the window? chi-square of its deviation from the
             # window's averages (3 components a point, each of variance sigma^2 (1 + 1/n))
-            mean_n = st.bound_sum_n / n
-            m = (fn > floor) | (mean_n > floor)
-            d2 = float(((fn[m] - mean_n[m]) ** 2).sum() + ((v[m] - st.bound_sum_v[m] / n) ** 2).sum())
-            dof = 3 * int(m.sum())
+            if k is not None:
+                d2, dof = k.window_deviation(_c(fn), _c(v), st.bound_sum_n, st.bound_sum_v, n, floor)
+            else:
+                mean_n = st.bound_sum_n / n
+                m = (fn > floor) | (mean_n > floor)
+                d2 = float(((fn[m] - mean_n[m]) ** 2).sum() + ((v[m] - st.bound_sum_v[m] / n) ** 2).sum())
+                dof = 3 * int(m.sum())
             changed = dof > 0 and d2 / (s2 * (1.0 + 1.0 / n)) > self._change_limit(dof)
             if changed or n >= self.bound_window_frames:
                 st.bound_sum_n[:] = 0.0
                 st.bound_sum_v[:] = 0.0
                 st.bound_count = n = 0
                 st.bound_prev = None
+        if k is not None:
+            prev_pn, prev_pt, prev_n = st.bound_prev if st.bound_prev is not None else (pn, pt, 0)
+            ll, pn_w, pt_w = k.window_bound(
+                _c(fn), _c(v), st.bound_sum_n, st.bound_sum_v, n + 1, floor, s2, prev_pn, prev_pt, prev_n,
+                grid, *self._noise_margin, k.LOG_NDTR_TABLE,
+            )  # fmt: skip
+            st.bound_count = n + 1
+            st.bound_prev = (pn_w, pt_w, n + 1)
+            return np.asarray(ll)
         st.bound_sum_n += fn
         st.bound_sum_v += v
         st.bound_count = n = n + 1
@@ -541,29 +605,40 @@ class FieldObservationModel:
     def sensor_log_likelihood(
         self, grid: NDArray[np.float64], s: SensorContact, index: int = 0
     ) -> NDArray[np.float64]:
-        loaded = self._loaded(s)
-        score = self._update_scores(index, s, loaded)
-        if int(loaded.sum()) < 3:
-            return np.zeros_like(grid)
-        pn = s.point_normal_n[loaded]
+        score = self._update_scores(index, s)
         s2 = self.point_noise_n**2
-        pt = np.sqrt(np.maximum(s.point_tangential_n[loaded] ** 2 - 2.0 * s2, 0.0))
-        w = score[loaded]
-        # a slipping point sits on its cap, so it is among the highest ratios of the field; a
-        # sticking point misjudged by a noisy window is usually not, and must not pull mu down
-        ratio = pt / pn
-        top = _quantile(ratio, 0.95)
-        w = np.where((w > self.slip_score) & (ratio >= self.ring_ratio_fraction * top), w, 0.0)
-        if self.bound_pull > 0.0:
-            # a weak "the highest ratios may be on their cap" pull: without it a posterior that is
-            # only bounded below drifts optimistic while the surface wets and nothing moves
-            w = np.maximum(w, np.where(ratio >= 0.9 * top, self.bound_pull, 0.0))
-        ll = self._bound_increment(grid, s, index, pn, pt)
-        eq = np.flatnonzero(w)
-        if len(eq):  # the points scored as slipping (a few): the equality term on their columns
-            sd = self.point_noise_n * np.sqrt(1.0 + grid * grid)[:, None]
-            z = (grid[:, None] * pn[eq][None, :] - pt[eq][None, :]) / sd
-            ll -= 0.5 * ((z * z) * w[eq][None, :]).sum(axis=1)
+        k = self._kernel
+        if k is not None:
+            grid = _c(grid)
+            pn, pt, w = k.frame_points(
+                _c(s.point_normal_n), _c(s.point_tangential_n), score, *self._frame_constants
+            )
+            if len(pn) < 3:
+                return np.zeros_like(grid)
+            ll = self._bound_increment(grid, s, index, pn, pt)
+            k.equality_term(grid, pn, pt, w, self._noise_margin[0], ll)
+        else:
+            loaded = self._loaded(s)
+            if int(loaded.sum()) < 3:
+                return np.zeros_like(grid)
+            pn = s.point_normal_n[loaded]
+            pt = np.sqrt(np.maximum(s.point_tangential_n[loaded] ** 2 - 2.0 * s2, 0.0))
+            w = score[loaded]
+            # a slipping point sits on its cap, so it is among the highest ratios of the field; a
+            # sticking point misjudged by a noisy window is usually not, and must not pull mu down
+            ratio = pt / pn
+            top = _quantile(ratio, 0.95)
+            w = np.where((w > self.slip_score) & (ratio >= self.ring_ratio_fraction * top), w, 0.0)
+            if self.bound_pull > 0.0:
+                # a weak "the highest ratios may be on their cap" pull: without it a posterior that
+                # is only bounded below drifts optimistic while the surface wets and nothing moves
+                w = np.maximum(w, np.where(ratio >= 0.9 * top, self.bound_pull, 0.0))
+            ll = self._bound_increment(grid, s, index, pn, pt)
+            eq = np.flatnonzero(w)
+            if len(eq):  # the points scored as slipping (a few): the equality term on their columns
+                sd = self.point_noise_n * np.sqrt(1.0 + grid * grid)[:, None]
+                z = (grid[:, None] * pn[eq][None, :] - pt[eq][None, :]) / sd
+                ll -= 0.5 * ((z * z) * w[eq][None, :]).sum(axis=1)
         ll *= self.tempering
         slide = self._slide_test(index, pn, pt)
         if slide is not None:

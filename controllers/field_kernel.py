@@ -10,7 +10,7 @@ that loops over the points once:
 * :func:`window_deviation` and :func:`window_bound`: the bound's window of averaged frames, and
   the change of its bound on the mu grid;
 * :func:`equality_term`: the slipping points' equality term;
-* :func:`bands`: the slide test's load bands.
+* :func:`slide_test`: the whole-patch sliding test on the field's load bands.
 
 ``log Phi(x)`` comes from :func:`log_ndtr`: on [-10, 0], where nearly all of a held field's
 violations lie, a piecewise polynomial fitted to ``scipy.special.log_ndtr`` when the module is
@@ -33,11 +33,11 @@ from scipy.special import log_ndtr as _scipy_log_ndtr
 
 __all__ = [
     "LOG_NDTR_TABLE",
-    "bands",
     "compile_kernel",
     "equality_term",
     "frame_points",
     "log_ndtr",
+    "slide_test",
     "window_bound",
     "window_deviation",
 ]
@@ -103,29 +103,23 @@ def _bound_add(grid, pn, pt, frames, weight, noise, margin, table, out):
     ``FieldObservationModel._bound_sum``, whose order of summation this follows)."""
     n_grid = grid.size
     c = margin * noise / math.sqrt(frames)
-    sd = np.empty(n_grid)  # the residual's sigma on the grid, the same for every point
+    inv_sd = np.empty(n_grid)  # 1 / the residual's sigma on the grid, the same for every point
     for j in range(n_grid):
-        sd[j] = noise * math.sqrt((1.0 + grid[j] * grid[j]) / frames)
+        inv_sd[j] = 1.0 / (noise * math.sqrt((1.0 + grid[j] * grid[j]) / frames))
     for i in range(pn.size):
         fn = pn[i]
         ft = pt[i]
         den = fn * fn - c * c
-        count = n_grid
+        root = math.inf
         if den > 0.0:
             root = (fn * ft - c * math.sqrt(max(fn * fn + ft * ft - c * c, 0.0))) / den
-            # numpy.searchsorted(grid, root) (side left), plus one grid value for rounding
-            lo, hi = 0, n_grid
-            while lo < hi:
-                mid = (lo + hi) >> 1
-                if grid[mid] < root:
-                    lo = mid + 1
-                else:
-                    hi = mid
-            count = min(lo + 1, n_grid)
-        for j in range(count):
-            x = (grid[j] * fn - ft) / sd[j] + margin
+        # the grid up to and including its first value >= the root (one beyond it, for rounding)
+        for j in range(n_grid):
+            x = (grid[j] * fn - ft) * inv_sd[j] + margin
             if x < 0.0:
                 out[j] += weight * (log_ndtr(x, table) + _LOG2)
+            if grid[j] >= root:
+                break
 
 
 @njit(cache=True)
@@ -246,10 +240,10 @@ def equality_term(grid, pn, pt, w, noise, out):
 
 
 @njit(cache=True)
-def bands(pn, pt, groups):
+def _bands(pn, pt, groups):
     """(tangential sums, normal sums, point counts) of ``groups`` bands of the points by f_n (rim ...
     core), sized as numpy.array_split sizes them."""
-    order = np.argsort(pn)
+    order = np.argsort(pn, kind="mergesort")  # stable: ties in index order, as the numpy path does
     size, extra = divmod(pn.size, groups)
     bt = np.zeros(groups)
     bn = np.zeros(groups)
@@ -263,6 +257,119 @@ def bands(pn, pt, groups):
         bc[k] = b - a
         a = b
     return bt, bn, bc
+
+
+#: slide_test's integer state (a sensor's array of them): frames in its history, consecutive flat
+#: frames, frames since the ratio clearly varied, frames since the last slide event; its float
+#: state: the ratio on the frame it varied
+HIST_LEN, FLAT_RUN, SINCE_VARIED, SINCE_EVENT = range(4)
+VARIED_RATIO = 0
+#: slide_test's parameters, in this order (floats): point noise, slide weight, minimum ratio,
+#: tolerance, maximum noise, flatness limit, variation limit, force change
+N_SLIDE_PARAMETERS = 8
+NEVER = 1 << 30  # a frame count that stands for "not since the contact began"
+
+
+@njit(cache=True, inline="always")
+def _flatness(bt, bn, bc, ratio, noise, tolerance):
+    """(chi-square of the band ratios about ``ratio``, the largest band-ratio variance)."""
+    tol2 = (tolerance * ratio) ** 2
+    stat = 0.0
+    worst = -math.inf
+    for k in range(bt.size):
+        rb = bt[k] / bn[k]
+        var = bc[k] * noise**2 * (1.0 + rb * rb) / (bn[k] * bn[k])
+        stat += (rb - ratio) ** 2 / (var + tol2)
+        worst = max(worst, var)
+    return stat, worst
+
+
+@njit(cache=True)
+def slide_test(pn, pt, hist, state_i, state_f, groups, window, memory, params):
+    """The whole-patch sliding test of ``FieldObservationModel._slide_test`` (its docstring and
+    comments say why each step is there) on the loaded points' f_n and de-biased f_t.
+
+    ``hist`` (window + 1 rows of [F_n, ratio, band tangential sums, band normal sums, band
+    counts]), ``state_i`` and ``state_f`` (see :data:`HIST_LEN` ...) are the sensor's state,
+    updated in place; ``params`` as :data:`N_SLIDE_PARAMETERS` says. Returns (sliding, ratio, its
+    variance).
+    """
+    noise, weight, min_ratio, tolerance = params[0], params[1], params[2], params[3]
+    max_noise, flat_limit, varied_limit, force_change = params[4], params[5], params[6], params[7]
+    g = groups
+    fn = pn.sum()
+    ratio = pt.sum() / fn
+    if weight == 0.0 or pn.size < 4 * g or ratio < min_ratio:
+        state_i[HIST_LEN] = 0
+        state_i[FLAT_RUN] = 0
+        return False, 0.0, 0.0
+    bt, bn, bc = _bands(pn, pt, g)
+    n_hist = state_i[HIST_LEN]
+    if n_hist == window + 1:  # keep the last window + 1 frames
+        for r in range(window):
+            hist[r, :] = hist[r + 1, :]
+        n_hist -= 1
+    row = hist[n_hist]
+    row[0] = fn
+    row[1] = ratio
+    row[2 : 2 + g] = bt
+    row[2 + g : 2 + 2 * g] = bn
+    row[2 + 2 * g : 2 + 3 * g] = bc
+    n_hist += 1
+    state_i[HIST_LEN] = n_hist
+    stat, worst = _flatness(bt, bn, bc, ratio, noise, tolerance)
+    if math.sqrt(worst) > max_noise * ratio:
+        state_i[FLAT_RUN] = 0
+        return False, 0.0, 0.0
+    state_i[SINCE_VARIED] += 1
+    state_i[SINCE_EVENT] += 1
+    if stat > varied_limit:
+        state_i[SINCE_VARIED] = 0
+        state_f[VARIED_RATIO] = ratio
+    if stat > flat_limit:
+        state_i[FLAT_RUN] = 0
+        return False, 0.0, 0.0
+    state_i[FLAT_RUN] += 1
+    flat_run = state_i[FLAT_RUN]
+    if n_hist <= window or flat_run <= window:
+        return False, 0.0, 0.0
+    tw = np.zeros(g)
+    nw = np.zeros(g)
+    cw = np.zeros(g)
+    for r in range(n_hist):
+        for k in range(g):
+            tw[k] += hist[r, 2 + k]
+            nw[k] += hist[r, 2 + g + k]
+            cw[k] += hist[r, 2 + 2 * g + k]
+    stat_w = _flatness(tw, nw, cw, tw.sum() / nw.sum(), noise, tolerance)[0]
+    if stat_w > flat_limit:
+        return False, 0.0, 0.0
+    var_r = pn.size * noise**2 * (1.0 + ratio * ratio) / (fn * fn)
+    drift = 3.0 * math.sqrt(2.0 * var_r) / ratio + tolerance
+    dlr = math.log(ratio / hist[0, 1])
+    dlf = math.log(fn / hist[0, 0])
+    steady_grip = abs(dlf) <= force_change
+    if steady_grip and dlr < -2.0 * drift:
+        state_i[SINCE_EVENT] = 0
+    else:
+        for r in range(n_hist - 1):
+            dlr_k = abs(math.log(ratio / hist[r, 1]))
+            dlf_k = abs(math.log(fn / hist[r, 0]))
+            if dlf_k > force_change and dlr_k > 0.5 * dlf_k:
+                state_i[SINCE_EVENT] = NEVER
+                return False, 0.0, 0.0
+            if dlr_k > drift:
+                return False, 0.0, 0.0
+        just_flat = (
+            flat_run <= window + 2
+            and state_i[SINCE_VARIED] <= flat_run + 3
+            and math.log(ratio / max(state_f[VARIED_RATIO], 1e-12)) > drift
+        )
+        if not steady_grip or just_flat:
+            state_i[SINCE_EVENT] = 0
+    if state_i[SINCE_EVENT] > memory:
+        return False, 0.0, 0.0
+    return True, ratio, var_r + (tolerance * ratio) ** 2
 
 
 _COMPILED = False
@@ -287,6 +394,11 @@ def compile_kernel() -> None:
     out = window_bound(fn, v, fn.copy(), v.copy(), 2, 0.002, 1e-6, pn, pt, 1, grid, 1e-3, 2.0, table)[0]
     out += frame_bound(grid, pn, pt, 1e-3, 2.0, table)
     equality_term(grid, pn, pt, w, 1e-3, out)
-    bands(pn, pt, 3)
+    hist = np.zeros((3, 2 + 3 * 3))
+    state_i = np.array([0, 0, NEVER, NEVER], dtype=np.int64)
+    state_f = np.zeros(1)
+    params = np.array([1e-3, 1.0, 0.1, 0.05, 0.3, 9.2, 18.4, 0.03])
+    for _ in range(4):
+        slide_test(pn, pt, hist, state_i, state_f, 3, 2, 15, params)
     log_ndtr(-30.0, table)
     _COMPILED = True

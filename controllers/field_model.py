@@ -54,6 +54,11 @@ class _SensorState:
     since_varied: int = _NEVER  # frames since the field's ratio clearly varied over the patch
     varied_ratio: float = 0.0  # the patch's ratio on that frame
     since_event: int = _NEVER  # frames since the last slide event (see _slide_test)
+    # the compiled path's form of the slide test's state (field_kernel.slide_test): the history as
+    # rows, the counts and the varied ratio
+    slide_hist: NDArray[np.float64] | None = None
+    slide_counts: NDArray[np.int64] | None = None
+    slide_varied: NDArray[np.float64] | None = None
     # the bound's window (see _bound_increment): per-point sums of |f_n| and of the tangential
     # vectors over the frames since the field last changed, and the previous frame's averages
     bound_sum_n: NDArray[np.float64] | None = None
@@ -257,6 +262,10 @@ class FieldObservationModel:
         object.__setattr__(self, "_noise_margin", (noise, float(config.bound_margin_sigmas)))
         object.__setattr__(self, "_flat_limit", _chi2_quantile(0.99, config.slide_groups - 1))
         object.__setattr__(self, "_varied_limit", _chi2_quantile(0.9999, config.slide_groups - 1))
+        slide = (noise, config.slide_weight, config.slide_min_ratio, config.slide_tolerance,
+                 config.slide_max_noise, self._flat_limit, self._varied_limit,
+                 config.slide_force_change)  # fmt: skip
+        object.__setattr__(self, "_slide_parameters", np.array(slide, dtype=np.float64))
 
     def __setattr__(self, name: str, value: Any) -> None:
         if name in _PARAMETERS:
@@ -291,18 +300,19 @@ class FieldObservationModel:
             self._state.pop(index, None)
 
     def _update_scores(self, index: int, s: SensorContact) -> NDArray[np.float64]:
+        st = self._state.get(index)
+        if st is not None and len(st.score) == len(s.point_normal_n):
+            st.age += 1
+            if st.age < self.window_frames:
+                return st.score
         v = (
             s.tangential_vectors[:, :2]
             if s.tangential_vectors is not None
             else np.zeros((len(s.point_normal_n), 2))
         )
-        st = self._state.get(index)
         if st is None or len(st.score) != len(v):
             st = _SensorState(v.copy(), 0, np.zeros(len(v)))
             self._state[index] = st
-            return st.score
-        st.age += 1
-        if st.age < self.window_frames:
             return st.score
         idx = np.flatnonzero(self._loaded(s))
         k = max(8, int(self.stick_fraction * len(idx)))
@@ -353,6 +363,8 @@ class FieldObservationModel:
         st = self._state[index]
         st.sliding = False
         g = self.slide_groups
+        if self._kernel is not None:
+            return self._slide_test_compiled(st, pn, pt)
         fn, ft = float(pn.sum()), float(pt.sum())
         ratio = ft / fn
         if self.slide_weight == 0.0 or len(pn) < 4 * g or ratio < self.slide_min_ratio:
@@ -426,15 +438,30 @@ class FieldObservationModel:
         st.sliding = True
         return ratio, var_r + (self.slide_tolerance * ratio) ** 2
 
+    def _slide_test_compiled(
+        self, st: _SensorState, pn: NDArray[np.float64], pt: NDArray[np.float64]
+    ) -> tuple[float, float] | None:
+        k = self._kernel
+        rows, cols = self.slide_window_frames + 1, 2 + 3 * self.slide_groups
+        if st.slide_counts is None or st.slide_varied is None:
+            st.slide_counts = np.array([0, 0, _NEVER, _NEVER], dtype=np.int64)
+            st.slide_varied = np.zeros(1)
+        if st.slide_hist is None or st.slide_hist.shape != (rows, cols):  # new, or the config changed
+            st.slide_hist = np.zeros((rows, cols))
+            st.slide_counts[k.HIST_LEN] = 0
+        sliding, ratio, var = k.slide_test(
+            pn, pt, st.slide_hist, st.slide_counts, st.slide_varied, self.slide_groups,
+            self.slide_window_frames, self.slide_memory_frames, self._slide_parameters,
+        )  # fmt: skip
+        st.sliding = bool(sliding)
+        return (float(ratio), float(var)) if sliding else None
+
     def _bands(
         self, pn: NDArray[np.float64], pt: NDArray[np.float64], g: int
     ) -> tuple[list[float], list[float], list[float]]:
         """(tangential sums, normal sums, point counts) of ``g`` bands of the points by load (rim ...
         core), sized as numpy.array_split sizes them."""
-        if self._kernel is not None:
-            bt_a, bn_a, bc_a = self._kernel.bands(pn, pt, g)
-            return bt_a.tolist(), bn_a.tolist(), bc_a.tolist()
-        order = np.argsort(pn)
+        order = np.argsort(pn, kind="stable")  # ties (equal loads) in index order, as the kernel does
         ps, ts = pn[order], pt[order]
         size, extra = divmod(len(pn), g)
         bounds = [0]

@@ -249,7 +249,8 @@ def test_the_parameters_are_a_frozen_config_apart_from_the_state():
 
 
 class _ReferenceBound(FieldObservationModel):
-    """The field model with its bound evaluated on the whole grid x point matrix."""
+    """The field model with its bound evaluated on the whole grid x point matrix (with
+    ``kernel="numpy"``: the compiled path does not go through ``_bound_sum``)."""
 
     def _bound_sum(self, grid, windows):
         return sum(w * self._bound_reference(grid, pn, pt, n) for pn, pt, n, w in windows)
@@ -258,7 +259,7 @@ class _ReferenceBound(FieldObservationModel):
 @pytest.mark.parametrize("frames", [1, 7, 30])
 def test_the_bound_on_violating_prefixes_equals_the_full_grid_evaluation(frames):
     rng = np.random.default_rng(frames)
-    model = FieldObservationModel()
+    model = FieldObservationModel(kernel="numpy")
     s = model.point_noise_n
     for _ in range(50):
         n = int(rng.integers(1, 300))
@@ -280,9 +281,8 @@ def test_the_filter_follows_the_reference_bound_tick_by_tick():
     """Same log-likelihoods within 1e-9 and the same estimates over a load ramp that opens a slip
     ring (the filter's random draws are seeded alike)."""
     runs = []
-    for cls in (FieldObservationModel, _ReferenceBound):
+    for model in (FieldObservationModel(kernel="numpy"), _ReferenceBound(kernel="numpy")):
         rng = np.random.default_rng(4)
-        model = cls()
         lls = []
         inner = model.log_likelihood
 

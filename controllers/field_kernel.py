@@ -10,7 +10,9 @@ that loops over the points once:
 * :func:`window_deviation` and :func:`window_bound`: the bound's window of averaged frames, and
   the change of its bound on the mu grid;
 * :func:`equality_term`: the slipping points' equality term;
-* :func:`slide_test`: the whole-patch sliding test on the field's load bands.
+* :func:`slide_test`: the whole-patch sliding test on the field's load bands;
+* :func:`particle_grid` and :func:`interpolate`: the mu grid over the particles, and the
+  likelihood interpolated from it to them (numpy.linspace and numpy.interp, bit for bit).
 
 ``log Phi(x)`` comes from :func:`log_ndtr`: on [-10, 0], where nearly all of a held field's
 violations lie, a piecewise polynomial fitted to ``scipy.special.log_ndtr`` when the module is
@@ -35,8 +37,11 @@ __all__ = [
     "LOG_NDTR_TABLE",
     "compile_kernel",
     "equality_term",
+    "frame_bound",
     "frame_points",
+    "interpolate",
     "log_ndtr",
+    "particle_grid",
     "slide_test",
     "window_bound",
     "window_deviation",
@@ -372,6 +377,62 @@ def slide_test(pn, pt, hist, state_i, state_f, groups, window, memory, params):
     return True, ratio, var_r + (tolerance * ratio) ** 2
 
 
+@njit(cache=True)
+def particle_grid(mu, points):
+    """``numpy.linspace(lo, max(hi, lo + 1e-9), points)`` over the particles' range [lo, hi]."""
+    lo = mu[0]
+    hi = mu[0]
+    for x in mu:
+        lo = min(lo, x)
+        hi = max(hi, x)
+    hi = max(hi, lo + 1e-9)
+    step = (hi - lo) / (points - 1)
+    grid = np.empty(points)
+    for i in range(points):
+        grid[i] = i * step + lo
+    grid[points - 1] = hi
+    return grid
+
+
+@njit(cache=True)
+def interpolate(x, grid, values):
+    """``numpy.interp(x, grid, values)`` for a uniform ``grid`` (as numpy computes it when the grid
+    is no longer than x: per-interval slopes, and the end values outside): the interval is found
+    from the spacing instead of a binary search."""
+    n = grid.size
+    slopes = np.empty(n - 1)
+    for i in range(n - 1):
+        slopes[i] = (values[i + 1] - values[i]) / (grid[i + 1] - grid[i])
+    inv_step = (n - 1) / (grid[n - 1] - grid[0])
+    out = np.empty(x.size)
+    for i in range(x.size):
+        v = x[i]
+        if math.isnan(v):
+            out[i] = v
+            continue
+        if v < grid[0]:
+            out[i] = values[0]
+            continue
+        if v > grid[n - 1]:
+            out[i] = values[n - 1]
+            continue
+        j = min(max(int((v - grid[0]) * inv_step), 0), n - 1)
+        while j > 0 and grid[j] > v:
+            j -= 1
+        while j < n - 1 and grid[j + 1] <= v:
+            j += 1
+        if j == n - 1 or grid[j] == v:
+            out[i] = values[j]
+            continue
+        r = slopes[j] * (v - grid[j]) + values[j]
+        if math.isnan(r):
+            r = slopes[j] * (v - grid[j + 1]) + values[j + 1]
+            if math.isnan(r) and values[j] == values[j + 1]:
+                r = values[j]
+        out[i] = r
+    return out
+
+
 _COMPILED = False
 
 
@@ -401,4 +462,5 @@ def compile_kernel() -> None:
     for _ in range(4):
         slide_test(pn, pt, hist, state_i, state_f, 3, 2, 15, params)
     log_ndtr(-30.0, table)
+    interpolate(fn, particle_grid(fn, 8), out)
     _COMPILED = True

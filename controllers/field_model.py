@@ -675,12 +675,17 @@ class FieldObservationModel:
         return ll - ll.max()
 
     def log_likelihood(self, mu: NDArray[np.float64], contact: GraspContact) -> NDArray[np.float64]:
-        lo, hi = float(mu.min()), float(mu.max())
-        grid = np.linspace(lo, max(hi, lo + 1e-9), self.grid_points)
+        k = self._kernel
+        if k is not None:
+            mu = _c(mu)
+            grid = k.particle_grid(mu, self.grid_points)
+        else:
+            lo, hi = float(mu.min()), float(mu.max())
+            grid = np.linspace(lo, max(hi, lo + 1e-9), self.grid_points)
         total = np.zeros(self.grid_points)
         for i, s in enumerate(contact.sensors):
             if s.in_contact:
                 total += self.sensor_log_likelihood(grid, s, i)
             else:
                 self.forget(i)
-        return np.interp(mu, grid, total)
+        return np.asarray(k.interpolate(mu, grid, total)) if k is not None else np.interp(mu, grid, total)

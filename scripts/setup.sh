@@ -22,8 +22,10 @@ if [ ! -f "$stamp" ]; then
     || { echo "setup: installation failed" >&2; exit 1; }
   rm -f .venv/.installed-*; touch "$stamp"
 fi
-# the twin's compiled tactile kernel: compiled once per machine (tens of seconds), then loaded from
-# numba's cache beside twin/sim/patch_kernel.py
+# the compiled kernels (the twin's tactile patches, the field-aware model's per-frame arithmetic):
+# compiled once per machine (tens of seconds), then loaded from numba's cache beside their sources
 .venv/bin/python -c "from twin.sim.patch import compile_kernel; compile_kernel()" \
   || { echo "setup: the tactile kernel did not compile" >&2; exit 1; }
+.venv/bin/python -c "from controllers.field_kernel import compile_kernel; compile_kernel()" \
+  || { echo "setup: the field model's kernel did not compile" >&2; exit 1; }
 echo "setup: .venv ready ($(.venv/bin/python --version))"

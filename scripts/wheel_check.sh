@@ -37,10 +37,10 @@ fi
 "$newest" -m venv "$work/venv-new"
 "$work/venv-new/bin/python" -m pip install -q --no-deps "$wheel"
 # (pip notes that the simulator's dependencies are missing: they are, on purpose)
-"$work/venv-new/bin/python" -m pip install -q numpy scipy filterpy pytest 2>&1 \
+"$work/venv-new/bin/python" -m pip install -q numpy scipy numba filterpy pytest 2>&1 \
   | grep -v -e "is ignored" -e "which is not installed" -e "dependency conflicts" || true
 cp -r "$root/tests" "$work/tests-new"
 (cd "$work/tests-new/.." && "$work/venv-new/bin/python" -m pytest -q -p no:cacheprovider \
-  tests-new/test_particle_filter.py tests-new/test_field_model.py tests-new/test_grasp.py \
+  tests-new/test_particle_filter.py tests-new/test_field_model.py tests-new/test_field_kernel.py tests-new/test_grasp.py \
   tests-new/test_contact.py tests-new/test_resampling.py tests-new/test_baseline.py | tail -n 1)
 echo "wheel_check: the controllers passed their tests on $("$newest" --version)"

@@ -216,3 +216,18 @@ def test_the_compiled_slide_test_takes_the_numpy_tests_branches_alike():
     # the walks do go through the test's outcomes: slides, fresh events, the "it sticks" reset
     assert "slide" in reached and ("event", 0) in reached and ("event", 99) in reached
     assert {("flat", 0), ("flat", 1), ("flat", 3)} <= reached
+
+
+def test_the_grid_and_the_interpolation_equal_numpys_bit_for_bit():
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        mu = rng.uniform(0.05, 1.5, int(rng.integers(1, 3000)))
+        if rng.random() < 0.2:
+            mu[:] = mu[0]  # a collapsed cloud: the grid spans 1e-9
+        points = int(rng.integers(8, 400))
+        lo, hi = float(mu.min()), float(mu.max())
+        grid = np.linspace(lo, max(hi, lo + 1e-9), points)
+        np.testing.assert_array_equal(fk.particle_grid(mu, points), grid)
+        values = rng.normal(0.0, 50.0, points)
+        x = np.concatenate([mu, grid, rng.uniform(lo - 0.1, hi + 0.1, 50)])  # on the nodes and outside
+        np.testing.assert_array_equal(fk.interpolate(x, grid, values), np.interp(x, grid, values))

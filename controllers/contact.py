@@ -29,6 +29,7 @@ and nothing downstream ever sees a NaN or inf, because a frame holding either is
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
@@ -70,7 +71,9 @@ def _as_points(name: str, value: ArrayLike) -> NDArray[np.float64]:
     arr = np.asarray(value, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] != 3 or arr.shape[0] == 0:
         raise InvalidFrameError(f"{name} must have shape (N, 3) with N >= 1, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    # a sum is finite unless a value is NaN or inf (or the sum overflows: then look point by point);
+    # one reduction instead of a mask and its test, on every frame of both sensors
+    if not math.isfinite(arr.sum()) and not np.isfinite(arr).all():
         bad = int(np.count_nonzero(~np.isfinite(arr).all(axis=1)))
         raise InvalidFrameError(f"{name} holds NaN or inf at {bad} point(s)")
     return arr
@@ -97,7 +100,7 @@ def _split(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """(normal part, tangential part, pressing component -f.n/|n|) of finite, same-shape f and n."""
     nn = np.einsum("ij,ij->i", n, n)
-    if np.any(nn < _NORMAL_MIN_NORM**2):
+    if nn.min() < _NORMAL_MIN_NORM**2:
         raise InvalidFrameError(
             f"normals has {int(np.count_nonzero(nn < _NORMAL_MIN_NORM**2))} zero-length vector(s)"
         )

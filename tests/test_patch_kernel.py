@@ -71,7 +71,10 @@ def _replay(recorded: Any, kernel: str) -> list[Any]:
             out.append(None)
             continue
         arrays = pm.sensor_arrays()
-        out.append((st.idx, st.stick, st.wrench_on_object, st.pad_force_n, st.force_on_object_n, arrays))
+        truth = (*pm.pad_normal_tangential_n(), pm.stick_fraction(), pm.slip_load_fraction())
+        out.append(
+            (st.idx, st.stick, st.wrench_on_object, st.pad_force_n, st.force_on_object_n, arrays, truth)
+        )
     return out
 
 
@@ -96,7 +99,28 @@ def test_compiled_kernel_matches_the_numpy_reference_point_by_point(shape: str) 
             np.testing.assert_allclose(fb, fa, rtol=0, atol=1e-9)
             np.testing.assert_allclose(db, da, rtol=0, atol=1e-9)
             np.testing.assert_allclose(nb, na, rtol=0, atol=1e-12)
+        # the noise-free truth per pad: F_n, F_t, stick fraction, slip load fraction
+        np.testing.assert_allclose(np.array(b[6]), np.array(a[6]), rtol=0, atol=1e-9)
     assert slipping > 100  # the recording reaches partial and full slip
+
+
+def test_the_compiled_measured_sums_equal_the_numpy_ones() -> None:
+    """GroundTruth.slip_points_force_n of a noisy frame: the sums over the slipping points."""
+    from twin.sim import patch_kernel
+    from twin.sim.backend import _measured_sums
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        n = int(rng.integers(1, 400))
+        normals = rng.normal(size=(n, 3))
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        force = rng.normal(0.0, 0.05, (n, 3))
+        mask = rng.random(n) < rng.random()
+        sigma = float(rng.choice([0.0, 5e-4, 0.05]))
+        ref = _measured_sums(force[mask], normals[mask], sigma)
+        np.testing.assert_allclose(
+            patch_kernel.measured_sums(force, normals, mask, sigma), ref, rtol=1e-12, atol=1e-15
+        )
 
 
 def test_unknown_kernel_is_refused() -> None:

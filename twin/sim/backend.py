@@ -46,6 +46,7 @@ from twin.config import Section, meta, parse
 from twin.errors import BackendStateError, TwinConfigError, brief
 from twin.objects import ObjectSpec, Schedule, ScheduleSpec, get_object, load_catalogue, parse_schedule
 from twin.rig_geometry import R_TOOL_PAD
+from twin.sim import patch_kernel
 from twin.sim.kinematics import GripperServo, TcpTrajectory
 from twin.sim.patch import ObjectGeometry, PadParams, PatchModel, _sum_cross, compile_kernel
 from twin.sim.world import GRAVITY_M_S2, TABLE_CENTRE_XY_M, TCP_OFFSET_M, SimWorld
@@ -506,8 +507,12 @@ class SimBackend(BackendBase):
         if self._slip_sums is None:
             sums = np.zeros(2)
             for frame, mask in zip(self._frames, self._slip_masks, strict=False):
-                force, normals = frame["3D_Forces"][mask], frame["3D_Normals"][mask]
-                sums += _measured_sums(force, normals, self.sensor_noise_n)
+                if self.patch.kernel == "numba":
+                    sums += patch_kernel.measured_sums(frame["3D_Forces"], frame["3D_Normals"], mask,
+                                                       self.sensor_noise_n)  # fmt: skip
+                else:
+                    force, normals = frame["3D_Forces"][mask], frame["3D_Normals"][mask]
+                    sums += _measured_sums(force, normals, self.sensor_noise_n)
             self._slip_sums = (float(sums[0]), float(sums[1]))
         return self._slip_sums
 

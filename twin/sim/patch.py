@@ -132,6 +132,8 @@ def compile_kernel() -> None:
                         implicit=implicit)  # fmt: skip
     pm.sensor_arrays()
     pm.step_linear(**state, external_wrench=np.zeros(6))
+    pm.stick_fraction()
+    _kernel.measured_sums(np.zeros((4, 3)), np.zeros((4, 3)), np.ones(4, dtype=np.bool_), 1e-3)
     _COMPILED = True
 
 
@@ -323,7 +325,7 @@ class PatchModel:
         self.anchors_obj = np.zeros((n2, 3))
         self.in_contact = np.zeros(n2, dtype=bool)
         self.last: PatchStep | None = None
-        self._normal_forces: tuple[PatchStep, NDArray[np.float64], int] | None = None
+        self._truth: tuple[PatchStep, NDArray[np.float64]] | None = None  # _pad_truth's, per step
         self._istate = np.zeros(7, dtype=np.int64)  # the compiled kernel's integer state
         self.last_P = np.zeros((n2, 3))
 
@@ -849,44 +851,47 @@ class PatchModel:
             out.append((force_g[sl] @ R, disp_g[sl] @ R * 1e3, normals_g[sl] @ R))
         return out
 
-    def _last_normal_forces(self) -> tuple[PatchStep, NDArray[np.float64], int] | None:
-        """(last step, per-point f_n,i, the number of its points on the left pad: they come first),
-        None without contact; computed once per step."""
+    def _pad_truth(self) -> NDArray[np.float64] | None:
+        """The last step's noise-free per-pad truth as rows of a 4 x 2 array (F_n, F_t, stick
+        fraction, slip load fraction; see :func:`twin.sim.patch_kernel.pad_truth`), None without
+        contact; computed once per step."""
         st = self.last
         if st is None or len(st.idx) == 0:
             return None
-        cached = self._normal_forces
+        cached = self._truth
         if cached is not None and cached[0] is st:
-            return cached
-        fn = np.einsum("ij,ij->i", st.force_on_object_n, st.normals)
-        self._normal_forces = (st, fn, int(np.searchsorted(st.idx, self.n_per_pad)))
-        return self._normal_forces
+            return cached[1]
+        k1 = int(np.searchsorted(st.idx, self.n_per_pad))  # the left pad's points come first
+        if self.kernel == "numba":
+            rows = _kernel.pad_truth(st.force_on_object_n, st.normals, st.stick, k1)
+        else:
+            fn = np.einsum("ij,ij->i", st.force_on_object_n, st.normals)
+            ft = np.linalg.norm(st.force_on_object_n - fn[:, None] * st.normals, axis=1)
+            rows = np.zeros((4, 2))
+            for k, sl in enumerate((slice(0, k1), slice(k1, None))):
+                a = np.abs(fn[sl])
+                tot = float(a.sum())
+                cnt = len(st.stick[sl])
+                rows[:, k] = (
+                    float(fn[sl].sum()),
+                    float(ft[sl].sum()),
+                    float(np.count_nonzero(st.stick[sl])) / cnt if cnt else 1.0,
+                    float(a[~st.stick[sl]].sum()) / tot if tot > 0.0 else 0.0,
+                )
+        self._truth = (st, rows)
+        return rows
 
     def pad_normal_tangential_n(self) -> tuple[tuple[float, float], tuple[float, float]]:
         """Per pad (F_n = sum f_n,i, F_t = sum |f_t,i|) of the last step, noise-free."""
-        last = self._last_normal_forces()
-        if last is None:
+        rows = self._pad_truth()
+        if rows is None:
             return (0.0, 0.0), (0.0, 0.0)
-        st, fn, k1 = last
-        ft = np.linalg.norm(st.force_on_object_n - fn[:, None] * st.normals, axis=1)
-        return (
-            (float(fn[:k1].sum()), float(fn[k1:].sum())),
-            (float(ft[:k1].sum()), float(ft[k1:].sum())),
-        )
+        return (float(rows[0, 0]), float(rows[0, 1])), (float(rows[1, 0]), float(rows[1, 1]))
 
     def slip_load_fraction(self) -> tuple[float, float]:
         """Per pad, the share of F_n carried by the slipping points (0.0 without contact)."""
-        last = self._last_normal_forces()
-        if last is None:
-            return (0.0, 0.0)
-        st, fn, k1 = last
-        out = [0.0, 0.0]
-        for k, sl in enumerate((slice(0, k1), slice(k1, None))):
-            a = np.abs(fn[sl])
-            tot = float(a.sum())
-            if tot > 0.0:
-                out[k] = float(a[~st.stick[sl]].sum()) / tot
-        return (out[0], out[1])
+        rows = self._pad_truth()
+        return (0.0, 0.0) if rows is None else (float(rows[3, 0]), float(rows[3, 1]))
 
     def slipping_points(self) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
         """Per pad, a mask over its grid points: True where the point is in contact and slips."""
@@ -899,13 +904,5 @@ class PatchModel:
 
     def stick_fraction(self) -> tuple[float, float]:
         """Fraction of the points in contact that stick, per pad (1.0 without contact)."""
-        st = self.last
-        out = [1.0, 1.0]
-        if st is None or len(st.idx) == 0:
-            return (1.0, 1.0)
-        k1 = int(np.searchsorted(st.idx, self.n_per_pad))  # the left pad's points come first
-        for k, sl in enumerate((slice(0, k1), slice(k1, None))):
-            cnt = len(st.stick[sl])
-            if cnt:
-                out[k] = float(np.count_nonzero(st.stick[sl])) / cnt
-        return (out[0], out[1])
+        rows = self._pad_truth()
+        return (1.0, 1.0) if rows is None else (float(rows[2, 0]), float(rows[2, 1]))

@@ -568,3 +568,52 @@ def sensor_arrays(idx, f_on_object, Nc, N_g, pad_rot_g, kn_pad, kt_pad):
             disp[p, j, b] = (d0 * R[0, b] + d1 * R[1, b] + d2 * R[2, b]) * 1e3
             normals[p, j, b] = n0 * R[0, b] + n1 * R[1, b] + n2_ * R[2, b]
     return force, disp, normals
+
+
+@njit(cache=True)
+def pad_truth(force_on_object, normals, stick, k1):
+    """Per pad of a step's contact points (the left pad's ``k1`` come first), as rows of a 4 x 2
+    array: F_n = sum f_n,i; F_t = sum |f_t,i|; the fraction of its points that stick (1 without
+    points); the share of sum |f_n,i| on the slipping points (0 without load). The noise-free
+    truth of :meth:`PatchModel.pad_normal_tangential_n`, ``stick_fraction`` and
+    ``slip_load_fraction`` in one pass."""
+    out = np.zeros((4, 2))
+    count = np.zeros(2)
+    stuck = np.zeros(2)
+    load = np.zeros(2)
+    slip_load = np.zeros(2)
+    for i in range(force_on_object.shape[0]):
+        p = 0 if i < k1 else 1
+        f0, f1, f2 = force_on_object[i, 0], force_on_object[i, 1], force_on_object[i, 2]
+        n0, n1, n2 = normals[i, 0], normals[i, 1], normals[i, 2]
+        fn = f0 * n0 + f1 * n1 + f2 * n2
+        t0, t1, t2 = f0 - fn * n0, f1 - fn * n1, f2 - fn * n2
+        out[0, p] += fn
+        out[1, p] += math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+        count[p] += 1.0
+        load[p] += abs(fn)
+        if stick[i]:
+            stuck[p] += 1.0
+        else:
+            slip_load[p] += abs(fn)
+    for p in range(2):
+        out[2, p] = stuck[p] / count[p] if count[p] > 0.0 else 1.0
+        out[3, p] = slip_load[p] / load[p] if load[p] > 0.0 else 0.0
+    return out
+
+
+@njit(cache=True)
+def measured_sums(force, normals, mask, sigma):
+    """(sum |f_t,i|, sum |f_n,i|) over the points of ``mask`` of a measured (noisy) frame, |f_t,i|
+    de-biased in the square for 2-D Gaussian noise of ``sigma`` per component."""
+    st = 0.0
+    sn = 0.0
+    for i in range(force.shape[0]):
+        if mask[i]:
+            f0, f1, f2 = force[i, 0], force[i, 1], force[i, 2]
+            n0, n1, n2 = normals[i, 0], normals[i, 1], normals[i, 2]
+            fn = f0 * n0 + f1 * n1 + f2 * n2
+            t0, t1, t2 = f0 - fn * n0, f1 - fn * n1, f2 - fn * n2
+            st += math.sqrt(max(t0 * t0 + t1 * t1 + t2 * t2 - 2.0 * sigma * sigma, 0.0))
+            sn += abs(fn)
+    return st, sn

@@ -73,7 +73,7 @@ def _as_points(name: str, value: ArrayLike) -> NDArray[np.float64]:
         raise InvalidFrameError(f"{name} must have shape (N, 3) with N >= 1, got {arr.shape}")
     # a sum is finite unless a value is NaN or inf (or the sum overflows: then look point by point);
     # one reduction instead of a mask and its test, on every frame of both sensors
-    if not math.isfinite(arr.sum()) and not np.isfinite(arr).all():
+    if not math.isfinite(np.add.reduce(arr, axis=None)) and not np.isfinite(arr).all():
         bad = int(np.count_nonzero(~np.isfinite(arr).all(axis=1)))
         raise InvalidFrameError(f"{name} holds NaN or inf at {bad} point(s)")
     return arr

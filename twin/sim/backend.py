@@ -488,15 +488,17 @@ class SimBackend(BackendBase):
         self._held = held
 
     def _object_in_pads(self, obj_pos: F64) -> F64:
+        """The object's position in each sensor frame (2 x 3): (obj_pos - pos_k) @ rot_k."""
         rot, pos = self._pad_poses()
-        return np.einsum("kji,kj->ki", rot, obj_pos - pos)
+        return np.matmul((obj_pos - pos)[:, None, :], rot)[:, 0, :]
 
     def _slip_mm(self, obj_pos: F64) -> tuple[float, float]:
-        if self._grasp_ref is None:
+        """How far the object has moved in each pad's plane since the grasp began [mm]."""
+        ref = self._grasp_ref
+        if ref is None:
             return (0.0, 0.0)
-        d = (self._object_in_pads(obj_pos) - self._grasp_ref)[:, :2] * 1e3
-        s = np.linalg.norm(d, axis=1)
-        return (float(s[0]), float(s[1]))
+        (x0, y0, _), (x1, y1, _) = ((self._object_in_pads(obj_pos) - ref) * 1e3).tolist()
+        return (math.sqrt(x0 * x0 + y0 * y0), math.sqrt(x1 * x1 + y1 * y1))
 
     def _pad_fn_ft(self) -> tuple[tuple[float, float], tuple[float, float]]:
         return self.patch.pad_normal_tangential_n()
@@ -542,7 +544,7 @@ class SimBackend(BackendBase):
                     "3D_Displacements": disp,
                     "3D_Normals": normals,
                     "3D_Forces": force,
-                    "3D_ResultantForce": force.sum(axis=0, keepdims=True),
+                    "3D_ResultantForce": np.add.reduce(force, axis=0, keepdims=True),  # = force.sum(...)
                     "3D_ResultantMoment": _sum_cross(positions, force)[None, :],
                 }
             )

@@ -101,6 +101,7 @@ class TcpTrajectory:
         self.lin_vel = np.zeros(3)
         self.ang_vel = np.zeros(3)
         self.lin_acc = np.zeros(3)
+        self._acc_zero = True  # lin_acc is zeros (idle steps then skip resetting it)
         self._mode = "idle"
         self._p: dict[str, Any] = {}  # mode parameters
         self._rv_of: F64 | None = None
@@ -155,6 +156,8 @@ class TcpTrajectory:
             dir=direction,
             L=length,
             drv=drv,
+            moves=bool(direction.any()),  # (asked every step otherwise)
+            turns=bool(drv.any()),
             prof=prof,
             v0=min(v0, speed),
             a=acceleration,
@@ -191,8 +194,9 @@ class TcpTrajectory:
     def update(self, dt: float) -> None:
         m = self._mode
         if m == "idle":
-            if self.lin_acc.any():
+            if not self._acc_zero:
                 self.lin_acc = np.zeros(3)
+                self._acc_zero = True
             return
         v_old = self.lin_vel.copy()
         if m == "moveL":
@@ -216,6 +220,7 @@ class TcpTrajectory:
             self.pos = self.pos + self.lin_vel * dt
             self.rot = rotvec_to_matrix(self.ang_vel * dt) @ self.rot
         self.lin_acc = (self.lin_vel - v_old) / dt
+        self._acc_zero = False
 
     def _track(self, v_des: F64, w_des: F64, acc: float, dt: float) -> None:
         self.lin_vel = self.lin_vel + _clip_norm(v_des - self.lin_vel, acc * dt)
@@ -239,8 +244,8 @@ class TcpTrajectory:
             s, sd = L, 0.0
         s = min(s, L)
         frac = s / L
-        self.pos = p["p0"] + p["dir"] * (frac * L if p["dir"].any() else 0.0)
-        if p["drv"].any():
+        self.pos = p["p0"] + p["dir"] * (frac * L if p["moves"] else 0.0)
+        if p["turns"]:
             self.rot = rotvec_to_matrix(p["drv"] * frac) @ p["R0"]
         else:  # a pure translation keeps the start's rotation (the same matrix, not recomputed)
             self.rot = p["R0"]

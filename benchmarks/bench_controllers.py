@@ -5,12 +5,14 @@
 Figures, all from this one run on this machine:
 * one full control tick: two 20x20 Tac3D frames -> contact metrics -> filter update (M=1000)
   -> controller step -> Robotiq command; median and p99;
-* the filter update alone at M = 1000 and M = 10 000;
+* the filter update alone at M = 1000 and M = 10 000, and with the field-aware model (its compiled
+  path, and its numpy reference path) against the paper's;
 * in the same run, a literal per-particle Python loop of Algorithm 1 and a vectorised version
   built on filterpy's ``systematic_resample``, and the ratios against ours;
 * the filter-versus-exact-grid posterior error on a fixed observation sequence (M = 1000).
 
-Targets: tick median <= 0.2 ms and p99 <= 1 ms; vectorised >= 20x the literal loop.
+Targets: tick median <= 0.2 ms and p99 <= 1 ms; vectorised >= 20x the literal loop; the field-aware
+update <= 3x the paper filter's.
 Timing is noisy on shared machines: compare the ratios, which come from the same run.
 """
 
@@ -88,12 +90,15 @@ def bench_filter(m: int, n: int) -> float:
     return float(np.median(_time(lambda: pf.update(contact), n)))
 
 
-def bench_field_filter(m: int, n: int) -> float:
-    """The field-aware model's update on a varying load (its slip cues keep per-sensor history)."""
+def bench_field_filter(m: int, n: int, kernel: str = "numba") -> float:
+    """The field-aware model's update on a varying load (its slip cues keep per-sensor history), with
+    its compiled per-frame arithmetic or the numpy reference."""
     rng = np.random.default_rng(5)
     contacts = [grasp_contact(_frames(rng, 4.0, 1.2 + 0.3 * np.sin(i / 5))) for i in range(64)]
     pf = ParticleFilter(
-        FieldObservationModel(point_noise_n=0.002), FilterConfig(n_particles=m), rng=np.random.default_rng(3)
+        FieldObservationModel(point_noise_n=0.002, kernel=kernel),
+        FilterConfig(n_particles=m),
+        rng=np.random.default_rng(3),
     )
     state = {"i": 0}
 
@@ -208,14 +213,17 @@ def main() -> None:
     paper = [bench_filter(1000, n)]
     res["filter_field_m1000_us"] = bench_field_filter(1000, n)
     paper.append(bench_filter(1000, n))
+    res["filter_field_numpy_m1000_us"] = bench_field_filter(1000, max(n // 3, 50), kernel="numpy")
     res["filter_m1000_us"] = float(np.mean(paper))
     res["filter_m10000_us"] = bench_filter(10000, max(n // 5, 50))
     res["field_vs_paper_x"] = res["filter_field_m1000_us"] / res["filter_m1000_us"]
+    res["field_numpy_vs_paper_x"] = res["filter_field_numpy_m1000_us"] / res["filter_m1000_us"]
     res["field_vs_paper_ok"] = str(res["field_vs_paper_x"] <= 3.0)
     print(
         f"filter update: M=1000 {res['filter_m1000_us']:.1f} us, M=10000 {res['filter_m10000_us']:.1f} us; "
         f"field-aware model, M=1000: {res['filter_field_m1000_us']:.1f} us = "
-        f"{res['field_vs_paper_x']:.1f}x the paper filter (target <= 3)"
+        f"{res['field_vs_paper_x']:.1f}x the paper filter (target <= 3); with its numpy reference path "
+        f"{res['filter_field_numpy_m1000_us']:.1f} us = {res['field_numpy_vs_paper_x']:.1f}x"
     )
     res.update(bench_same_work(1000, 60 if args.quick else 300))
     print(

@@ -16,11 +16,12 @@ that loops over the points once:
 
 ``log Phi(x)`` comes from :func:`log_ndtr`: on [-10, 0], where nearly all of a held field's
 violations lie, a piecewise polynomial fitted to ``scipy.special.log_ndtr`` when the module is
-imported (:data:`LOG_NDTR_TABLE`; a third of the cost of erfc and log, and within about 10 units in
-the last place of scipy's value, which the tests check); below, from erfc and its asymptotic series.
-The functions are compiled on first use and cached
-on disk (numba's ``cache=True``); :func:`compile_kernel` does that once per process, before a
-control loop's first tick.
+imported (:data:`LOG_NDTR_TABLE`: a third of the cost of erfc and log, and within 8 units in the
+last place of scipy's value on a dense sweep, which the tests check); below, from erfc and its
+asymptotic series.
+
+The functions are compiled on first use and cached on disk (numba's ``cache=True``);
+:func:`compile_kernel` does that once per process, before a control loop's first tick.
 """
 
 from __future__ import annotations

@@ -582,8 +582,7 @@ class FieldObservationModel:
             return self._bound(grid, pn, pt, 1)
         st = self._state[index]
         fn = s.point_normal_n
-        s2 = self.point_noise_n**2
-        floor = self.min_load_sigmas * self.point_noise_n
+        floor, s2 = self._frame_constants[:2]  # as floats, whatever the config's types
         if st.bound_sum_n is None or st.bound_sum_v is None or len(st.bound_sum_n) != len(fn):
             st.bound_sum_n, st.bound_sum_v = np.zeros(len(fn)), np.zeros(v.shape)
             st.bound_count, st.bound_prev = 0, None

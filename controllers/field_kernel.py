@@ -68,7 +68,9 @@ def _log_ndtr_table() -> NDArray[np.float64]:
     for i in range(pieces):
         centre = _TABLE_LO + (i + 0.5) * _TABLE_H
         fit = chebyshev.chebfit(u, _scipy_log_ndtr(centre + 0.5 * _TABLE_H * u), _TABLE_DEGREE)
-        table[i] = chebyshev.cheb2poly(fit)
+        monomials = chebyshev.cheb2poly(fit)  # trailing zeros are trimmed: pad them back
+        table[i] = 0.0
+        table[i, : len(monomials)] = monomials
     return table
 
 

@@ -123,6 +123,23 @@ def test_the_compiled_measured_sums_equal_the_numpy_ones() -> None:
         )
 
 
+def test_the_compiled_resultants_equal_the_numpy_ones() -> None:
+    """A frame's resultant force (the same sum, bit for bit) and moment (within rounding)."""
+    from twin.sim import patch_kernel
+    from twin.sim.patch import _sum_cross
+
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        n = int(rng.integers(1, 400))
+        positions, force = rng.normal(0.0, 10.0, (n, 3)), rng.normal(0.0, 0.05, (n, 3))
+        f, m = patch_kernel.resultants(positions, force)
+        np.testing.assert_array_equal(f, force.sum(axis=0, keepdims=True))
+        np.testing.assert_allclose(
+            m, np.cross(positions, force).sum(axis=0, keepdims=True), rtol=1e-12, atol=1e-12
+        )
+        np.testing.assert_allclose(m[0], _sum_cross(positions, force), rtol=1e-12, atol=1e-12)
+
+
 def test_unknown_kernel_is_refused() -> None:
     with pytest.raises(TwinConfigError, match="tactile kernel"):
         PatchModel(PadParams(), ObjectGeometry("sphere", {"radius_m": 0.03}), kernel="fortran")

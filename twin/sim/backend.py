@@ -533,6 +533,11 @@ class SimBackend(BackendBase):
             if self.displacement_noise_mm > 0:
                 disp = disp + rng.normal(0.0, self.displacement_noise_mm, size=disp.shape)
             positions = self.patch.ref_mm + disp
+            if self.patch.kernel == "numba":
+                resultant_force, resultant_moment = patch_kernel.resultants(positions, force)
+            else:
+                resultant_force = np.add.reduce(force, axis=0, keepdims=True)  # = force.sum(axis=0, ...)
+                resultant_moment = _sum_cross(positions, force)[None, :]
             frames.append(
                 {
                     "SN": SENSOR_SERIALS[k],
@@ -544,8 +549,8 @@ class SimBackend(BackendBase):
                     "3D_Displacements": disp,
                     "3D_Normals": normals,
                     "3D_Forces": force,
-                    "3D_ResultantForce": np.add.reduce(force, axis=0, keepdims=True),  # = force.sum(...)
-                    "3D_ResultantMoment": _sum_cross(positions, force)[None, :],
+                    "3D_ResultantForce": resultant_force,
+                    "3D_ResultantMoment": resultant_moment,
                 }
             )
         self._frames = tuple(frames)

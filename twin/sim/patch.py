@@ -134,6 +134,7 @@ def compile_kernel() -> None:
     pm.step_linear(**state, external_wrench=np.zeros(6))
     pm.stick_fraction()
     _kernel.measured_sums(np.zeros((4, 3)), np.zeros((4, 3)), np.ones(4, dtype=np.bool_), 1e-3)
+    _kernel.resultants(np.zeros((4, 3)), np.zeros((4, 3)))
     _COMPILED = True
 
 

@@ -617,3 +617,21 @@ def measured_sums(force, normals, mask, sigma):
             st += math.sqrt(max(t0 * t0 + t1 * t1 + t2 * t2 - 2.0 * sigma * sigma, 0.0))
             sn += abs(fn)
     return st, sn
+
+
+@njit(cache=True)
+def resultants(positions, force):
+    """A frame's ``3D_ResultantForce`` (sum_i f_i) and ``3D_ResultantMoment`` (sum_i r_i x f_i), each
+    1 x 3, in one pass over its points."""
+    f = np.zeros((1, 3))
+    m = np.zeros((1, 3))
+    for i in range(force.shape[0]):
+        r0, r1, r2 = positions[i, 0], positions[i, 1], positions[i, 2]
+        f0, f1, f2 = force[i, 0], force[i, 1], force[i, 2]
+        f[0, 0] += f0
+        f[0, 1] += f1
+        f[0, 2] += f2
+        m[0, 0] += r1 * f2 - r2 * f1
+        m[0, 1] += r2 * f0 - r0 * f2
+        m[0, 2] += r0 * f1 - r1 * f0
+    return f, m

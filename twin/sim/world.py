@@ -193,13 +193,18 @@ class SimWorld:
 
     def table_force(self) -> tuple[F64, bool]:
         """(force of the table on the object at the last step (N, world), whether they touch)."""
-        f = np.zeros(3)
+        fx = fy = fz = 0.0
         cps = pb.getContactPoints(self.object, self.table, physicsClientId=self.cid)
         for cp in cps:
             # normal on B (table) points towards A (object); friction forces are reported along the
             # lateral directions as the force on A negated (checked in tests/test_sim_backend.py).
-            f += cp[9] * np.asarray(cp[7]) - cp[10] * np.asarray(cp[11]) - cp[12] * np.asarray(cp[13])
-        return f, len(cps) > 0
+            # In floats, component by component: the same operations as on arrays, without them.
+            fn, f1, f2 = cp[9], cp[10], cp[12]
+            (nx, ny, nz), (ax, ay, az), (bx, by, bz) = cp[7], cp[11], cp[13]
+            fx += fn * nx - f1 * ax - f2 * bx
+            fy += fn * ny - f1 * ay - f2 * by
+            fz += fn * nz - f1 * az - f2 * bz
+        return np.array([fx, fy, fz]), len(cps) > 0
 
     def object_on_table(self) -> bool:
         return len(pb.getContactPoints(self.object, self.table, physicsClientId=self.cid)) > 0

@@ -38,11 +38,11 @@ __all__ = [
     "LOG_NDTR_TABLE",
     "compile_kernel",
     "equality_term",
-    "frame_bound",
     "frame_points",
     "interpolate",
     "log_ndtr",
     "particle_grid",
+    "points_bound",
     "slide_test",
     "window_bound",
     "window_deviation",
@@ -223,10 +223,11 @@ def window_bound(fn, v, sum_n, sum_v, n, floor, s2, prev_pn, prev_pt, prev_n, gr
 
 
 @njit(cache=True)
-def frame_bound(grid, pn, pt, noise, margin, table):
-    """The bound of one frame's points on ``grid`` (no window: a sensor without tangential vectors)."""
+def points_bound(grid, pn, pt, frames, noise, margin, table):
+    """The bound on ``grid`` of points whose magnitudes are averages over ``frames`` frames (a
+    sensor without tangential vectors has no window: one frame)."""
     out = np.zeros(grid.size)
-    _bound_add(grid, pn, pt, 1.0, 1.0, noise, margin, table, out)
+    _bound_add(grid, pn, pt, frames, 1.0, noise, margin, table, out)
     return out
 
 
@@ -456,7 +457,7 @@ def compile_kernel() -> None:
     window_deviation(fn, v, fn.copy(), v.copy(), 1, 0.002)
     table = LOG_NDTR_TABLE
     out = window_bound(fn, v, fn.copy(), v.copy(), 2, 0.002, 1e-6, pn, pt, 1, grid, 1e-3, 2.0, table)[0]
-    out += frame_bound(grid, pn, pt, 1e-3, 2.0, table)
+    out += points_bound(grid, pn, pt, 1.0, 1e-3, 2.0, table)
     equality_term(grid, pn, pt, w, 1e-3, out)
     hist = np.zeros((3, 2 + 3 * 3))
     state_i = np.array([0, 0, NEVER, NEVER], dtype=np.int64)

@@ -478,9 +478,11 @@ class FieldObservationModel:
     ) -> NDArray[np.float64]:
         """Sum over points of the soft bound |f_t,i| <= mu |f_n,i| on ``grid``, for per-point
         magnitudes averaged over ``frames`` frames (their noise is sigma / sqrt(frames))."""
-        if self._kernel is not None and frames == 1:
-            k = self._kernel
-            return np.asarray(k.frame_bound(grid, pn, pt, *self._noise_margin, k.LOG_NDTR_TABLE))
+        k = self._kernel
+        if k is not None:
+            return np.asarray(
+                k.points_bound(grid, pn, pt, float(frames), *self._noise_margin, k.LOG_NDTR_TABLE)
+            )
         return self._bound_sum(grid, ((pn, pt, frames, 1.0),))
 
     def _bound_sum(
@@ -583,16 +585,18 @@ class FieldObservationModel:
         st = self._state[index]
         fn = s.point_normal_n
         floor, s2 = self._frame_constants[:2]  # as floats, whatever the config's types
+        k = self._kernel
+        if k is not None:
+            fn, v = _c(fn), _c(v)
         if st.bound_sum_n is None or st.bound_sum_v is None or len(st.bound_sum_n) != len(fn):
             st.bound_sum_n, st.bound_sum_v = np.zeros(len(fn)), np.zeros(v.shape)
             st.bound_count, st.bound_prev = 0, None
         n = st.bound_count
-        k = self._kernel
         if n > 0:
             # does this frame belong to the window? chi-square of its deviation from the
             # window's averages (3 components a point, each of variance sigma^2 (1 + 1/n))
             if k is not None:
-                d2, dof = k.window_deviation(_c(fn), _c(v), st.bound_sum_n, st.bound_sum_v, n, floor)
+                d2, dof = k.window_deviation(fn, v, st.bound_sum_n, st.bound_sum_v, n, floor)
             else:
                 mean_n = st.bound_sum_n / n
                 m = (fn > floor) | (mean_n > floor)
@@ -607,7 +611,7 @@ class FieldObservationModel:
         if k is not None:
             prev_pn, prev_pt, prev_n = st.bound_prev if st.bound_prev is not None else (pn, pt, 0)
             ll, pn_w, pt_w = k.window_bound(
-                _c(fn), _c(v), st.bound_sum_n, st.bound_sum_v, n + 1, floor, s2, prev_pn, prev_pt, prev_n,
+                fn, v, st.bound_sum_n, st.bound_sum_v, n + 1, floor, s2, prev_pn, prev_pt, prev_n,
                 grid, *self._noise_margin, k.LOG_NDTR_TABLE,
             )  # fmt: skip
             st.bound_count = n + 1

@@ -70,8 +70,10 @@ def test_the_compiled_window_bound_equals_the_full_grid_evaluation(frames):
                 scale += np.abs(ref_prev).max()
                 ref = ref - ref_prev
             np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9 + 1e-12 * scale)
-        one = fk.frame_bound(grid, pn_w, pt_w, s, model.bound_margin_sigmas, fk.LOG_NDTR_TABLE)
-        ref = model._bound_reference(grid, pn_w, pt_w, 1)
+        one = fk.points_bound(
+            grid, pn_w, pt_w, float(frames), s, model.bound_margin_sigmas, fk.LOG_NDTR_TABLE
+        )
+        ref = model._bound_reference(grid, pn_w, pt_w, frames)
         np.testing.assert_allclose(one, ref, rtol=0, atol=1e-9 + 1e-12 * np.abs(ref).max())
 
 

@@ -536,7 +536,7 @@ class SimBackend(BackendBase):
             if self.patch.kernel == "numba":
                 resultant_force, resultant_moment = patch_kernel.resultants(positions, force)
             else:
-                resultant_force = np.add.reduce(force, axis=0, keepdims=True)  # = force.sum(axis=0, ...)
+                resultant_force = force.sum(axis=0, keepdims=True)
                 resultant_moment = _sum_cross(positions, force)[None, :]
             frames.append(
                 {

@@ -314,6 +314,24 @@ def full_step(
     return idx, stick, pts, out
 
 
+@njit(cache=True, inline="always")
+def _implicit_solve(A_inv, H, W_end0, rhs, dt, dV):
+    """The implicit step's velocity change dV = A^-1 (dt rhs), written into ``dV``, and the
+    end-of-step wrench W_end0 - H dV / dt it leaves (returned)."""
+    for a in range(6):
+        acc = 0.0
+        for b in range(6):
+            acc += A_inv[a, b] * (dt * rhs[b])
+        dV[a] = acc
+    W_end = np.empty(6)
+    for a in range(6):
+        acc = 0.0
+        for b in range(6):
+            acc += H[a, b] * dV[b]
+        W_end[a] = W_end0[a] - acc / dt
+    return W_end
+
+
 @njit(cache=True)
 def _implicit(
     W, F1, fn, r, Nc, vrel, ka, ca, n_stick, x, Ro, Rg, w_o, w_g, c0, mu, dt, mass, inertia_diag,
@@ -409,17 +427,7 @@ def _implicit(
         for a in range(3):
             rhs[a] += _vR(ext, Rg, a)
             rhs[3 + a] += ext[3] * Rg[0, a] + ext[4] * Rg[1, a] + ext[5] * Rg[2, a]
-    for a in range(6):
-        acc = 0.0
-        for b in range(6):
-            acc += A_inv[a, b] * (dt * rhs[b])
-        last_dV[a] = acc
-    W_end = np.empty(6)
-    for a in range(6):
-        acc = 0.0
-        for b in range(6):
-            acc += H[a, b] * last_dV[b]
-        W_end[a] = W_end0[a] - acc / dt
+    W_end = _implicit_solve(A_inv, H, W_end0, rhs, dt, last_dV)
     F1_end = np.empty(3)
     for a in range(3):
         F1_end[a] = F1[a] + 0.5 * (W_end[a] - W[a])
@@ -510,18 +518,7 @@ def linear_step(
     for a in range(3):
         rhs[a] = W_end0[a] + (_vR(ext, Rg, a))
         rhs[3 + a] = W_end0[3 + a] + (ext[3] * Rg[0, a] + ext[4] * Rg[1, a] + ext[5] * Rg[2, a])
-    dV = np.empty(6)
-    for a in range(6):
-        acc = 0.0
-        for b in range(6):
-            acc += A_inv[a, b] * (dt * rhs[b])
-        dV[a] = acc
-    W_end = np.empty(6)
-    for a in range(6):
-        acc = 0.0
-        for b in range(6):
-            acc += H[a, b] * dV[b]
-        W_end[a] = W_end0[a] - acc / dt
+    W_end = _implicit_solve(A_inv, H, W_end0, rhs, dt, np.empty(6))
     for j in range(3):
         F_end = Rg[j, 0] * W_end[0] + Rg[j, 1] * W_end[1] + Rg[j, 2] * W_end[2]
         F1 = lin[6 + j] + 0.5 * (F_end - lin[j])

@@ -312,3 +312,64 @@ def test_ur5e_urdf_matches_the_official_dh_and_ik_reaches_the_tcp():
     tcp = pos + R[:, 2] * 0.15
     assert np.allclose(tcp, obs.arm.tcp_pose[:3], atol=1e-3)
     be.close()
+
+
+@pytest.mark.parametrize("kernel", ["numba", "numpy"])
+@pytest.mark.parametrize("noise", [(0.002, 0.001), (0.002, 0.0), (0.0, 0.001)])
+def test_a_frame_is_the_noise_free_field_plus_one_normal_draw_per_array(kernel, noise):
+    """The twin draws a frame's noise in one call; the frame is what a Generator.normal call per
+    array (each pad's forces, then its displacements) added to the patch's arrays gives, bit for bit."""
+    sf, sd = noise
+    be = _backend(object="cup", tactile_kernel=kernel, sensor_noise_n=sf, displacement_noise_mm=sd,
+                  update_arm_ik=False)  # fmt: skip
+    _grasp(be, be.spec.contact_threshold_n, extra_counts=2)
+    clean = be.patch.sensor_arrays()
+    assert any(np.abs(f).sum() > 0 for f, _, _ in clean), "no contact to test on"
+    ref_rng = np.random.Generator(np.random.PCG64())
+    ref_rng.bit_generator.state = be._rng.bit_generator.state
+    be._emit_frame()
+    for frame, (force, disp, normals) in zip(be._frames, clean, strict=True):
+        if sf > 0:
+            force = force + ref_rng.normal(0.0, sf, size=force.shape)
+        if sd > 0:
+            disp = disp + ref_rng.normal(0.0, sd, size=disp.shape)
+        np.testing.assert_array_equal(frame["3D_Forces"], force)
+        np.testing.assert_array_equal(frame["3D_Displacements"], disp)
+        np.testing.assert_array_equal(frame["3D_Normals"], normals)
+        np.testing.assert_array_equal(frame["3D_Positions"], be.patch.ref_mm + disp)
+        np.testing.assert_array_equal(frame["3D_ResultantForce"], force.sum(axis=0, keepdims=True))
+        np.testing.assert_allclose(frame["3D_ResultantMoment"][0],
+                                   np.cross(be.patch.ref_mm + disp, force).sum(axis=0), atol=1e-12)  # fmt: skip
+    # the stream moves on by exactly those draws
+    assert be._rng.bit_generator.state == ref_rng.bit_generator.state
+    be.close()
+
+
+def test_the_scene_arm_follows_the_tcp_and_ik_runs_only_when_it_moves(monkeypatch):
+    be = _backend(object="cup")
+    calls = []
+    ik = be.world.arm_ik
+    monkeypatch.setattr(be.world, "arm_ik", lambda *a: calls.append(1) or ik(*a))
+    obs = be.read()
+    q0 = obs.arm.q
+    for _ in range(5):  # at rest: the joints keep their angles, no IK
+        obs = be.read()
+    assert calls == [] and obs.arm.q == q0
+    be.write(Command(gripper=GripperRequest(POS=100, SPE=255, FOR=0)))
+    obs = be.read()  # the opening moves the displayed fingers, not the arm
+    assert calls == [] and obs.arm.q == q0
+    finger = pb.getJointState(be.world.gripper, 0, physicsClientId=be.world.cid)[0]
+    assert finger == pytest.approx(be.servo.width_mm * 5e-4)
+    pose = list(obs.arm.tcp_pose)
+    pose[2] += 0.05
+    be.write(Command(arm=ArmMotion("moveL", tuple(pose), speed=0.5, acceleration=2.0)))
+    for _ in range(20):
+        obs = be.read()
+    assert len(calls) >= 5 and obs.arm.q != q0
+    n = len(calls)
+    for _ in range(3):
+        obs = be.read()
+    assert len(calls) == n  # arrived: no more IK
+    pos, R = be.world.tool0_pose()
+    assert np.allclose(pos + R[:, 2] * 0.15, obs.arm.tcp_pose[:3], atol=1e-3)
+    be.close()

@@ -245,8 +245,8 @@ class SimBackend(BackendBase):
         self._slip_sums: tuple[float, float] | None = None
         self._delivered_index = -1
         self._q = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
+        self._shown: tuple[bytes, float] = (b"", -1.0)  # the TCP pose and opening the scene shows
         self._grip_force_n = 0.0
-        self._last_ext = np.zeros(6)
         self._grasp_ref: F64 | None = None
         self._ever_held = False
         self._dropped = False
@@ -409,14 +409,11 @@ class SimBackend(BackendBase):
             w.set_mass(m)
         st = w.object_state()
         # known forces over the step for the implicit solve: gravity and the table's last reaction
-        near_table = st.pos[2] - w.bounding_radius_m < 0.01
-        ext = self._last_ext
-        ext[:] = 0.0
-        ext[2] = -m * GRAVITY_M_S2
+        fx = fy = fz = 0.0
         on_table = False
-        if near_table:
-            f_table, on_table = w.table_force()
-            ext[:3] += f_table
+        if float(st.pos[2]) - w.bounding_radius_m < 0.01:
+            (fx, fy, fz), on_table = w.table_force()
+        ext = np.array((fx, fy, fz - m * GRAVITY_M_S2, 0.0, 0.0, 0.0))
         res = None
         if (
             self.multirate
@@ -441,9 +438,9 @@ class SimBackend(BackendBase):
         if len(res.idx):
             w.apply_wrench(res.wrench_on_object, st.pos)
             # grip force: the pads' normal reaction along the closing axis
-            pf = res.pad_force_n
-            y = self.tcp.rot[:, 1]
-            self._grip_force_n = 0.5 * float((pf[0] - pf[1]) @ y)
+            (a0, a1, a2), (b0, b1, b2) = res.pad_force_n.tolist()
+            y0, y1, y2 = self.tcp.rot[:, 1].tolist()
+            self._grip_force_n = 0.5 * ((a0 - b0) * y0 + (a1 - b1) * y1 + (a2 - b2) * y2)
         else:
             self._grip_force_n = 0.0
         w.step()
@@ -523,19 +520,26 @@ class SimBackend(BackendBase):
         self._next_frame_step = round((self._frame_index + 1) * self._frame_period * self.physics_hz)
         arrays = self.patch.sensor_arrays()
         frames = []
-        rng = self._rng
         self._slip_masks = self.patch.slipping_points()  # the truth the reference reads, at this frame
         self._slip_sums = None
+        # the sensors' noise, per pad the force's components then the displacement's, drawn in one
+        # call: the same numbers as a Generator.normal call per array
+        sf, sd = self.sensor_noise_n, self.displacement_noise_mm
+        m = 3 * self.patch.n_per_pad * ((sf > 0) + (sd > 0))
+        z = self._rng.standard_normal(2 * m)
         for k in range(2):
             force, disp, normals = arrays[k]
-            if self.sensor_noise_n > 0:
-                force = force + rng.normal(0.0, self.sensor_noise_n, size=force.shape)
-            if self.displacement_noise_mm > 0:
-                disp = disp + rng.normal(0.0, self.displacement_noise_mm, size=disp.shape)
-            positions = self.patch.ref_mm + disp
+            zk = z[k * m : (k + 1) * m]
             if self.patch.kernel == "numba":
-                resultant_force, resultant_moment = patch_kernel.resultants(positions, force)
+                force, disp, positions, resultant_force, resultant_moment = patch_kernel.measured_frame(
+                    force, disp, zk, float(sf), float(sd), self.patch.ref_mm
+                )
             else:
+                if sf > 0:
+                    force = force + sf * zk[: force.size].reshape(force.shape)
+                if sd > 0:
+                    disp = disp + sd * zk[zk.size - disp.size :].reshape(disp.shape)
+                positions = self.patch.ref_mm + disp
                 resultant_force = force.sum(axis=0, keepdims=True)
                 resultant_moment = _sum_cross(positions, force)[None, :]
             frames.append(
@@ -576,10 +580,19 @@ class SimBackend(BackendBase):
         return pos, quat
 
     def _update_display(self) -> None:
+        """Place the scene's gripper at the TCP with its opening, and the arm by IK (``update_arm_ik``);
+        only what moved since the last call: the arm at rest keeps its joint angles."""
+        tcp = self.tcp
+        pose = tcp.pos.tobytes() + tcp.rot.tobytes()
+        width = self.servo.width_mm
+        moved = pose != self._shown[0]
+        if not moved and width == self._shown[1]:
+            return
         pos, quat = self._flange()
-        self.world.set_gripper(pos, quat, self.servo.width_mm * 5e-4)
-        if self.update_arm_ik:
+        self.world.set_gripper(pos, quat, width * 5e-4)
+        if moved and self.update_arm_ik:
             self._q = self.world.arm_ik(pos, quat, self._q)
+        self._shown = (pose, width)
 
     def _gripper_state(self) -> GripperState:
         s = self.servo

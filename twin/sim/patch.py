@@ -135,6 +135,7 @@ def compile_kernel() -> None:
     pm.stick_fraction()
     _kernel.measured_sums(np.zeros((4, 3)), np.zeros((4, 3)), np.ones(4, dtype=np.bool_), 1e-3)
     _kernel.resultants(np.zeros((4, 3)), np.zeros((4, 3)))
+    _kernel.measured_frame(np.zeros((4, 3)), np.zeros((4, 3)), np.zeros(24), 1e-3, 1e-3, np.zeros((4, 3)))
     _COMPILED = True
 
 
@@ -188,7 +189,9 @@ class ObjectGeometry:
         if s == "sphere":
             return np.sqrt(np.einsum("ij,ij->i", q, q)) - self._r
         if s == "cylinder":
-            dr = np.hypot(q[:, 0], q[:, 1]) - self._r
+            # the radial distance as sqrt(x^2 + y^2), not hypot: the same values to rounding at a fraction
+            # of the cost (no point comes near hypot's overflow range), and what the kernel computes
+            dr = np.sqrt(q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1]) - self._r
             return np.maximum(dr, np.abs(q[:, 2]) - self._h)
         if s == "box":
             return (np.abs(q) - self._b).max(axis=1)
@@ -205,7 +208,7 @@ class ObjectGeometry:
         if s == "sphere":
             return _unit_rows(q)
         if s == "cylinder":
-            rho = np.hypot(q[:, 0], q[:, 1])
+            rho = np.sqrt(q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1])
             side = (rho - self._r) >= (np.abs(q[:, 2]) - self._h)
             n = q * (1.0 / np.maximum(rho, 1e-12))[:, None]
             if side.all():  # the usual grasp: on the mantle

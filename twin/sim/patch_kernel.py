@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["SHAPE_CODES", "full_step", "linear_step", "per_point_forces", "sensor_arrays"]
+__all__ = ["SHAPE_CODES", "full_step", "linear_step", "measured_frame", "per_point_forces", "sensor_arrays"]
 
 SHAPE_CODES = {"sphere": 0, "cylinder": 1, "box": 2, "ellipsoid": 3}
 
@@ -67,7 +67,7 @@ def _sdf(code: int, p: np.ndarray, q0: float, q1: float, q2: float) -> float:
     if code == 0:
         return math.sqrt(q0 * q0 + q1 * q1 + q2 * q2) - p[0]
     if code == 1:
-        return max(math.hypot(q0, q1) - p[0], abs(q2) - p[1])
+        return max(math.sqrt(q0 * q0 + q1 * q1) - p[0], abs(q2) - p[1])
     if code == 2:
         return max(abs(q0) - p[0], abs(q1) - p[1], abs(q2) - p[2])
     e0, e1, e2 = q0 / p[0], q1 / p[1], q2 / p[2]
@@ -83,7 +83,7 @@ def _outward(code: int, p: np.ndarray, q0: float, q1: float, q2: float) -> tuple
         s = 1.0 / max(math.sqrt(q0 * q0 + q1 * q1 + q2 * q2), 1e-12)
         return q0 * s, q1 * s, q2 * s
     if code == 1:
-        rho = math.hypot(q0, q1)
+        rho = math.sqrt(q0 * q0 + q1 * q1)
         if (rho - p[0]) >= (abs(q2) - p[1]):
             s = 1.0 / max(rho, 1e-12)
             return q0 * s, q1 * s, 0.0
@@ -614,6 +614,34 @@ def measured_sums(force, normals, mask, sigma):
             st += math.sqrt(max(t0 * t0 + t1 * t1 + t2 * t2 - 2.0 * sigma * sigma, 0.0))
             sn += abs(fn)
     return st, sn
+
+
+@njit(cache=True)
+def measured_frame(force, disp, z, sigma_f, sigma_d, ref_mm):
+    """One pad's frame as its sensor reports it, from the noise-free force (N) and displacement (mm),
+    each n x 3: Gaussian noise of ``sigma_f`` and ``sigma_d`` per component added (from the standard
+    normals ``z``, the force's n x 3 first when ``sigma_f`` > 0, then the displacement's when
+    ``sigma_d`` > 0), the marker positions ``ref_mm`` + displacement, and the resultant force and
+    moment (:func:`resultants`). Returns (force, displacement, positions, resultant force, resultant
+    moment); each noisy value is ``x + (0 + sigma z)``, as ``x + Generator.normal(0, sigma)``."""
+    n = force.shape[0]
+    f_out = np.empty((n, 3))
+    d_out = np.empty((n, 3))
+    pos = np.empty((n, 3))
+    zd = 3 * n if sigma_f > 0.0 else 0
+    for i in range(n):
+        for b in range(3):
+            f = force[i, b]
+            if sigma_f > 0.0:
+                f = f + (0.0 + sigma_f * z[3 * i + b])
+            d = disp[i, b]
+            if sigma_d > 0.0:
+                d = d + (0.0 + sigma_d * z[zd + 3 * i + b])
+            f_out[i, b] = f
+            d_out[i, b] = d
+            pos[i, b] = ref_mm[i, b] + d
+    rf, rm = resultants(pos, f_out)
+    return f_out, d_out, pos, rf, rm
 
 
 @njit(cache=True)

@@ -4,7 +4,7 @@ Only the object is dynamic. The arm and the gripper are kinematic (moved to the 
 trajectory; their links collide with nothing), and the pads act on the object only through the
 tactile patch model's forces (:mod:`twin.sim.patch`): PyBullet would keep only a few contact points
 per body pair, so the 20 x 20 field is synthesised. The object collides with the table normally.
-Every pybullet call passes ``physicsClientId``.
+Every pybullet call on the client passes ``physicsClientId``.
 """
 
 from __future__ import annotations
@@ -181,18 +181,18 @@ class SimWorld:
         c = self.cid
         pos, orn = pb.getBasePositionAndOrientation(self.object, physicsClientId=c)
         lin, ang = pb.getBaseVelocity(self.object, physicsClientId=c)
-        rot = np.array(pb.getMatrixFromQuaternion(orn, physicsClientId=c)).reshape(3, 3)
+        rot = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)  # arithmetic: no client needed
         return BodyState(np.array(pos), rot, np.array(lin), np.array(ang))
 
     def apply_wrench(self, wrench: F64, com: F64) -> None:
         c = self.cid
-        pb.applyExternalForce(
-            self.object, -1, wrench[:3].tolist(), com.tolist(), pb.WORLD_FRAME, physicsClientId=c
-        )
-        pb.applyExternalTorque(self.object, -1, wrench[3:].tolist(), pb.WORLD_FRAME, physicsClientId=c)
+        w = wrench.tolist()
+        pb.applyExternalForce(self.object, -1, w[:3], com.tolist(), pb.WORLD_FRAME, physicsClientId=c)
+        pb.applyExternalTorque(self.object, -1, w[3:], pb.WORLD_FRAME, physicsClientId=c)
 
-    def table_force(self) -> tuple[F64, bool]:
-        """(force of the table on the object at the last step (N, world), whether they touch)."""
+    def table_force(self) -> tuple[tuple[float, float, float], bool]:
+        """((fx, fy, fz): force of the table on the object at the last step (N, world), whether they
+        touch)."""
         fx = fy = fz = 0.0
         cps = pb.getContactPoints(self.object, self.table, physicsClientId=self.cid)
         for cp in cps:
@@ -204,7 +204,7 @@ class SimWorld:
             fx += fn * nx - f1 * ax - f2 * bx
             fy += fn * ny - f1 * ay - f2 * by
             fz += fn * nz - f1 * az - f2 * bz
-        return np.array([fx, fy, fz]), len(cps) > 0
+        return (fx, fy, fz), len(cps) > 0
 
     def object_on_table(self) -> bool:
         return len(pb.getContactPoints(self.object, self.table, physicsClientId=self.cid)) > 0

@@ -338,8 +338,8 @@ def test_a_frame_is_the_noise_free_field_plus_one_normal_draw_per_array(kernel, 
         np.testing.assert_array_equal(frame["3D_Normals"], normals)
         np.testing.assert_array_equal(frame["3D_Positions"], be.patch.ref_mm + disp)
         np.testing.assert_array_equal(frame["3D_ResultantForce"], force.sum(axis=0, keepdims=True))
-        np.testing.assert_allclose(frame["3D_ResultantMoment"][0],
-                                   np.cross(be.patch.ref_mm + disp, force).sum(axis=0), atol=1e-12)  # fmt: skip
+        moment = np.cross(be.patch.ref_mm + disp, force).sum(axis=0)
+        np.testing.assert_allclose(frame["3D_ResultantMoment"][0], moment, atol=1e-12)
     # the stream moves on by exactly those draws
     assert be._rng.bit_generator.state == ref_rng.bit_generator.state
     be.close()

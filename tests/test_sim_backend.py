@@ -373,3 +373,55 @@ def test_the_scene_arm_follows_the_tcp_and_ik_runs_only_when_it_moves(monkeypatc
     pos, R = be.world.tool0_pose()
     assert np.allclose(pos + R[:, 2] * 0.15, obs.arm.tcp_pose[:3], atol=1e-3)
     be.close()
+
+
+def test_a_drive_at_rest_says_so_and_its_update_then_changes_nothing():
+    """The twin skips the TCP's and the servo's update while they report rest; that is sound only if
+    an update then would change nothing."""
+    from twin.sim.kinematics import GripperServo, TcpTrajectory
+
+    tcp = TcpTrajectory((0.4, 0.0, 0.2, np.pi, 0.0, 0.0))
+    assert tcp.at_rest
+    tcp.move_l((0.45, 0.0, 0.25, np.pi, 0.0, 0.0), 0.5, 2.0)
+    assert not tcp.at_rest
+    for _ in range(2000):
+        if tcp.at_rest:
+            break
+        tcp.update(1 / 240)
+    assert tcp.at_rest and tcp.mode == "idle"
+    before = (tcp.pos.copy(), tcp.rot.copy(), tcp.lin_vel.copy(), tcp.ang_vel.copy(), tcp.lin_acc.copy())
+    tcp.update(1 / 240)
+    for a, b in zip(before, (tcp.pos, tcp.rot, tcp.lin_vel, tcp.ang_vel, tcp.lin_acc), strict=True):
+        np.testing.assert_array_equal(a, b)
+    for command in (lambda: tcp.speed_l((0.0, 0.1, 0.0, 0.0, 0.0, 0.0), 1.0, 0.1), lambda: tcp.stop(1.0),
+                    lambda: tcp.servo_l((0.4, 0.0, 0.2, np.pi, 0.0, 0.0), 0.1, 1.0, 0.1)):  # fmt: skip
+        command()
+        assert not tcp.at_rest
+    servo = GripperServo(width_mm=80.0, target_mm=80.0, active=True)
+    servo.request(width_mm_to_position(40.0), 255, 0)
+    assert not servo.settled
+    for _ in range(2000):
+        if servo.settled:
+            break
+        servo.update(1 / 240, 0.0)
+    assert servo.settled and servo.velocity_mm_s == 0.0 and servo.obj == 3
+    state = (servo.width_mm, servo.velocity_mm_s, servo.obj)
+    servo.update(1 / 240, 0.0)
+    assert (servo.width_mm, servo.velocity_mm_s, servo.obj) == state
+    servo.request(width_mm_to_position(60.0), 255, 0)
+    assert not servo.settled
+
+
+def test_a_constant_schedule_set_mid_run_takes_effect_at_once():
+    be = _backend(object="cup", update_arm_ik=False)
+    be.read()
+    be.set_schedules(mu=0.3, mass_kg=0.05)
+    assert be._cur_mu == 0.3 and be.world.mass_kg == 0.05
+    be.read()
+    truth = be.ground_truth()
+    assert truth.mu == 0.3 and truth.mass_kg == 0.05
+    be.set_schedules(mu={"schedule": [[0.0, 0.3], [be.time_s + 1.0, 0.6]]})
+    for _ in range(40):
+        be.read()
+    assert be.ground_truth().mu == 0.6
+    be.close()

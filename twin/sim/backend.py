@@ -241,7 +241,7 @@ class SimBackend(BackendBase):
         self._next_frame_step = 0
         self._frame_index = -1
         self._frames: tuple[TactileFrame, ...] = ()
-        self._slip_masks: tuple[NDArray[np.bool_], ...] = ()
+        self._frame_patch: Any = None  # the patch step the frames were made from
         self._slip_sums: tuple[float, float] | None = None
         self._delivered_index = -1
         self._q = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
@@ -254,6 +254,7 @@ class SimBackend(BackendBase):
         self._z_let_go: float | None = None
         self._configured += 1
         self._truth: tuple[tuple[int, int, int], Any, GroundTruth] | None = None
+        self._schedules_changed()
         self._cur_mu = self._mu(0.0)
         self._world.set_mass(self._mass(0.0))
         self._update_display()
@@ -316,6 +317,18 @@ class SimBackend(BackendBase):
             self._mu = parse_schedule(mu, "mu", minimum=0.0, strict_min=True)
         if mass_kg is not None:
             self._mass = parse_schedule(mass_kg, "mass_kg", minimum=0.0, strict_min=True)
+        self._schedules_changed()
+        if self._world is not None:  # what the next step would read, now
+            w, t = self._world, self.time_s
+            self._cur_mu = self._mu(t)
+            m = self._mass(t)
+            if m != w.mass_kg and abs(m - w.mass_kg) > 1e-6 * m:
+                w.set_mass(m)
+
+    def _schedules_changed(self) -> None:
+        # a schedule of one value need not be evaluated every step
+        self._mu_varies = len(set(self._mu.values)) > 1
+        self._mass_varies = len(set(self._mass.values)) > 1
 
     @property
     def world(self) -> SimWorld:
@@ -373,80 +386,56 @@ class SimBackend(BackendBase):
         half = self.servo.width_mm * 5e-4 + self.pad.apex_height_mm * 1e-3
         return R @ _R_PAD_G, self.tcp.pos + np.outer(_SIDE_SIGN * half, R[:, 1])
 
-    def _patch_step(self, st: Any, mu: float, ext: F64 | None, implicit: bool) -> Any:
-        w = self.world
-        tcp = self.tcp
-        return self.patch.step_gripper(
-            grip_rot=tcp.rot,
-            grip_pos=tcp.pos,
-            grip_lin_vel=tcp.lin_vel,
-            grip_ang_vel=tcp.ang_vel,
-            half_width_m=self.servo.width_mm * 5e-4,
-            finger_speed_m_s=self.servo.velocity_mm_s * 5e-4,
-            obj_pos=st.pos,
-            obj_rot=st.rot,
-            obj_lin_vel=st.lin_vel,
-            obj_ang_vel=st.ang_vel,
-            mu=mu,
-            dt_s=self._dt,
-            mass_kg=w.mass_kg,
-            inertia_diag=w.inertia_diag,
-            external_wrench=ext,
-            implicit=implicit,
-        )
-
     def _physics_prepare(self) -> None:
         """Evaluate the patch at the current state without stepping (for the first frame)."""
-        self._patch_step(self.world.object_state(), self._cur_mu, None, False)
+        w, tcp, st = self.world, self.tcp, self.world.object_state()
+        self.patch.step_gripper(
+            grip_rot=tcp.rot, grip_pos=tcp.pos, grip_lin_vel=tcp.lin_vel, grip_ang_vel=tcp.ang_vel,
+            half_width_m=self.servo.width_mm * 5e-4, finger_speed_m_s=self.servo.velocity_mm_s * 5e-4,
+            obj_pos=st.pos, obj_rot=st.rot, obj_lin_vel=st.lin_vel, obj_ang_vel=st.ang_vel, mu=self._cur_mu,
+            dt_s=self._dt, mass_kg=w.mass_kg, inertia_diag=w.inertia_diag, external_wrench=None,
+            implicit=False,
+        )  # fmt: skip
 
     def _physics_step(self) -> None:
+        # the twin's hot loop: what a step must do, with as few Python operations as that allows
         w = self.world
+        tcp = self.tcp
+        servo = self.servo
         t = self.time_s
-        mu = self._mu(t)
+        mu = self._mu(t) if self._mu_varies else self._cur_mu
         self._cur_mu = mu
-        m = self._mass(t)
+        m = self._mass(t) if self._mass_varies else w.mass_kg
         if m != w.mass_kg and abs(m - w.mass_kg) > 1e-6 * m:
             w.set_mass(m)
-        st = w.object_state()
+        pos, rot, lin, ang = w.object_state()
         # known forces over the step for the implicit solve: gravity and the table's last reaction
         fx = fy = fz = 0.0
         on_table = False
-        if float(st.pos[2]) - w.bounding_radius_m < 0.01:
+        if float(pos[2]) - w.bounding_radius_m < 0.01:
             (fx, fy, fz), on_table = w.table_force()
         ext = np.array((fx, fy, fz - m * GRAVITY_M_S2, 0.0, 0.0, 0.0))
-        res = None
-        if (
-            self.multirate
-            and self.servo.velocity_mm_s == 0.0
-            and self._step_count + 1 < self._next_frame_step
-        ):
-            tcp = self.tcp
-            res = self.patch.step_linear(
-                grip_rot=tcp.rot,
-                grip_pos=tcp.pos,
-                grip_lin_vel=tcp.lin_vel,
-                grip_ang_vel=tcp.ang_vel,
-                obj_pos=st.pos,
-                obj_rot=st.rot,
-                obj_lin_vel=st.lin_vel,
-                obj_ang_vel=st.ang_vel,
-                dt_s=self._dt,
-                external_wrench=ext,
-            )
-        if res is None:
-            res = self._patch_step(st, mu, ext, self.implicit)
+        finger_speed = servo.velocity_mm_s
+        # between full per-point steps, one on the last linearisation while the fingers are still and
+        # no frame (which reads the per-point forces) is due
+        linear = self.multirate and finger_speed == 0.0 and self._step_count + 1 < self._next_frame_step
+        res = self.patch.advance(
+            tcp.rot, tcp.pos, tcp.lin_vel, tcp.ang_vel, servo.width_mm * 5e-4, finger_speed * 5e-4, pos, rot,
+            lin, ang, mu, self._dt, w.mass_kg, w.inertia_diag, ext, self.implicit, linear,
+        )  # fmt: skip
         if len(res.idx):
-            w.apply_wrench(res.wrench_on_object, st.pos)
+            w.apply_wrench(res.wrench_on_object, pos)
             # grip force: the pads' normal reaction along the closing axis
             (a0, a1, a2), (b0, b1, b2) = res.pad_force_n.tolist()
-            y0, y1, y2 = self.tcp.rot[:, 1].tolist()
+            y0, y1, y2 = tcp.rot[:, 1].tolist()
             self._grip_force_n = 0.5 * ((a0 - b0) * y0 + (a1 - b1) * y1 + (a2 - b2) * y2)
         else:
             self._grip_force_n = 0.0
         w.step()
-        self.tcp.update(self._dt)
-        if self.servo.active:
-            self.servo.update(self._dt, self._grip_force_n)
+        if not tcp.at_rest:
+            tcp.update(self._dt)
+        if servo.active and not servo.settled:
+            servo.update(self._dt, self._grip_force_n)
         self._step_count += 1
         self.time_s = self._step_count * self._dt
         self._update_grasp_state(res, on_table)
@@ -505,7 +494,9 @@ class SimBackend(BackendBase):
         """GroundTruth.slip_points_force_n of the last emitted frames (computed when asked)."""
         if self._slip_sums is None:
             sums = np.zeros(2)
-            for frame, mask in zip(self._frames, self._slip_masks, strict=False):
+            step = self._frame_patch
+            masks = self.patch.slipping_points(step) if step is not None else ()
+            for frame, mask in zip(self._frames, masks, strict=False):
                 if self.patch.kernel == "numba":
                     sums += patch_kernel.measured_sums(frame["3D_Forces"], frame["3D_Normals"], mask,
                                                        self.sensor_noise_n)  # fmt: skip
@@ -520,7 +511,7 @@ class SimBackend(BackendBase):
         self._next_frame_step = round((self._frame_index + 1) * self._frame_period * self.physics_hz)
         arrays = self.patch.sensor_arrays()
         frames = []
-        self._slip_masks = self.patch.slipping_points()  # the truth the reference reads, at this frame
+        self._frame_patch = self.patch.last  # the truth the reference reads, at this frame
         self._slip_sums = None
         # the sensors' noise, per pad the force's components then the displacement's, drawn in one
         # call: the same numbers as a Generator.normal call per array

@@ -102,6 +102,8 @@ class TcpTrajectory:
         self.ang_vel = np.zeros(3)
         self.lin_acc = np.zeros(3)
         self._acc_zero = True  # lin_acc is zeros (idle steps then skip resetting it)
+        #: idle with no acceleration left: update() would change nothing (a driver may skip it)
+        self.at_rest = True
         self._mode = "idle"
         self._p: dict[str, Any] = {}  # mode parameters
         self._rv_of: F64 | None = None
@@ -150,6 +152,7 @@ class TcpTrajectory:
             return
         prof = trapezoid(length, v0, speed, acceleration)
         self._mode = "moveL"
+        self.at_rest = False
         self._p = dict(
             p0=self.pos.copy(),
             R0=self.rot.copy(),
@@ -169,6 +172,7 @@ class TcpTrajectory:
     ) -> None:
         tgt = np.asarray(target, dtype=np.float64)
         self._mode = "servoL"
+        self.at_rest = False
         self._p = dict(
             p=tgt[:3].copy(),
             R=rotvec_to_matrix(tgt[3:]),
@@ -184,10 +188,12 @@ class TcpTrajectory:
         if n > MAX_LIN_SPEED_M_S:
             v = v * (MAX_LIN_SPEED_M_S / n)
         self._mode = "speedL"
+        self.at_rest = False
         self._p = dict(v=v, w=xd[3:].copy(), a=abs(acceleration), left=time_s if time_s > 0 else math.inf)
 
     def stop(self, acceleration: float) -> None:
         self._mode = "stop"
+        self.at_rest = False
         self._p = dict(a=abs(acceleration) if acceleration > 0 else 10.0)
 
     # -- integration ----------------------------------------------------------------------------
@@ -197,6 +203,7 @@ class TcpTrajectory:
             if not self._acc_zero:
                 self.lin_acc = np.zeros(3)
                 self._acc_zero = True
+            self.at_rest = True
             return
         v_old = self.lin_vel.copy()
         if m == "moveL":
@@ -279,6 +286,9 @@ class GripperServo:
     requested_pos: int = 0
     active: bool = False
     velocity_mm_s: float = 0.0
+    #: at the requested opening after an update: the next update would change nothing (a driver may
+    #: skip it until the next request)
+    settled: bool = False
     _obj: int = 3
 
     def request(self, pos: int, spe: int, force: int) -> None:
@@ -287,12 +297,14 @@ class GripperServo:
         self.speed_mm_s = speed_from_register(spe)
         self.force_limit_n = force_from_register(force)
         self._obj = 0
+        self.settled = False
 
     def update(self, dt: float, grip_force_n: float) -> None:
         err = self.target_mm - self.width_mm
         if abs(err) < 1e-9:
             self.velocity_mm_s = 0.0
             self._obj = 3
+            self.settled = True
             return
         if err < 0.0 and grip_force_n >= self.force_limit_n:
             # stalled on the object while closing; the motor's current limit yields a little when the

@@ -50,6 +50,10 @@ CANDIDATE_MARGIN_M = 0.6e-3
 #: pressed with no force (f_n clipped to 0) has a cap of 0 and, just touched, a spring of rounding
 #: size (1e-19 m), and which side of 0 that rounding falls on must not decide its state
 SLIP_TIE_N = 1e-12
+#: the relative speed and rate of the object in the grip below which a linearised step may stand in for
+#: a full one (PatchModel.step_linear)
+LINEAR_MAX_REL_SPEED_M_S = 5e-3
+LINEAR_MAX_REL_RATE_RAD_S = 0.1
 #: the per-point step's implementations: compiled (twin.sim.patch_kernel) and this module's numpy
 #: code, the reference the compiled one is tested against
 KERNELS = ("numba", "numpy")
@@ -382,6 +386,7 @@ class PatchModel:
         self._r_aug = np.ones((2 * self.n_per_pad, 4))
         self._N_g = np.concatenate([self.ref_normals @ self._pad_rot_g[k].T for k in range(2)])
         self._N_cand = self._N_g.copy()
+        self._sensor_normals: F64 | None = None
         # the compiled kernel's state (twin.sim.patch_kernel): candidate reference and placement,
         # candidates, H and its inverse, the last full step's linearisation
         n2 = 2 * self.n_per_pad
@@ -584,6 +589,41 @@ class PatchModel:
         self.last = step
         return step
 
+    def advance(
+        self, grip_rot: F64, grip_pos: F64, grip_lin_vel: F64, grip_ang_vel: F64, half_width_m: float,
+        finger_speed_m_s: float, obj_pos: F64, obj_rot: F64, obj_lin_vel: F64, obj_ang_vel: F64, mu: float,
+        dt_s: float, mass_kg: float, inertia_diag: F64, external_wrench: F64, implicit: bool, linear: bool,
+    ) -> PatchStep:  # fmt: skip
+        """One physics step of the patch: :meth:`step_linear` when ``linear`` allows it and it is valid,
+        else :meth:`step_gripper` (the arguments are theirs, positional: the twin calls this on every
+        step)."""
+        if self.kernel == "numba":
+            if linear:
+                res = self._linear_compiled(
+                    grip_rot, grip_pos, grip_lin_vel, grip_ang_vel, obj_pos, obj_lin_vel, obj_ang_vel, dt_s,
+                    external_wrench, LINEAR_MAX_REL_SPEED_M_S, LINEAR_MAX_REL_RATE_RAD_S,
+                )  # fmt: skip
+                if res is not None:
+                    return res
+            return self._step_compiled(
+                grip_rot, grip_pos, grip_lin_vel, grip_ang_vel, half_width_m, finger_speed_m_s, obj_pos,
+                obj_rot, obj_lin_vel, obj_ang_vel, mu, dt_s, mass_kg, inertia_diag, external_wrench, implicit,
+            )  # fmt: skip
+        if linear:
+            lin = self.step_linear(
+                grip_rot=grip_rot, grip_pos=grip_pos, grip_lin_vel=grip_lin_vel, grip_ang_vel=grip_ang_vel,
+                obj_pos=obj_pos, obj_rot=obj_rot, obj_lin_vel=obj_lin_vel, obj_ang_vel=obj_ang_vel, dt_s=dt_s,
+                external_wrench=external_wrench,
+            )  # fmt: skip
+            if lin is not None:
+                return lin
+        return self.step_gripper(
+            grip_rot=grip_rot, grip_pos=grip_pos, grip_lin_vel=grip_lin_vel, grip_ang_vel=grip_ang_vel,
+            half_width_m=half_width_m, finger_speed_m_s=finger_speed_m_s, obj_pos=obj_pos, obj_rot=obj_rot,
+            obj_lin_vel=obj_lin_vel, obj_ang_vel=obj_ang_vel, mu=mu, dt_s=dt_s, mass_kg=mass_kg,
+            inertia_diag=inertia_diag, external_wrench=external_wrench, implicit=implicit,
+        )  # fmt: skip
+
     def step_linear(
         self,
         *,
@@ -597,8 +637,8 @@ class PatchModel:
         obj_ang_vel: F64,
         dt_s: float,
         external_wrench: F64,
-        max_rel_speed_m_s: float = 5e-3,
-        max_rel_rate_rad_s: float = 0.1,
+        max_rel_speed_m_s: float = LINEAR_MAX_REL_SPEED_M_S,
+        max_rel_rate_rad_s: float = LINEAR_MAX_REL_RATE_RAD_S,
     ) -> PatchStep | None:
         """One implicit step on the last full step's linearisation, without the per-point update.
 
@@ -829,8 +869,10 @@ class PatchModel:
                 idx, f, Nc = np.zeros(0, dtype=np.intp), np.zeros((0, 3)), np.zeros((0, 3))
             else:
                 idx, f, Nc = st.idx, st.force_on_object_n, st.normals
+            if self._sensor_normals is None:  # the dome's, once per layout
+                self._sensor_normals = _kernel.sensor_normals(self._N_g, self._pad_rot_g)
             force, disp, normals = _kernel.sensor_arrays(  # C-ordered: one compiled signature
-                idx, np.ascontiguousarray(f), np.ascontiguousarray(Nc), self._N_g, self._pad_rot_g,
+                idx, np.ascontiguousarray(f), np.ascontiguousarray(Nc), self._sensor_normals, self._pad_rot_g,
                 self.kn_pad, self.kt_pad,
             )  # fmt: skip
             return [(force[0], disp[0], normals[0]), (force[1], disp[1], normals[1])]
@@ -897,11 +939,12 @@ class PatchModel:
         rows = self._pad_truth()
         return (0.0, 0.0) if rows is None else (float(rows[3, 0]), float(rows[3, 1]))
 
-    def slipping_points(self) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-        """Per pad, a mask over its grid points: True where the point is in contact and slips."""
+    def slipping_points(self, step: PatchStep | None = None) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """Per pad, a mask over its grid points: True where the point is in contact and slips, at the
+        last step or at ``step``."""
         n = self.n_per_pad
         mask = np.zeros(2 * n, dtype=bool)
-        st = self.last
+        st = self.last if step is None else step
         if st is not None and len(st.idx):
             mask[st.idx[~st.stick]] = True
         return mask[:n], mask[n:]

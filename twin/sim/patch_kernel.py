@@ -18,7 +18,15 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["SHAPE_CODES", "full_step", "linear_step", "measured_frame", "per_point_forces", "sensor_arrays"]
+__all__ = [
+    "SHAPE_CODES",
+    "full_step",
+    "linear_step",
+    "measured_frame",
+    "per_point_forces",
+    "sensor_arrays",
+    "sensor_normals",
+]
 
 SHAPE_CODES = {"sphere": 0, "cylinder": 1, "box": 2, "ellipsoid": 3}
 
@@ -536,19 +544,29 @@ def sum_col(v, lin, at, Rg, j):
 
 
 @njit(cache=True)
-def sensor_arrays(idx, f_on_object, Nc, N_g, pad_rot_g, kn_pad, kt_pad):
-    """:meth:`PatchModel.sensor_arrays` for both pads: (force on the sensor in N, elastomer
-    displacement in mm, surface normals), each 2 x N x 3 in the sensor frames."""
+def sensor_normals(N_g, pad_rot_g):
+    """The elastomer's surface normals of both pads out of contact (the dome's), 2 x N x 3 in the
+    sensor frames: the base :func:`sensor_arrays` starts from."""
     n2 = N_g.shape[0]
     n = n2 // 2
-    force = np.zeros((2, n, 3))
-    disp = np.zeros((2, n, 3))
     normals = np.empty((2, n, 3))
     for k in range(n2):
         R = pad_rot_g[k // n]
         m0, m1, m2 = N_g[k, 0], N_g[k, 1], N_g[k, 2]
         for b in range(3):
             normals[k // n, k % n, b] = m0 * R[0, b] + m1 * R[1, b] + m2 * R[2, b]
+    return normals
+
+
+@njit(cache=True)
+def sensor_arrays(idx, f_on_object, Nc, normals0, pad_rot_g, kn_pad, kt_pad):
+    """:meth:`PatchModel.sensor_arrays` for both pads: (force on the sensor in N, elastomer
+    displacement in mm, surface normals), each 2 x N x 3 in the sensor frames; ``normals0`` are the
+    normals out of contact (:func:`sensor_normals`)."""
+    n = normals0.shape[1]
+    force = np.zeros((2, n, 3))
+    disp = np.zeros((2, n, 3))
+    normals = normals0.copy()
     for i in range(idx.shape[0]):
         k = idx[i]
         p, j = k // n, k % n

@@ -182,7 +182,8 @@ class SimWorld:
         pos, orn = pb.getBasePositionAndOrientation(self.object, physicsClientId=c)
         lin, ang = pb.getBaseVelocity(self.object, physicsClientId=c)
         rot = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)  # arithmetic: no client needed
-        return BodyState(np.array(pos), rot, np.array(lin), np.array(ang))
+        v = np.array(pos + lin + ang)  # one array, three views
+        return BodyState(v[0:3], rot, v[3:6], v[6:9])
 
     def apply_wrench(self, wrench: F64, com: F64) -> None:
         c = self.cid

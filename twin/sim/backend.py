@@ -46,9 +46,17 @@ from twin.config import Section, meta, parse
 from twin.errors import BackendStateError, TwinConfigError, brief
 from twin.objects import ObjectSpec, Schedule, ScheduleSpec, get_object, load_catalogue, parse_schedule
 from twin.rig_geometry import R_TOOL_PAD
-from twin.sim import patch_kernel
+from twin.sim import direct, patch_kernel
 from twin.sim.kinematics import GripperServo, TcpTrajectory
-from twin.sim.patch import ObjectGeometry, PadParams, PatchModel, _sum_cross, compile_kernel
+from twin.sim.patch import (
+    LINEAR_MAX_REL_SPEED_M_S,
+    LINEAR_MAX_REL_RATE_RAD_S,
+    ObjectGeometry,
+    PadParams,
+    PatchModel,
+    _sum_cross,
+    compile_kernel,
+)
 from twin.sim.world import GRAVITY_M_S2, TABLE_CENTRE_XY_M, TCP_OFFSET_M, SimWorld
 from twin.validate import key_names
 
@@ -126,6 +134,13 @@ class SimConfig(Section, frozen=True):
             "against, a few times slower)"
         ),
     ] = "numba"
+    direct_steps: Annotated[
+        bool,
+        meta(
+            "run the steps between frames in which only the object moves in one compiled call through "
+            "PyBullet's C API (Linux; the same results as the Python API's path, which serves otherwise)"
+        ),
+    ] = True
     update_arm_ik: Annotated[bool, meta("compute ArmState.q by IK on every read")] = True
     gui: Annotated[bool, meta("PyBullet's GUI instead of DIRECT")] = False
 
@@ -197,6 +212,7 @@ class SimBackend(BackendBase):
         self.implicit = c.implicit
         self.multirate = c.multirate and self.implicit
         self.update_arm_ik = c.update_arm_ik
+        self._direct_requested = c.direct_steps and c.tactile_kernel == "numba" and self.implicit and not c.gui
         xy = c.object_xy_m
         yaw = c.object_yaw_rad
         table_mu = c.table_mu
@@ -224,6 +240,11 @@ class SimBackend(BackendBase):
             )
         if c.tactile_kernel == "numba":
             compile_kernel()  # here, not in the first steps of a run
+        self._direct: tuple[NDArray[np.int64], int] | None = None  # (C API addresses, client handle)
+        if self._direct_requested:
+            api, handle = direct.c_api(), direct.client_handle(self._world.cid)
+            if api is not None and handle is not None:
+                self._direct = (np.array(api, dtype=np.int64), handle)
         self.patch = PatchModel(
             self.pad,
             ObjectGeometry(spec.shape, spec.size),
@@ -258,6 +279,8 @@ class SimBackend(BackendBase):
         self._cur_mu = self._mu(0.0)
         self._world.set_mass(self._mass(0.0))
         self._update_display()
+        if self._direct is not None:
+            self._run_direct(False, 0)  # compiles (or loads) the kernel now, not in the first steps
 
     def _on_activate(self) -> None:
         self.servo.active = True
@@ -268,7 +291,7 @@ class SimBackend(BackendBase):
     def _on_read(self) -> Observation:
         if self.read_advances == "frame" and self.state is LifecycleState.ACTIVE:
             while self._frame_index <= self._delivered_index:
-                self._physics_step()
+                self._advance(1 << 30)
         if not self._frames:
             self._physics_prepare()
             self._emit_frame()
@@ -308,8 +331,8 @@ class SimBackend(BackendBase):
                 f"{self.name}: step() refused in state {brief(self.state.value)} (needs active)"
             )
         n = max(1, round(duration_s * self.physics_hz))
-        for _ in range(n):
-            self._physics_step()
+        while n > 0:
+            n -= self._advance(n)
 
     def set_schedules(self, *, mu: Any = None, mass_kg: Any = None) -> None:
         """Replace the mu(t) and/or mass(t) schedules (numbers or ``{schedule: ...}``), times in sim s."""
@@ -396,6 +419,72 @@ class SimBackend(BackendBase):
             dt_s=self._dt, mass_kg=w.mass_kg, inertia_diag=w.inertia_diag, external_wrench=None,
             implicit=False,
         )  # fmt: skip
+
+    def _advance(self, max_steps: int) -> int:
+        """At least one and at most ``max_steps`` physics steps, up to the next frame; returns how
+        many. Steps in which only the object moves run in one compiled call
+        (:func:`twin.sim.direct.run_steps`) when the C API is at hand; the others, one by one,
+        in :meth:`_physics_step`."""
+        grasp = self._direct_grasp_class()
+        if grasp < 0:
+            self._physics_step()
+            return 1
+        patch = self.patch
+        entry_last = patch.last
+        code, done, kind, changed, on_table, grip, lin_ok, out, f_idx, f_stick, f_pts, f_out, f_dV = (
+            self._run_direct(grasp == 1, max_steps)
+        )
+        if code != direct.OK:
+            raise BackendStateError(f"{self.name}: PyBullet's C API failed in a step (code {int(code)})")
+        mu, dt = self._cur_mu, self._dt
+        if kind == 1:
+            patch.last = patch.compiled_result(f_idx, f_stick, f_pts, out, f_dV, mu, dt, True)
+        elif kind == 2:
+            prev = patch.compiled_result(f_idx, f_stick, f_pts, f_out, f_dV, mu, dt, True) if len(f_idx) else entry_last
+            assert prev is not None  # a linear step follows a full step with contact
+            patch.last = patch.linear_result(out, prev)
+        patch._lin_ok = bool(lin_ok)
+        self._grip_force_n = float(grip)
+        self._step_count += int(done)
+        self.time_s = self._step_count * self._dt
+        if changed:
+            self._update_grasp_state(patch.last, bool(on_table))
+        if self._step_count >= self._next_frame_step:
+            self._emit_frame()
+        return int(done)
+
+    def _run_direct(self, held: bool, max_steps: int) -> tuple[Any, ...]:
+        assert self._direct is not None
+        api, handle = self._direct
+        w, tcp, patch = self.world, self.tcp, self.patch
+        last = patch.last
+        idx = last.idx if last is not None else np.zeros(0, dtype=np.intp)
+        n = len(idx)
+        return direct.run_steps(  # type: ignore[no-any-return]  # numba
+            api, handle, w.object, w.table, max_steps, self._step_count, self._next_frame_step,
+            self.multirate, held, bool(patch._lin_ok), last is not None, n, int(idx[0]) if n else 0,
+            int(idx[-1]) if n else 0, w.bounding_radius_m, float(w.mass_kg), GRAVITY_M_S2, tcp.rot, tcp.pos,
+            tcp.lin_vel, tcp.ang_vel, self.servo.width_mm * 5e-4, float(self._cur_mu), self._dt, w.inertia_diag,
+            *patch.kernel_args, LINEAR_MAX_REL_SPEED_M_S, LINEAR_MAX_REL_RATE_RAD_S,
+        )  # fmt: skip
+
+    def _direct_grasp_class(self) -> int:
+        """1 (held) or 0 (free of the pads) when the next steps may run compiled, else -1."""
+        tcp, servo = self.tcp, self.servo
+        if (
+            self._direct is None
+            or not tcp.at_rest
+            or servo.velocity_mm_s != 0.0
+            or (servo.active and not servo.settled)
+            or self._mu_varies
+            or self._mass_varies
+        ):
+            return -1
+        if self._held and self._grasp_ref is not None:
+            return 1
+        if not self._held and self._grasp_ref is None and self._z_let_go is None:
+            return 0 if not self._ever_held or self._dropped else -1
+        return -1
 
     def _physics_step(self) -> None:
         # the twin's hot loop: what a step must do, with as few Python operations as that allows

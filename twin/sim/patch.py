@@ -347,6 +347,8 @@ class PatchModel:
         self.cn = self.kn * self.pad.normal_damping_s
         self.ct = self.kt * self.pad.shear_damping_s
         self._proportional = self.pad.normal_damping_s == self.pad.shear_damping_s
+        if hasattr(self, "kernel_args"):  # the layout is set: the compiled step reads the new values
+            self._pack_kernel_args()
 
     def reset(self) -> None:
         self.anchors_obj[:] = 0.0
@@ -399,6 +401,17 @@ class PatchModel:
         self._lin_buf = np.zeros(15)
         self._zero6 = np.zeros(6)
         self._shape_code = _SHAPE_CODES[self.geometry.shape]
+        self._pack_kernel_args()
+
+    def _pack_kernel_args(self) -> None:
+        #: the compiled full step's arguments after the step's own (patch_kernel.full_step): the
+        #: layout, the parameters and the state arrays, which the kernel updates in place
+        self.kernel_args = (
+            self._base_g, self._sign, self._N_g, self.n_per_pad, self._shape_code, self.geometry.params,
+            CANDIDATE_MARGIN_M, SLIP_TIE_N, self.kn, self.cn, self.kt, self.ct, self.pad.normal_damping_s,
+            self._proportional, self._P_g, self._fstate, self._istate, self._cand_buf, self._N_buf,
+            self.in_contact, self.anchors_obj, self._H_buf, self._A_inv_buf, self._last_dV, self._lin_buf,
+        )  # fmt: skip
 
     def step_gripper(
         self,
@@ -493,7 +506,6 @@ class PatchModel:
             self.anchors_obj[cand[new]] = q[new]
         self.in_contact[cand] = contact_c
         idx = cand[contact_c]
-        self._Rg = Rg
         if len(idx) == 0:
             step = PatchStep(idx, np.zeros(0, dtype=bool), np.zeros(6), np.zeros((2, 3)), f=np.zeros((0, 3)))
             self.last = step
@@ -701,29 +713,37 @@ class PatchModel:
             Rg, grip_pos, grip_lin_vel, grip_ang_vel, float(half_width_m), float(finger_speed_m_s),
             obj_pos, obj_rot, obj_lin_vel, obj_ang_vel, float(mu), float(dt_s), float(mass_kg),
             inertia_diag, self._zero6 if external_wrench is None else external_wrench,
-            external_wrench is not None, bool(implicit), self._base_g, self._sign, self._N_g,
-            self.n_per_pad, self._shape_code, self.geometry.params, CANDIDATE_MARGIN_M, SLIP_TIE_N,
-            self.kn, self.cn, self.kt, self.ct, self.pad.normal_damping_s, self._proportional,
-            self._P_g, self._fstate, self._istate, self._cand_buf, self._N_buf, self.in_contact,
-            self.anchors_obj, self._H_buf, self._A_inv_buf, self._last_dV, self._lin_buf,
+            external_wrench is not None, bool(implicit), *self.kernel_args,
         )  # fmt: skip
-        self._Rg = Rg
-        wrench, pad_force, Nc = out[:6], out[6:].reshape(2, 3), pts[:, 0:3]
-        if len(idx) == 0:
-            step = PatchStep(idx, stick, wrench, pad_force, f=np.zeros((0, 3)), normals=Nc)
-        elif implicit:
-            dV = self._last_dV.copy()
-            kn, cn = self.kn, self.cn
-
-            def per_point() -> F64:
-                return np.asarray(_kernel.per_point_forces(dV, pts, dt_s, kn, cn, mu))
-
-            step = PatchStep(idx, stick, wrench, pad_force, lazy=per_point, normals=Nc)
-            self._lin_ok = self._proportional
-        else:
-            step = PatchStep(idx, stick, wrench, pad_force, f=pts[:, 3:4] * Nc + pts[:, 4:7], normals=Nc)
+        step = self.compiled_result(idx, stick, pts, out, self._last_dV.copy(), mu, dt_s, implicit)
         self.last = step
         return step
+
+    def compiled_result(
+        self, idx: NDArray[np.intp], stick: NDArray[np.bool_], pts: F64, out: F64, dV: F64, mu: float,
+        dt_s: float, implicit: bool,
+    ) -> PatchStep:  # fmt: skip
+        """The :class:`PatchStep` of a compiled full step's outputs (``dV``: the object's velocity
+        change over it, which the per-point forces are computed from when asked)."""
+        wrench, pad_force, Nc = out[:6], out[6:].reshape(2, 3), pts[:, 0:3]
+        if len(idx) == 0:
+            return PatchStep(idx, stick, wrench, pad_force, f=np.zeros((0, 3)), normals=Nc)
+        if not implicit:
+            return PatchStep(idx, stick, wrench, pad_force, f=pts[:, 3:4] * Nc + pts[:, 4:7], normals=Nc)
+        kn, cn = self.kn, self.cn
+
+        def per_point() -> F64:
+            return np.asarray(_kernel.per_point_forces(dV, pts, dt_s, kn, cn, mu))
+
+        self._lin_ok = self._proportional
+        return PatchStep(idx, stick, wrench, pad_force, lazy=per_point, normals=Nc)
+
+    def linear_result(self, out: F64, prev: PatchStep) -> PatchStep:
+        """The :class:`PatchStep` of a compiled linear step's outputs after the full step ``prev``."""
+        return PatchStep(
+            prev.idx, prev.stick, out[:6], out[6:].reshape(2, 3), lazy=lambda: prev.force_on_object_n,
+            normals=prev.normals,
+        )  # fmt: skip
 
     def _linear_compiled(
         self, Rg: F64, grip_pos: F64, grip_lin_vel: F64, grip_ang_vel: F64, obj_pos: F64, obj_lin_vel: F64,
@@ -743,14 +763,7 @@ class PatchModel:
         if not ok:
             return None
         self._lin_ok = False
-        step = PatchStep(
-            prev.idx,
-            prev.stick,
-            out[:6],
-            out[6:].reshape(2, 3),
-            lazy=lambda: prev.force_on_object_n,
-            normals=prev.normals,
-        )
+        step = self.linear_result(out, prev)
         self.last = step
         return step
 

@@ -49,8 +49,8 @@ from twin.rig_geometry import R_TOOL_PAD
 from twin.sim import direct, patch_kernel
 from twin.sim.kinematics import GripperServo, TcpTrajectory
 from twin.sim.patch import (
-    LINEAR_MAX_REL_SPEED_M_S,
     LINEAR_MAX_REL_RATE_RAD_S,
+    LINEAR_MAX_REL_SPEED_M_S,
     ObjectGeometry,
     PadParams,
     PatchModel,
@@ -212,7 +212,10 @@ class SimBackend(BackendBase):
         self.implicit = c.implicit
         self.multirate = c.multirate and self.implicit
         self.update_arm_ik = c.update_arm_ik
-        self._direct_requested = c.direct_steps and c.tactile_kernel == "numba" and self.implicit and not c.gui
+        # the compiled steps serve the compiled kernel's implicit steps, headless
+        self._direct_requested = (
+            c.direct_steps and c.tactile_kernel == "numba" and self.implicit and not c.gui
+        )
         xy = c.object_xy_m
         yaw = c.object_yaw_rad
         table_mu = c.table_mu
@@ -242,7 +245,7 @@ class SimBackend(BackendBase):
             compile_kernel()  # here, not in the first steps of a run
         self._direct: tuple[NDArray[np.int64], int] | None = None  # (C API addresses, client handle)
         if self._direct_requested:
-            api, handle = direct.c_api(), direct.client_handle(self._world.cid)
+            api, handle = direct.c_api(), direct.client_handle(self._world.cid, self._world.object)
             if api is not None and handle is not None:
                 self._direct = (np.array(api, dtype=np.int64), handle)
         self.patch = PatchModel(
@@ -280,7 +283,8 @@ class SimBackend(BackendBase):
         self._world.set_mass(self._mass(0.0))
         self._update_display()
         if self._direct is not None:
-            self._run_direct(False, 0)  # compiles (or loads) the kernel now, not in the first steps
+            # compiles (or loads) the kernel now, not in the first steps
+            self._run_direct(direct.FREE, 0, np.zeros(TcpTrajectory.MOTION_SIZE))
 
     def _on_activate(self) -> None:
         self.servo.active = True
@@ -425,14 +429,15 @@ class SimBackend(BackendBase):
         many. Steps in which only the object moves run in one compiled call
         (:func:`twin.sim.direct.run_steps`) when the C API is at hand; the others, one by one,
         in :meth:`_physics_step`."""
-        grasp = self._direct_grasp_class()
-        if grasp < 0:
+        grasp = self._direct_grasp()
+        motion = self.tcp.motion() if grasp >= 0 else None
+        if motion is None:
             self._physics_step()
             return 1
         patch = self.patch
         entry_last = patch.last
         code, done, kind, changed, on_table, grip, lin_ok, out, f_idx, f_stick, f_pts, f_out, f_dV = (
-            self._run_direct(grasp == 1, max_steps)
+            self._run_direct(grasp, max_steps, motion)
         )
         if code != direct.OK:
             raise BackendStateError(f"{self.name}: PyBullet's C API failed in a step (code {int(code)})")
@@ -440,8 +445,11 @@ class SimBackend(BackendBase):
         if kind == 1:
             patch.last = patch.compiled_result(f_idx, f_stick, f_pts, out, f_dV, mu, dt, True)
         elif kind == 2:
-            prev = patch.compiled_result(f_idx, f_stick, f_pts, f_out, f_dV, mu, dt, True) if len(f_idx) else entry_last
-            assert prev is not None  # a linear step follows a full step with contact
+            # a linear step follows a full step with contact: made in the call, or before it
+            prev = entry_last
+            if len(f_idx):
+                prev = patch.compiled_result(f_idx, f_stick, f_pts, f_out, f_dV, mu, dt, True)
+            assert prev is not None
             patch.last = patch.linear_result(out, prev)
         patch._lin_ok = bool(lin_ok)
         self._grip_force_n = float(grip)
@@ -453,38 +461,44 @@ class SimBackend(BackendBase):
             self._emit_frame()
         return int(done)
 
-    def _run_direct(self, held: bool, max_steps: int) -> tuple[Any, ...]:
+    def _run_direct(self, grasp: int, max_steps: int, motion: F64) -> tuple[Any, ...]:
         assert self._direct is not None
         api, handle = self._direct
         w, tcp, patch = self.world, self.tcp, self.patch
+        servo = self.servo.state()
+        moving = motion[0] != 0.0
+        pos, lin_vel, ang_vel, lin_acc = (
+            (tcp.pos.copy(), tcp.lin_vel.copy(), tcp.ang_vel.copy(), tcp.lin_acc.copy())
+            if moving
+            else (tcp.pos, tcp.lin_vel, tcp.ang_vel, tcp.lin_acc)  # not written at rest
+        )
         last = patch.last
         idx = last.idx if last is not None else np.zeros(0, dtype=np.intp)
         n = len(idx)
-        return direct.run_steps(  # type: ignore[no-any-return]  # numba
+        res = direct.run_steps(
             api, handle, w.object, w.table, max_steps, self._step_count, self._next_frame_step,
-            self.multirate, held, bool(patch._lin_ok), last is not None, n, int(idx[0]) if n else 0,
-            int(idx[-1]) if n else 0, w.bounding_radius_m, float(w.mass_kg), GRAVITY_M_S2, tcp.rot, tcp.pos,
-            tcp.lin_vel, tcp.ang_vel, self.servo.width_mm * 5e-4, float(self._cur_mu), self._dt, w.inertia_diag,
+            self.multirate, grasp, bool(patch._lin_ok), last is not None, n, int(idx[0]) if n else 0,
+            int(idx[-1]) if n else 0, w.bounding_radius_m, float(w.mass_kg), GRAVITY_M_S2, tcp.rot, motion,
+            pos, lin_vel, ang_vel, lin_acc, servo, float(self._cur_mu), self._dt, w.inertia_diag,
             *patch.kernel_args, LINEAR_MAX_REL_SPEED_M_S, LINEAR_MAX_REL_RATE_RAD_S,
         )  # fmt: skip
+        self.servo.load_state(servo)
+        if moving:
+            tcp.load_motion(motion, pos, lin_vel, ang_vel, lin_acc)
+        return res
 
-    def _direct_grasp_class(self) -> int:
-        """1 (held) or 0 (free of the pads) when the next steps may run compiled, else -1."""
-        tcp, servo = self.tcp, self.servo
-        if (
-            self._direct is None
-            or not tcp.at_rest
-            or servo.velocity_mm_s != 0.0
-            or (servo.active and not servo.settled)
-            or self._mu_varies
-            or self._mass_varies
-        ):
+    def _direct_grasp(self) -> int:
+        """The grasp's state the next steps may run compiled in (twin.sim.direct: FREE, HELD or
+        GRIPPED), or -1 when they must run here."""
+        if self._direct is None or self._mu_varies or self._mass_varies:
             return -1
-        if self._held and self._grasp_ref is not None:
-            return 1
-        if not self._held and self._grasp_ref is None and self._z_let_go is None:
-            return 0 if not self._ever_held or self._dropped else -1
-        return -1
+        if self._z_let_go is not None:
+            return -1
+        if self._held:
+            return direct.HELD if self._grasp_ref is not None else -1
+        if self._grasp_ref is None:
+            return direct.FREE if not self._ever_held or self._dropped else -1
+        return direct.GRIPPED if not self._ever_held else -1
 
     def _physics_step(self) -> None:
         # the twin's hot loop: what a step must do, with as few Python operations as that allows

@@ -11,8 +11,9 @@ bit for bit (tests/test_sim_direct.py runs both).
 The client handle of a connection made from Python is in pybullet's static table
 ``sPhysicsClients1``, which the module does not export. :func:`client_handle` finds the table's
 address from the extension's ELF symbol table (Linux wheels keep their local symbols), reads the
-connection's entry and checks it against the Python API (the same body count). Elsewhere, or if
-the check fails, it returns None and the twin steps through the Python API.
+connection's entry and checks it against the Python API (the same body count and an object's
+position), for the pybullet API version whose headers the layouts here come from. Elsewhere, or if
+a check fails, it returns None and the twin steps through the Python API.
 
 The steps run here are those the twin would otherwise run with nothing but the object moving:
 the TCP at rest, the gripper at its opening, the friction and mass constant, the object either
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import platform
 import struct
 import sys
 from typing import NamedTuple
@@ -35,6 +37,7 @@ from numba import njit, types
 from numba.extending import intrinsic
 
 from twin.sim import patch_kernel as pk
+from twin.sim.kinematics import GripperServo
 
 __all__ = ["CApi", "c_api", "client_handle", "run_steps"]
 
@@ -61,7 +64,14 @@ _FUNCTIONS = (
 )
 #: b3ContactPointData (SharedMemoryPublic.h): five ints, then doubles from byte 24; 176 bytes
 CONTACT_SIZE = 176
-_NORMAL_ON_B, _NORMAL_FORCE, _FRICTION_1, _FRICTION_2, _DIRECTION_1, _DIRECTION_2 = 72, 104, 112, 120, 128, 152
+_NORMAL_ON_B, _NORMAL_FORCE, _FRICTION_1, _FRICTION_2, _DIRECTION_1, _DIRECTION_2 = (
+    72,
+    104,
+    112,
+    120,
+    128,
+    152,
+)
 # error codes of run_steps
 OK, ERR_STATE, ERR_CONTACTS, ERR_STEP = 0, 1, 2, 3
 
@@ -98,9 +108,20 @@ def _elf_symbols(path: str, names: set[bytes]) -> dict[bytes, int]:
         f.seek(e_shoff)
         sections = np.frombuffer(
             f.read(64 * e_shnum),
-            dtype=np.dtype([("name", "<u4"), ("type", "<u4"), ("flags", "<u8"), ("addr", "<u8"),
-                            ("offset", "<u8"), ("size", "<u8"), ("link", "<u4"), ("info", "<u4"),
-                            ("align", "<u8"), ("entsize", "<u8")]),  # fmt: skip
+            dtype=np.dtype(
+                [
+                    ("name", "<u4"),
+                    ("type", "<u4"),
+                    ("flags", "<u8"),
+                    ("addr", "<u8"),
+                    ("offset", "<u8"),
+                    ("size", "<u8"),
+                    ("link", "<u4"),
+                    ("info", "<u4"),
+                    ("align", "<u8"),
+                    ("entsize", "<u8"),
+                ]
+            ),
         )
         symtab = [s for s in sections if s["type"] == 2]  # SHT_SYMTAB
         if not symtab or symtab[0]["link"] >= e_shnum:
@@ -111,8 +132,16 @@ def _elf_symbols(path: str, names: set[bytes]) -> dict[bytes, int]:
         f.seek(int(sym["offset"]))
         table = np.frombuffer(
             f.read(int(sym["size"])),
-            dtype=np.dtype([("name", "<u4"), ("info", "u1"), ("other", "u1"), ("shndx", "<u2"),
-                            ("value", "<u8"), ("size", "<u8")]),  # fmt: skip
+            dtype=np.dtype(
+                [
+                    ("name", "<u4"),
+                    ("info", "u1"),
+                    ("other", "u1"),
+                    ("shndx", "<u2"),
+                    ("value", "<u8"),
+                    ("size", "<u8"),
+                ]
+            ),
         )
     found = {}
     for name in names:
@@ -124,6 +153,9 @@ def _elf_symbols(path: str, names: set[bytes]) -> dict[bytes, int]:
     return found
 
 
+#: pybullet.getAPIVersion() of the headers the layouts and status values here are read from
+API_VERSION = 202010061
+MAX_PHYSICS_CLIENTS = 1024  # pybullet.c
 _LIB: ctypes.CDLL | None = None
 _TABLE: int | None = None  # address of sPhysicsClients1 in this process
 
@@ -132,20 +164,24 @@ def _locate() -> int | None:
     global _LIB, _TABLE
     if _TABLE is not None:
         return _TABLE
-    if not sys.platform.startswith("linux") or ctypes.sizeof(ctypes.c_void_p) != 8:
-        return None
+    if not sys.platform.startswith("linux") or platform.machine() not in ("x86_64", "aarch64"):
+        return None  # the int64-for-int calls below rely on these ABIs
+    names = (b"sPhysicsClients1", b"b3InitStepSimulationCommand", b"b3GetNumBodies")
     try:
         lib = ctypes.CDLL(pb.__file__)
-        syms = _elf_symbols(pb.__file__, {b"sPhysicsClients1", b"b3InitStepSimulationCommand"})
+        syms = _elf_symbols(pb.__file__, set(names))
     except OSError:
         return None
-    if len(syms) != 2:
+    if len(syms) != len(names):
         return None
-    base = ctypes.cast(lib.b3InitStepSimulationCommand, ctypes.c_void_p).value
-    if base is None:
+    step, count = (ctypes.cast(getattr(lib, n.decode()), ctypes.c_void_p).value for n in names[1:])
+    if step is None or count is None:
+        return None
+    base = step - syms[names[1]]
+    if count - base != syms[names[2]]:  # the file's symbols are not those of the loaded module
         return None
     _LIB = lib
-    _TABLE = base - syms[b"b3InitStepSimulationCommand"] + syms[b"sPhysicsClients1"]
+    _TABLE = base + syms[names[0]]
     return _TABLE
 
 
@@ -157,38 +193,54 @@ def c_api() -> CApi | None:
     return CApi(*(int(a) for a in addr))  # type: ignore[arg-type]  # all found: the library exports them
 
 
-def client_handle(physics_client_id: int) -> int | None:
+def client_handle(physics_client_id: int, body: int) -> int | None:
     """The C API handle of a pybullet connection made from Python, checked: None if it cannot be
-    found (not Linux, no symbol table) or does not answer as the Python API does."""
+    found (not Linux, no symbol table, another pybullet API version) or does not answer as the
+    Python API does (the body count, and ``body``'s position through a state request)."""
     table = _locate()
     api = c_api()
-    if table is None or api is None or not 0 <= physics_client_id < 16:
+    if table is None or api is None or not 0 <= physics_client_id < MAX_PHYSICS_CLIENTS:
+        return None
+    if pb.getAPIVersion(physicsClientId=physics_client_id) != API_VERSION:
         return None
     handle = ctypes.c_void_p.from_address(table + 8 * physics_client_id).value
     if not handle:
         return None
-    num_bodies = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p)(api.num_bodies)
+    vp, i = ctypes.c_void_p, ctypes.c_int
+    num_bodies = ctypes.CFUNCTYPE(i, vp)(api.num_bodies)
     if num_bodies(handle) != pb.getNumBodies(physicsClientId=physics_client_id):
+        return None
+    state_init = ctypes.CFUNCTYPE(vp, vp, i)(api.state_init)
+    submit = ctypes.CFUNCTYPE(vp, vp, vp)(api.submit)
+    status_type = ctypes.CFUNCTYPE(i, vp)(api.status_type)
+    get_state = ctypes.CFUNCTYPE(i, vp, vp, vp, vp, vp, vp, vp, vp)(api.get_state)
+    status = submit(handle, state_init(handle, body))
+    if status_type(status) != CMD_ACTUAL_STATE_UPDATE_COMPLETED:
+        return None
+    q = ctypes.POINTER(ctypes.c_double)()
+    get_state(status, None, None, None, None, ctypes.addressof(q), None, None)
+    pos, _ = pb.getBasePositionAndOrientation(body, physicsClientId=physics_client_id)
+    if not q or tuple(q[j] for j in range(3)) != tuple(pos):
         return None
     return int(handle)
 
 
 # -- calling C from numba -------------------------------------------------------------------------
-def _c_call(ret: str):  # noqa: ANN202  # a numba intrinsic
+def _c_call(ret: str):
     """An intrinsic ``call(address, args)`` calling the C function at ``address`` with the int64
     tuple ``args`` (handles, pointers and ints: on x86-64 each travels in a 64-bit register, of
     which an int parameter reads the low half) and returning an int64 (``"i64"``), an int
     (``"i32"``) or nothing (``"void"``)."""
 
     @intrinsic
-    def call(typingctx, address, args):  # noqa: ANN001, ANN202
+    def call(typingctx, address, args):
         if not isinstance(args, types.UniTuple) or args.dtype != types.int64:
             return None
         n = args.count
         res = {"i64": types.int64, "i32": types.int32, "void": types.none}[ret]
         sig = res(types.int64, args)
 
-        def codegen(context, builder, signature, llargs):  # noqa: ANN001, ANN202
+        def codegen(context, builder, signature, llargs):
             i64 = ir.IntType(64)
             rty = {"i64": i64, "i32": ir.IntType(32), "void": ir.VoidType()}[ret]
             fnty = ir.FunctionType(rty, [i64] * n)
@@ -207,38 +259,114 @@ _call_v = _c_call("void")
 
 
 @intrinsic
-def _load_f64(typingctx, address):  # noqa: ANN001, ANN202
+def _load_f64(typingctx, address):
     """The double at ``address``."""
 
-    def codegen(context, builder, signature, llargs):  # noqa: ANN001, ANN202
+    def codegen(context, builder, signature, llargs):
         return builder.load(builder.inttoptr(llargs[0], ir.DoubleType().as_pointer()))
 
     return types.float64(types.int64), codegen
 
 
 @intrinsic
-def _load_i64(typingctx, address):  # noqa: ANN001, ANN202
+def _load_i64(typingctx, address):
     """The 64-bit integer (a pointer) at ``address``."""
 
-    def codegen(context, builder, signature, llargs):  # noqa: ANN001, ANN202
+    def codegen(context, builder, signature, llargs):
         return builder.load(builder.inttoptr(llargs[0], ir.IntType(64).as_pointer()))
 
     return types.int64(types.int64), codegen
 
 
 @intrinsic
-def _load_i32(typingctx, address):  # noqa: ANN001, ANN202
+def _load_i32(typingctx, address):
     """The int at ``address``."""
 
-    def codegen(context, builder, signature, llargs):  # noqa: ANN001, ANN202
+    def codegen(context, builder, signature, llargs):
         return builder.load(builder.inttoptr(llargs[0], ir.IntType(32).as_pointer()))
 
     return types.int32(types.int64), codegen
 
 
-
-
 # -- the steps ------------------------------------------------------------------------------------
+#: the grasp's states run_steps continues in (see SimBackend._direct_grasp)
+FREE, HELD, GRIPPED = 0, 1, 2
+# the gripper servo's state as run_steps reads and advances it (GripperServo.state)
+S_WIDTH, S_TARGET, S_SPEED, S_FORCE, S_VELOCITY, S_OBJ, S_SETTLED, S_ACTIVE = (
+    GripperServo.STATE_FIELDS.index(f)
+    for f in (
+        "width_mm",
+        "target_mm",
+        "speed_mm_s",
+        "force_limit_n",
+        "velocity_mm_s",
+        "obj",
+        "settled",
+        "active",
+    )
+)
+
+
+@njit(cache=True)
+def _tcp_update(m, pos, lin_vel, ang_vel, lin_acc, dt):
+    """TcpTrajectory.update on a motion array (TcpTrajectory.motion) that is not at rest: a moveL
+    that only translates (TcpTrajectory._update_move), or the step after it that clears the
+    acceleration."""
+    if m[0] == 2.0:
+        for j in range(3):
+            lin_acc[j] = 0.0
+        m[0] = 0.0
+        return
+    t = m[1] + dt
+    m[1] = t
+    t_acc, t_cr, t_dec, vp, v0, a, L = m[2], m[3], m[4], m[5], m[6], m[7], m[8]
+    if t < t_acc:
+        s, sd = v0 * t + 0.5 * a * t * t, v0 + a * t
+    elif t < t_acc + t_cr:
+        s, sd = v0 * t_acc + 0.5 * a * t_acc**2 + vp * (t - t_acc), vp
+    elif t < t_acc + t_cr + t_dec:
+        s1 = v0 * t_acc + 0.5 * a * t_acc**2 + vp * t_cr
+        tt = t - t_acc - t_cr
+        s, sd = s1 + vp * tt - 0.5 * a * tt * tt, vp - a * tt
+    else:
+        s, sd = L, 0.0
+    s = min(s, L)
+    frac = s / L
+    k = frac * L if m[9] != 0.0 else 0.0
+    arrived = s >= L
+    for j in range(3):
+        v_old = lin_vel[j]
+        pos[j] = m[10 + j] + m[13 + j] * k
+        lin_vel[j] = 0.0 if arrived else m[13 + j] * sd
+        ang_vel[j] = 0.0 if arrived else m[16 + j] * (sd / L)
+        lin_acc[j] = (lin_vel[j] - v_old) / dt
+    if arrived:
+        m[0] = 2.0
+
+
+@njit(cache=True)
+def _servo_update(servo, dt, grip_force_n):
+    """GripperServo.update on the state array ``servo``."""
+    err = servo[S_TARGET] - servo[S_WIDTH]
+    if abs(err) < 1e-9:
+        servo[S_VELOCITY] = 0.0
+        servo[S_OBJ] = 3.0
+        servo[S_SETTLED] = 1.0
+        return
+    if err < 0.0 and grip_force_n >= servo[S_FORCE]:
+        back = 0.0
+        if grip_force_n > 1.02 * servo[S_FORCE]:
+            back = min(servo[S_SPEED] * dt, 0.02)
+        servo[S_WIDTH] += back
+        servo[S_VELOCITY] = back / dt
+        servo[S_OBJ] = 2.0
+        return
+    step = math.copysign(min(abs(err), servo[S_SPEED] * dt), err)
+    servo[S_WIDTH] += step
+    servo[S_VELOCITY] = step / dt
+    servo[S_OBJ] = 3.0 if abs(servo[S_TARGET] - servo[S_WIDTH]) < 1e-9 else 0.0
+
+
 @njit(cache=True, inline="always")
 def _submit(api, h, cmd):
     return _call_p(api[1], (h, cmd))
@@ -251,16 +379,21 @@ def _ptr(a):
 
 @njit(cache=True)
 def run_steps(
-    api, h, body, table, max_steps, step_count, next_frame_step, multirate, held_class, lin_ok, has_last,
-    last_n, last_first, last_end, radius, mass, gravity, Rg, grip_pos, grip_lin_vel, grip_ang_vel,
-    half_width, mu, dt, inertia_diag, base_g, sign, N_g, n_per_pad, shape, shape_p, margin, slip_tie, kn,
+    api, h, body, table, max_steps, step_count, next_frame_step, multirate, grasp, lin_ok, has_last,
+    last_n, last_first, last_end, radius, mass, gravity, Rg, motion, grip_pos, grip_lin_vel, grip_ang_vel,
+    grip_acc, servo, mu, dt, inertia_diag, base_g, sign, N_g, n_per_pad, shape, shape_p, margin, slip_tie, kn,
     cn, kt, ct, tau_n, proportional, P, fstate, istate, cand, N_cand, in_contact, anchors, H, A_inv,
     last_dV, lin, max_speed, max_rate,
 ):  # fmt: skip
-    """Up to ``max_steps`` twin steps (SimBackend._physics_step with the TCP at rest, the fingers
-    still, the friction and mass constant and implicit patch steps), until the step that reaches
-    ``next_frame_step`` or that changes the grasp's state: held (``held_class``: both pads carry the
-    object off the table) or free (no contact).
+    """Up to ``max_steps`` twin steps (SimBackend._physics_step with the TCP at rest or in a moveL that
+    only translates, the friction and mass constant and implicit patch steps), until the step that
+    reaches ``next_frame_step`` or
+    that may change the grasp's state (SimBackend._update_grasp_state), by ``grasp``: HELD (both pads
+    carry the object off the table), FREE (not gripped by both pads, not held since the last grasp)
+    or GRIPPED (both pads on it, on the table, not yet lifted).
+
+    ``servo`` is the gripper's state (GripperServo.state), ``motion`` the TCP's (TcpTrajectory.motion)
+    with its position, velocities and acceleration: all advanced in place as their update methods do.
 
     ``api`` are the :class:`CApi` addresses, ``h`` the client handle, ``body`` and ``table`` the
     object's and the table's ids. ``lin_ok``, ``has_last``, ``last_n`` and the first and last contact
@@ -290,11 +423,13 @@ def run_steps(
     on_table = False
     grip = 0.0
     done = 0
+    err = OK
     while done < max_steps:
         # the object's state: one request gives positions and velocities
         st = _submit(api, h, _call_p(api[3], (h, np.int64(body))))
         if _call_i(api[2], (st,)) != CMD_ACTUAL_STATE_UPDATE_COMPLETED:
-            return ERR_STATE, done, kind, changed, on_table, grip, lin_ok, out, full_idx, full_stick, full_pts, full_out, full_dV
+            err = ERR_STATE
+            break
         _call_i(api[4], (st, np.int64(0), np.int64(0), np.int64(0), np.int64(0), _ptr(qbuf),
                          _ptr(qbuf) + 8, np.int64(0)))  # fmt: skip
         q, qd = qbuf[0], qbuf[1]
@@ -322,24 +457,44 @@ def run_steps(
             _call_v(api[10], (cmd, np.int64(table)))
             st = _submit(api, h, cmd)
             if _call_i(api[2], (st,)) != CMD_CONTACT_POINT_INFORMATION_COMPLETED:
-                return ERR_CONTACTS, done, kind, changed, on_table, grip, lin_ok, out, full_idx, full_stick, full_pts, full_out, full_dV
+                err = ERR_CONTACTS
+                break
             _call_v(api[11], (h, _ptr(info)))
             n_cp = _load_i32(_ptr(info))
             cps = info[1]
             for c in range(n_cp):
                 a = cps + CONTACT_SIZE * c
-                fn, f1, f2 = _load_f64(a + _NORMAL_FORCE), _load_f64(a + _FRICTION_1), _load_f64(a + _FRICTION_2)
-                nx, ny, nz = _load_f64(a + _NORMAL_ON_B), _load_f64(a + _NORMAL_ON_B + 8), _load_f64(a + _NORMAL_ON_B + 16)
-                ax, ay, az = _load_f64(a + _DIRECTION_1), _load_f64(a + _DIRECTION_1 + 8), _load_f64(a + _DIRECTION_1 + 16)
-                bx, by, bz = _load_f64(a + _DIRECTION_2), _load_f64(a + _DIRECTION_2 + 8), _load_f64(a + _DIRECTION_2 + 16)
+                fn, f1, f2 = (
+                    _load_f64(a + _NORMAL_FORCE),
+                    _load_f64(a + _FRICTION_1),
+                    _load_f64(a + _FRICTION_2),
+                )
+                nx, ny, nz = (
+                    _load_f64(a + _NORMAL_ON_B),
+                    _load_f64(a + _NORMAL_ON_B + 8),
+                    _load_f64(a + _NORMAL_ON_B + 16),
+                )
+                ax, ay, az = (
+                    _load_f64(a + _DIRECTION_1),
+                    _load_f64(a + _DIRECTION_1 + 8),
+                    _load_f64(a + _DIRECTION_1 + 16),
+                )
+                bx, by, bz = (
+                    _load_f64(a + _DIRECTION_2),
+                    _load_f64(a + _DIRECTION_2 + 8),
+                    _load_f64(a + _DIRECTION_2 + 16),
+                )
                 fx += fn * nx - f1 * ax - f2 * bx
                 fy += fn * ny - f1 * ay - f2 * by
                 fz += fn * nz - f1 * az - f2 * bz
             on_table = n_cp > 0
         ext[0], ext[1], ext[2] = fx, fy, fz - mass * gravity
         # the patch: PatchModel.advance
+        half_width = servo[S_WIDTH] * 5e-4
+        finger_speed = servo[S_VELOCITY]
         stepped = False
-        if multirate and step_count + 1 < next_frame_step and lin_ok and istate[pk.HAVE_H] != 0:
+        linear = multirate and finger_speed == 0.0 and step_count + 1 < next_frame_step
+        if linear and lin_ok and istate[pk.HAVE_H] != 0:
             if has_last and last_n > 0:
                 ok, lout = pk.linear_step(
                     Rg, grip_lin_vel, grip_ang_vel, pos, grip_pos, lin_v, ang_v, dt, ext, tau_n, max_speed,
@@ -352,10 +507,10 @@ def run_steps(
                     stepped = True
         if not stepped:
             idx, stick, pts, fout = pk.full_step(
-                Rg, grip_pos, grip_lin_vel, grip_ang_vel, half_width, 0.0, pos, rot, lin_v, ang_v, mu, dt,
-                mass, inertia_diag, ext, True, True, base_g, sign, N_g, n_per_pad, shape, shape_p, margin,
-                slip_tie, kn, cn, kt, ct, tau_n, proportional, P, fstate, istate, cand, N_cand, in_contact,
-                anchors, H, A_inv, last_dV, lin,
+                Rg, grip_pos, grip_lin_vel, grip_ang_vel, half_width, finger_speed * 5e-4, pos, rot, lin_v,
+                ang_v, mu, dt, mass, inertia_diag, ext, True, True, base_g, sign, N_g, n_per_pad, shape,
+                shape_p, margin, slip_tie, kn, cn, kt, ct, tau_n, proportional, P, fstate, istate, cand,
+                N_cand, in_contact, anchors, H, A_inv, last_dV, lin,
             )  # fmt: skip
             out = fout
             kind = 1
@@ -378,19 +533,43 @@ def run_steps(
             _call_v(api[7], (cmd, np.int64(body), np.int64(-1), _ptr(t3), np.int64(EF_WORLD_FRAME)))
             _submit(api, h, cmd)
             # grip force: the pads' normal reaction along the closing axis
-            grip = 0.5 * ((out[6] - out[9]) * Rg[0, 1] + (out[7] - out[10]) * Rg[1, 1] + (out[8] - out[11]) * Rg[2, 1])
+            grip = 0.5 * (
+                (out[6] - out[9]) * Rg[0, 1] + (out[7] - out[10]) * Rg[1, 1] + (out[8] - out[11]) * Rg[2, 1]
+            )
         else:
             grip = 0.0
         st = _submit(api, h, _call_p(api[0], (h,)))
         if _call_i(api[2], (st,)) != CMD_STEP_FORWARD_SIMULATION_COMPLETED:
-            return ERR_STEP, done, kind, changed, on_table, grip, lin_ok, out, full_idx, full_stick, full_pts, full_out, full_dV
+            err = ERR_STEP
+            break
+        if motion[0] != 0.0:
+            _tcp_update(motion, grip_pos, grip_lin_vel, grip_ang_vel, grip_acc, dt)
+        if servo[S_ACTIVE] != 0.0 and servo[S_SETTLED] == 0.0:
+            _servo_update(servo, dt, grip)
         step_count += 1
         done += 1
         # the grasp's state (SimBackend._update_grasp_state): unchanged, or Python applies it
-        if held_class:
-            changed = not (last_n > 0 and last_first < n_per_pad <= last_end and not on_table)
+        both = last_n > 0 and last_first < n_per_pad <= last_end
+        if grasp == HELD:
+            changed = not (both and not on_table)
+        elif grasp == FREE:
+            changed = both
         else:
-            changed = last_n > 0
+            changed = last_n == 0 or (both and not on_table)
         if changed or step_count >= next_frame_step:
             break
-    return OK, done, kind, changed, on_table, grip, lin_ok, out, full_idx, full_stick, full_pts, full_out, full_dV
+    return (
+        err,
+        done,
+        kind,
+        changed,
+        on_table,
+        grip,
+        lin_ok,
+        out,
+        full_idx,
+        full_stick,
+        full_pts,
+        full_out,
+        full_dV,
+    )

@@ -128,6 +128,43 @@ class TcpTrajectory:
     def twist(self) -> tuple[float, float, float, float, float, float]:
         return (*map(float, self.lin_vel), *map(float, self.ang_vel))  # type: ignore[return-value]
 
+    # -- for compiled drivers ----------------------------------------------------------------------
+    #: the layout of :meth:`motion`: phase (0 at rest, 1 in a moveL that only translates, 2 arrived
+    #: with the last update's acceleration still to clear), the moveL's time, its profile (t_acc,
+    #: t_cruise, t_dec, v_peak), v0, a, L, moves, then its start, direction and rotation vector
+    MOTION_SIZE = 19
+
+    def motion(self) -> F64 | None:
+        """The TCP's motion as an array (:attr:`MOTION_SIZE`) for compiled code that advances it as
+        :meth:`update` does, or None for motions it does not take (servoL, speedL, stop, a turning
+        moveL)."""
+        m = np.zeros(self.MOTION_SIZE)
+        if self.at_rest:
+            return m
+        if self._mode == "idle":
+            m[0] = 2.0
+            return m
+        p = self._p
+        if self._mode != "moveL" or p["turns"]:
+            return None
+        m[0], m[1] = 1.0, p["t"]
+        m[2:6] = p["prof"]
+        m[6], m[7], m[8], m[9] = p["v0"], p["a"], p["L"], float(p["moves"])
+        m[10:13], m[13:16], m[16:19] = p["p0"], p["dir"], p["drv"]
+        return m
+
+    def load_motion(self, m: F64, pos: F64, lin_vel: F64, ang_vel: F64, lin_acc: F64) -> None:
+        """Take back a motion compiled code advanced from :meth:`motion` (which was not at rest),
+        with the TCP's position, velocities and acceleration it left."""
+        phase = int(m[0])
+        if self._mode == "moveL":
+            self._p["t"] = float(m[1])
+            self.rot = self._p["R0"]  # as _update_move leaves it
+        self._mode = "moveL" if phase == 1 else "idle"
+        self.pos, self.lin_vel, self.ang_vel, self.lin_acc = pos, lin_vel, ang_vel, lin_acc
+        self._acc_zero = phase == 0
+        self.at_rest = phase == 0
+
     # -- requests ---------------------------------------------------------------------------------
     def move_l(self, target: tuple[float, ...], speed: float, acceleration: float) -> None:
         tgt = np.asarray(target, dtype=np.float64)
@@ -290,6 +327,24 @@ class GripperServo:
     #: skip it until the next request)
     settled: bool = False
     _obj: int = 3
+
+    #: the order of :meth:`state` (obj is the OBJ register; active and settled are 0 or 1)
+    STATE_FIELDS = ("width_mm", "target_mm", "speed_mm_s", "force_limit_n", "velocity_mm_s", "obj",
+                    "settled", "active")  # fmt: skip
+
+    def state(self) -> NDArray[np.float64]:
+        """The servo's state as an array (:attr:`STATE_FIELDS`), for compiled code that advances it."""
+        return np.array(
+            (self.width_mm, self.target_mm, self.speed_mm_s, self.force_limit_n, self.velocity_mm_s,
+             float(self._obj), float(self.settled), float(self.active))
+        )  # fmt: skip
+
+    def load_state(self, a: NDArray[np.float64]) -> None:
+        """Take back what compiled code advanced: the opening, its rate, OBJ and settled."""
+        self.width_mm = float(a[0])
+        self.velocity_mm_s = float(a[4])
+        self._obj = int(a[5])
+        self.settled = bool(a[6])
 
     def request(self, pos: int, spe: int, force: int) -> None:
         self.requested_pos = int(pos)

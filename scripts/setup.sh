@@ -22,10 +22,11 @@ if [ ! -f "$stamp" ]; then
     || { echo "setup: installation failed" >&2; exit 1; }
   rm -f .venv/.installed-*; touch "$stamp"
 fi
-# the compiled kernels (the twin's tactile patches, the field-aware model's per-frame arithmetic):
-# compiled once per machine (tens of seconds), then loaded from numba's cache beside their sources
-.venv/bin/python -c "from twin.sim.patch import compile_kernel; compile_kernel()" \
-  || { echo "setup: the tactile kernel did not compile" >&2; exit 1; }
+# the compiled kernels (the twin's tactile patches and its steps between frames, the field-aware
+# model's per-frame arithmetic): compiled once per machine (tens of seconds), then loaded from
+# numba's cache beside their sources. A twin's configure compiles the first two.
+.venv/bin/python -c "from twin.backend import make_backend; make_backend('sim').configure({})" \
+  || { echo "setup: the twin's kernels did not compile" >&2; exit 1; }
 .venv/bin/python -c "from controllers.field_kernel import compile_kernel; compile_kernel()" \
   || { echo "setup: the field model's kernel did not compile" >&2; exit 1; }
 echo "setup: .venv ready ($(.venv/bin/python --version))"

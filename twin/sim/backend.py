@@ -451,7 +451,7 @@ class SimBackend(BackendBase):
                 prev = patch.compiled_result(f_idx, f_stick, f_pts, f_out, f_dV, mu, dt, True)
             assert prev is not None
             patch.last = patch.linear_result(out, prev)
-        patch._lin_ok = bool(lin_ok)
+        patch.linear_ok = bool(lin_ok)
         self._grip_force_n = float(grip)
         self._step_count += int(done)
         self.time_s = self._step_count * self._dt
@@ -477,7 +477,7 @@ class SimBackend(BackendBase):
         n = len(idx)
         res = direct.run_steps(
             api, handle, w.object, w.table, max_steps, self._step_count, self._next_frame_step,
-            self.multirate, grasp, bool(patch._lin_ok), last is not None, n, int(idx[0]) if n else 0,
+            self.multirate, grasp, bool(patch.linear_ok), last is not None, n, int(idx[0]) if n else 0,
             int(idx[-1]) if n else 0, w.bounding_radius_m, float(w.mass_kg), GRAVITY_M_S2, tcp.rot, motion,
             pos, lin_vel, ang_vel, lin_acc, servo, float(self._cur_mu), self._dt, w.inertia_diag,
             *patch.kernel_args, LINEAR_MAX_REL_SPEED_M_S, LINEAR_MAX_REL_RATE_RAD_S,

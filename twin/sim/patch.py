@@ -356,7 +356,7 @@ class PatchModel:
         self.last = None
         self._cand_ref: tuple[F64, F64, float] | None = None
         self._H: F64 | None = None
-        self._lin_ok = False
+        self.linear_ok = False
         self._istate[:] = 0
 
     # -- one step ---------------------------------------------------------------------------------
@@ -381,7 +381,8 @@ class PatchModel:
         self._cand: NDArray[np.intp] = np.arange(2 * self.n_per_pad)
         self._cand_ref = None
         self._cand_age = 0
-        self._lin_ok = False
+        #: the last full step left a linearisation that the next step may use (:meth:`step_linear`)
+        self.linear_ok = False
         self._lin: tuple[F64, F64, F64, F64, F64] | None = None
         self._last_dV = np.zeros(6)
         self._ones = np.ones(2 * self.n_per_pad)
@@ -584,7 +585,7 @@ class PatchModel:
                 obj_lin_vel + Rg @ dV[:3],
                 obj_ang_vel + Rg @ dV[3:],
             )
-            self._lin_ok = self._proportional
+            self.linear_ok = self._proportional
         else:
             W = np.concatenate([f.sum(axis=0), _sum_cross(r, f)])
             F1 = f[k1:].sum(axis=0)
@@ -667,7 +668,7 @@ class PatchModel:
                 grip_rot, grip_pos, grip_lin_vel, grip_ang_vel, obj_pos, obj_lin_vel, obj_ang_vel, dt_s,
                 external_wrench, max_rel_speed_m_s, max_rel_rate_rad_s,
             )  # fmt: skip
-        if not self._lin_ok or self._lin is None or self._H is None:
+        if not self.linear_ok or self._lin is None or self._H is None:
             return None
         if self.last is None or len(self.last.idx) == 0:
             return None
@@ -678,7 +679,7 @@ class PatchModel:
         dv = (obj_lin_vel - grip_lin_vel) @ Rg - _cross3(grip_ang_vel @ Rg, x)
         if float(dv @ dv) > max_rel_speed_m_s**2 or float(dw @ dw) > max_rel_rate_rad_s**2:
             return None
-        self._lin_ok = False
+        self.linear_ok = False
         F_w, T_w, F1_w_prev, v_pred, w_pred = self._lin
         H = self._H
         e = np.concatenate([(obj_lin_vel - v_pred) @ Rg, (obj_ang_vel - w_pred) @ Rg])
@@ -735,7 +736,7 @@ class PatchModel:
         def per_point() -> F64:
             return np.asarray(_kernel.per_point_forces(dV, pts, dt_s, kn, cn, mu))
 
-        self._lin_ok = self._proportional
+        self.linear_ok = self._proportional
         return PatchStep(idx, stick, wrench, pad_force, lazy=per_point, normals=Nc)
 
     def linear_result(self, out: F64, prev: PatchStep) -> PatchStep:
@@ -750,7 +751,7 @@ class PatchModel:
         obj_ang_vel: F64, dt_s: float, external_wrench: F64, max_speed: float, max_rate: float,
     ) -> PatchStep | None:  # fmt: skip
         """:meth:`step_linear` through the compiled kernel."""
-        if not self._lin_ok or self._istate[_kernel.HAVE_H] == 0:
+        if not self.linear_ok or self._istate[_kernel.HAVE_H] == 0:
             return None
         prev = self.last
         if prev is None or len(prev.idx) == 0:
@@ -762,7 +763,7 @@ class PatchModel:
         )  # fmt: skip
         if not ok:
             return None
-        self._lin_ok = False
+        self.linear_ok = False
         step = self.linear_result(out, prev)
         self.last = step
         return step

@@ -15,10 +15,11 @@ connection's entry and checks it against the Python API (the same body count and
 position), for the pybullet API version whose headers the layouts here come from. Elsewhere, or if
 a check fails, it returns None and the twin steps through the Python API.
 
-The steps run here are those the twin would otherwise run with nothing but the object moving:
-the TCP at rest, the gripper at its opening, the friction and mass constant, the object either
-held or free of the pads. The kernel stops at the next frame, at a change of the grasp's state
-(which Python then applies), or after ``max_steps``.
+The steps run here are those in which only the object and the fingers move: the TCP at rest or in a
+moveL that only translates, the friction and mass constant, and the grasp in a state the steps leave
+alone (held off the table, free of the pads, or gripped on the table before the lift). The kernel
+stops at the next frame, at a step that may change the grasp's state (which Python then applies),
+or after ``max_steps``. docs/patch_model.md ("The compiled steps between frames") has the rest.
 """
 
 from __future__ import annotations
@@ -62,6 +63,9 @@ _FUNCTIONS = (
     "b3GetContactPointInformation",
     "b3GetNumBodies",
 )
+# positions of the functions in the address array run_steps takes (CApi's fields)
+(_STEP_INIT, _SUBMIT, _STATUS_TYPE, _STATE_INIT, _GET_STATE, _FORCE_INIT, _APPLY_FORCE, _APPLY_TORQUE,
+ _CONTACT_INIT, _FILTER_A, _FILTER_B, _CONTACT_INFO, _NUM_BODIES) = range(len(_FUNCTIONS))  # fmt: skip
 #: b3ContactPointData (SharedMemoryPublic.h): five ints, then doubles from byte 24; 176 bytes
 CONTACT_SIZE = 176
 _NORMAL_ON_B, _NORMAL_FORCE, _FRICTION_1, _FRICTION_2, _DIRECTION_1, _DIRECTION_2 = (
@@ -369,7 +373,7 @@ def _servo_update(servo, dt, grip_force_n):
 
 @njit(cache=True, inline="always")
 def _submit(api, h, cmd):
-    return _call_p(api[1], (h, cmd))
+    return _call_p(api[_SUBMIT], (h, cmd))
 
 
 @njit(cache=True, inline="always")
@@ -387,17 +391,17 @@ def run_steps(
 ):  # fmt: skip
     """Up to ``max_steps`` twin steps (SimBackend._physics_step with the TCP at rest or in a moveL that
     only translates, the friction and mass constant and implicit patch steps), until the step that
-    reaches ``next_frame_step`` or
-    that may change the grasp's state (SimBackend._update_grasp_state), by ``grasp``: HELD (both pads
-    carry the object off the table), FREE (not gripped by both pads, not held since the last grasp)
-    or GRIPPED (both pads on it, on the table, not yet lifted).
+    reaches ``next_frame_step`` or that may change the grasp's state (SimBackend._update_grasp_state)
+    from ``grasp``: HELD (both pads carry the object off the table), FREE (not gripped by both pads,
+    not held since the last grasp) or GRIPPED (both pads on it, on the table, not yet lifted).
 
     ``servo`` is the gripper's state (GripperServo.state), ``motion`` the TCP's (TcpTrajectory.motion)
     with its position, velocities and acceleration: all advanced in place as their update methods do.
 
     ``api`` are the :class:`CApi` addresses, ``h`` the client handle, ``body`` and ``table`` the
-    object's and the table's ids. ``lin_ok``, ``has_last``, ``last_n`` and the first and last contact
-    indices describe the patch's last step (PatchModel's own state, which the kernel keeps up).
+    object's and the table's ids. ``lin_ok`` (PatchModel.linear_ok), ``has_last``, ``last_n`` and the
+    first and last contact indices describe the patch's last step; the patch's arrays
+    (PatchModel.kernel_args) are updated in place.
     Returns (error code, steps done, kind of the last step (1 full, 2 linear, 0 none), whether the
     grasp's state changed at the last step, whether the object touched the table at it, the grip
     force then, the patch's lin_ok, the last step's wrench and pad forces (12), and the last full
@@ -424,13 +428,14 @@ def run_steps(
     grip = 0.0
     done = 0
     err = OK
+    world_frame = np.int64(EF_WORLD_FRAME)
     while done < max_steps:
         # the object's state: one request gives positions and velocities
-        st = _submit(api, h, _call_p(api[3], (h, np.int64(body))))
-        if _call_i(api[2], (st,)) != CMD_ACTUAL_STATE_UPDATE_COMPLETED:
+        st = _submit(api, h, _call_p(api[_STATE_INIT], (h, np.int64(body))))
+        if _call_i(api[_STATUS_TYPE], (st,)) != CMD_ACTUAL_STATE_UPDATE_COMPLETED:
             err = ERR_STATE
             break
-        _call_i(api[4], (st, np.int64(0), np.int64(0), np.int64(0), np.int64(0), _ptr(qbuf),
+        _call_i(api[_GET_STATE], (st, np.int64(0), np.int64(0), np.int64(0), np.int64(0), _ptr(qbuf),
                          _ptr(qbuf) + 8, np.int64(0)))  # fmt: skip
         q, qd = qbuf[0], qbuf[1]
         for j in range(3):
@@ -452,14 +457,14 @@ def run_steps(
         fx = fy = fz = 0.0
         on_table = False
         if pos[2] - radius < 0.01:
-            cmd = _call_p(api[8], (h,))
-            _call_v(api[9], (cmd, np.int64(body)))
-            _call_v(api[10], (cmd, np.int64(table)))
+            cmd = _call_p(api[_CONTACT_INIT], (h,))
+            _call_v(api[_FILTER_A], (cmd, np.int64(body)))
+            _call_v(api[_FILTER_B], (cmd, np.int64(table)))
             st = _submit(api, h, cmd)
-            if _call_i(api[2], (st,)) != CMD_CONTACT_POINT_INFORMATION_COMPLETED:
+            if _call_i(api[_STATUS_TYPE], (st,)) != CMD_CONTACT_POINT_INFORMATION_COMPLETED:
                 err = ERR_CONTACTS
                 break
-            _call_v(api[11], (h, _ptr(info)))
+            _call_v(api[_CONTACT_INFO], (h, _ptr(info)))
             n_cp = _load_i32(_ptr(info))
             cps = info[1]
             for c in range(n_cp):
@@ -525,12 +530,12 @@ def run_steps(
             for j in range(3):
                 f3[j] = out[j]
                 t3[j] = out[3 + j]
-            cmd = _call_p(api[5], (h,))
-            _call_v(api[6], (cmd, np.int64(body), np.int64(-1), _ptr(f3), _ptr(pos),
-                             np.int64(EF_WORLD_FRAME)))  # fmt: skip
+            cmd = _call_p(api[_FORCE_INIT], (h,))
+            args = (cmd, np.int64(body), np.int64(-1), _ptr(f3), _ptr(pos), world_frame)
+            _call_v(api[_APPLY_FORCE], args)
             _submit(api, h, cmd)
-            cmd = _call_p(api[5], (h,))
-            _call_v(api[7], (cmd, np.int64(body), np.int64(-1), _ptr(t3), np.int64(EF_WORLD_FRAME)))
+            cmd = _call_p(api[_FORCE_INIT], (h,))
+            _call_v(api[_APPLY_TORQUE], (cmd, np.int64(body), np.int64(-1), _ptr(t3), world_frame))
             _submit(api, h, cmd)
             # grip force: the pads' normal reaction along the closing axis
             grip = 0.5 * (
@@ -538,8 +543,8 @@ def run_steps(
             )
         else:
             grip = 0.0
-        st = _submit(api, h, _call_p(api[0], (h,)))
-        if _call_i(api[2], (st,)) != CMD_STEP_FORWARD_SIMULATION_COMPLETED:
+        st = _submit(api, h, _call_p(api[_STEP_INIT], (h,)))
+        if _call_i(api[_STATUS_TYPE], (st,)) != CMD_STEP_FORWARD_SIMULATION_COMPLETED:
             err = ERR_STEP
             break
         if motion[0] != 0.0:

@@ -107,7 +107,7 @@ def test_compiled_kernel_matches_the_numpy_reference_point_by_point(shape: str) 
 def test_the_compiled_measured_sums_equal_the_numpy_ones() -> None:
     """GroundTruth.slip_points_force_n of a noisy frame: the sums over the slipping points."""
     from twin.sim import patch_kernel
-    from twin.sim.backend import _measured_sums
+    from twin.sim.patch import measured_sums as _measured_sums
 
     rng = np.random.default_rng(0)
     for _ in range(200):

@@ -46,7 +46,7 @@ from twin.config import Section, meta, parse
 from twin.errors import BackendStateError, TwinConfigError, brief
 from twin.objects import ObjectSpec, Schedule, ScheduleSpec, get_object, load_catalogue, parse_schedule
 from twin.rig_geometry import R_TOOL_PAD
-from twin.sim import direct, patch_kernel
+from twin.sim import direct
 from twin.sim.kinematics import GripperServo, TcpTrajectory
 from twin.sim.patch import (
     LINEAR_MAX_REL_RATE_RAD_S,
@@ -54,7 +54,6 @@ from twin.sim.patch import (
     ObjectGeometry,
     PadParams,
     PatchModel,
-    _sum_cross,
     compile_kernel,
 )
 from twin.sim.world import GRAVITY_M_S2, TABLE_CENTRE_XY_M, TCP_OFFSET_M, SimWorld
@@ -172,15 +171,6 @@ def _vec6(v: Any) -> tuple[float, float, float, float, float, float]:
     return (a, b, c, d, e, f)
 
 
-def _measured_sums(force: F64, normals: F64, sigma: float) -> F64:
-    """(sum |f_t,i|, sum |f_n,i|) of measured point forces, |f_t,i| de-biased in the square for
-    2-D Gaussian noise of ``sigma`` per component (E|v + n|^2 = |v|^2 + 2 sigma^2)."""
-    fn = np.einsum("ij,ij->i", force, normals)
-    ft = force - fn[:, None] * normals
-    ft2 = np.maximum(np.einsum("ij,ij->i", ft, ft) - 2.0 * sigma * sigma, 0.0)
-    return np.array([float(np.sqrt(ft2).sum()), float(np.abs(fn).sum())])
-
-
 @register_backend("sim")
 class SimBackend(BackendBase):
     """The PyBullet twin. See the module docstring for config keys."""
@@ -265,8 +255,7 @@ class SimBackend(BackendBase):
         self._next_frame_step = 0
         self._frame_index = -1
         self._frames: tuple[TactileFrame, ...] = ()
-        self._frame_patch: Any = None  # the patch step the frames were made from
-        self._slip_sums: tuple[float, float] | None = None
+        self._slip_sums = (0.0, 0.0)  # GroundTruth.slip_points_force_n at the last frame
         self._delivered_index = -1
         self._q = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
         self._shown: tuple[bytes, float] = (b"", -1.0)  # the TCP pose and opening the scene shows
@@ -403,7 +392,7 @@ class SimBackend(BackendBase):
             object_lin_vel_m_s=_vec3(st.lin_vel),
             patch_force_on_object_n=_vec3(f_obj),
             patch_force_on_pads_n=(_vec3(f_pads[0]), _vec3(f_pads[1])),
-            slip_points_force_n=self._slip_points_force_n(),
+            slip_points_force_n=self._slip_sums,
         )
 
     # -- physics ------------------------------------------------------------------------------------
@@ -593,49 +582,17 @@ class SimBackend(BackendBase):
         return self.patch.pad_normal_tangential_n()
 
     # -- sensors --------------------------------------------------------------------------------------
-    def _slip_points_force_n(self) -> tuple[float, float]:
-        """GroundTruth.slip_points_force_n of the last emitted frames (computed when asked)."""
-        if self._slip_sums is None:
-            sums = np.zeros(2)
-            step = self._frame_patch
-            masks = self.patch.slipping_points(step) if step is not None else ()
-            for frame, mask in zip(self._frames, masks, strict=False):
-                if self.patch.kernel == "numba":
-                    sums += patch_kernel.measured_sums(frame["3D_Forces"], frame["3D_Normals"], mask,
-                                                       self.sensor_noise_n)  # fmt: skip
-                else:
-                    force, normals = frame["3D_Forces"][mask], frame["3D_Normals"][mask]
-                    sums += _measured_sums(force, normals, self.sensor_noise_n)
-            self._slip_sums = (float(sums[0]), float(sums[1]))
-        return self._slip_sums
-
     def _emit_frame(self) -> None:
         self._frame_index += 1
         self._next_frame_step = round((self._frame_index + 1) * self._frame_period * self.physics_hz)
-        arrays = self.patch.sensor_arrays()
-        frames = []
-        self._frame_patch = self.patch.last  # the truth the reference reads, at this frame
-        self._slip_sums = None
         # the sensors' noise, per pad the force's components then the displacement's, drawn in one
         # call: the same numbers as a Generator.normal call per array
         sf, sd = self.sensor_noise_n, self.displacement_noise_mm
-        m = 3 * self.patch.n_per_pad * ((sf > 0) + (sd > 0))
-        z = self._rng.standard_normal(2 * m)
-        for k in range(2):
-            force, disp, normals = arrays[k]
-            zk = z[k * m : (k + 1) * m]
-            if self.patch.kernel == "numba":
-                force, disp, positions, resultant_force, resultant_moment = patch_kernel.measured_frame(
-                    force, disp, zk, float(sf), float(sd), self.patch.ref_mm
-                )
-            else:
-                if sf > 0:
-                    force = force + sf * zk[: force.size].reshape(force.shape)
-                if sd > 0:
-                    disp = disp + sd * zk[zk.size - disp.size :].reshape(disp.shape)
-                positions = self.patch.ref_mm + disp
-                resultant_force = force.sum(axis=0, keepdims=True)
-                resultant_moment = _sum_cross(positions, force)[None, :]
+        z = self._rng.standard_normal(6 * self.patch.n_per_pad * ((sf > 0) + (sd > 0)))
+        # with the truth the reference reads at this frame: the slipping points' measured sums
+        pads, self._slip_sums = self.patch.measured_arrays(z, sf, sd)
+        frames = []
+        for k, (force, disp, normals, positions, resultant_force, resultant_moment) in enumerate(pads):
             frames.append(
                 {
                     "SN": SENSOR_SERIALS[k],

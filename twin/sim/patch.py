@@ -139,7 +139,7 @@ def compile_kernel() -> None:
     pm.stick_fraction()
     _kernel.measured_sums(np.zeros((4, 3)), np.zeros((4, 3)), np.ones(4, dtype=np.bool_), 1e-3)
     _kernel.resultants(np.zeros((4, 3)), np.zeros((4, 3)))
-    _kernel.measured_frame(np.zeros((4, 3)), np.zeros((4, 3)), np.zeros(24), 1e-3, 1e-3, np.zeros((4, 3)))
+    pm.measured_arrays(np.zeros(4 * pm.n_per_pad * 3), 1e-3, 1e-3)  # and measured_frames
     _COMPILED = True
 
 
@@ -275,6 +275,15 @@ class PatchStep:
             self._f = self._lazy()
             self._lazy = None
         return self._f
+
+
+def measured_sums(force: F64, normals: F64, sigma: float) -> F64:
+    """(sum |f_t,i|, sum |f_n,i|) of measured point forces, |f_t,i| de-biased in the square for
+    2-D Gaussian noise of ``sigma`` per component (E|v + n|^2 = |v|^2 + 2 sigma^2)."""
+    fn = np.einsum("ij,ij->i", force, normals)
+    ft = force - fn[:, None] * normals
+    ft2 = np.maximum(np.einsum("ij,ij->i", ft, ft) - 2.0 * sigma * sigma, 0.0)
+    return np.array([float(np.sqrt(ft2).sum()), float(np.abs(fn).sum())])
 
 
 _I3 = np.eye(3)
@@ -874,21 +883,65 @@ class PatchModel:
         return W_end, F1, per_point
 
     # -- sensor view -------------------------------------------------------------------------------
+    def measured_arrays(
+        self, z: F64, sigma_f: float, sigma_d: float
+    ) -> tuple[list[tuple[F64, ...]], tuple[float, float]]:
+        """Per pad, the frame's arrays as the sensor reports them: (force N, displacement mm,
+        normals, marker positions mm: each N x 3; resultant force, resultant moment: each 1 x 3).
+        The forces and displacements of :meth:`sensor_arrays` get Gaussian noise of ``sigma_f`` and
+        ``sigma_d`` from the standard normals ``z``: per pad its forces' 3 N values (when
+        ``sigma_f`` > 0), then its displacements' (when ``sigma_d`` > 0), each as
+        ``x + Generator.normal(0, sigma)`` would add them. Also, over both pads, the measured
+        (sum |f_t,i|, sum |f_n,i|) of the points that slip, |f_t,i| de-biased for ``sigma_f``
+        (:func:`measured_sums`): the truth ``GroundTruth.slip_points_force_n`` reports."""
+        if self.kernel == "numba":
+            idx, f, Nc = self._contact_arrays()
+            stick = self.last.stick if self.last is not None else np.zeros(0, dtype=np.bool_)
+            force, disp, normals, pos, rf, rm, slip = _kernel.measured_frames(
+                idx, stick, f, Nc, self._dome_normals(), self._pad_rot_g, self.kn_pad, self.kt_pad, z,
+                float(sigma_f), float(sigma_d), self.ref_mm,
+            )  # fmt: skip
+            return [(force[k], disp[k], normals[k], pos[k], rf[k], rm[k]) for k in range(2)], (
+                float(slip[0]),
+                float(slip[1]),
+            )
+        out: list[tuple[F64, ...]] = []
+        m = len(z) // 2
+        sums = np.zeros(2)
+        for k, ((force, disp, normals), mask) in enumerate(zip(self.sensor_arrays(), self.slipping_points(),
+                                                               strict=True)):  # fmt: skip
+            zk = z[k * m : (k + 1) * m]
+            if sigma_f > 0:
+                force = force + sigma_f * zk[: force.size].reshape(force.shape)
+            if sigma_d > 0:
+                disp = disp + sigma_d * zk[zk.size - disp.size :].reshape(disp.shape)
+            positions = self.ref_mm + disp
+            out.append((force, disp, normals, positions, force.sum(axis=0, keepdims=True),
+                        _sum_cross(positions, force)[None, :]))  # fmt: skip
+            sums += measured_sums(force[mask], normals[mask], sigma_f)
+        return out, (float(sums[0]), float(sums[1]))
+
+    def _contact_arrays(self) -> tuple[NDArray[np.intp], F64, F64]:
+        """The last step's contact indices, per-point forces on the object and normals, C-ordered
+        (the compiled kernels' one signature)."""
+        st = self.last
+        if st is None:
+            return np.zeros(0, dtype=np.intp), np.zeros((0, 3)), np.zeros((0, 3))
+        return st.idx, np.ascontiguousarray(st.force_on_object_n), np.ascontiguousarray(st.normals)
+
+    def _dome_normals(self) -> F64:
+        if self._sensor_normals is None:  # the dome's, once per layout
+            self._sensor_normals = _kernel.sensor_normals(self._N_g, self._pad_rot_g)
+        return self._sensor_normals
+
     def sensor_arrays(self) -> list[tuple[F64, F64, F64]]:
         """Per pad, in the sensor frame: (force on the sensor N x 3 in N, elastomer displacement N x 3
         in mm, surface normals N x 3: the dome's, or the conformed surface's where in contact)."""
         if self.kernel == "numba":
-            st = self.last
-            if st is None:
-                idx, f, Nc = np.zeros(0, dtype=np.intp), np.zeros((0, 3)), np.zeros((0, 3))
-            else:
-                idx, f, Nc = st.idx, st.force_on_object_n, st.normals
-            if self._sensor_normals is None:  # the dome's, once per layout
-                self._sensor_normals = _kernel.sensor_normals(self._N_g, self._pad_rot_g)
-            force, disp, normals = _kernel.sensor_arrays(  # C-ordered: one compiled signature
-                idx, np.ascontiguousarray(f), np.ascontiguousarray(Nc), self._sensor_normals, self._pad_rot_g,
-                self.kn_pad, self.kt_pad,
-            )  # fmt: skip
+            idx, f, Nc = self._contact_arrays()
+            force, disp, normals = _kernel.sensor_arrays(
+                idx, f, Nc, self._dome_normals(), self._pad_rot_g, self.kn_pad, self.kt_pad
+            )
             return [(force[0], disp[0], normals[0]), (force[1], disp[1], normals[1])]
         n = self.n_per_pad
         force_g = np.zeros((2 * n, 3))

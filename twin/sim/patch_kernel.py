@@ -22,7 +22,7 @@ __all__ = [
     "SHAPE_CODES",
     "full_step",
     "linear_step",
-    "measured_frame",
+    "measured_frames",
     "per_point_forces",
     "sensor_arrays",
     "sensor_normals",
@@ -635,31 +635,55 @@ def measured_sums(force, normals, mask, sigma):
 
 
 @njit(cache=True)
-def measured_frame(force, disp, z, sigma_f, sigma_d, ref_mm):
-    """One pad's frame as its sensor reports it, from the noise-free force (N) and displacement (mm),
-    each n x 3: Gaussian noise of ``sigma_f`` and ``sigma_d`` per component added (from the standard
-    normals ``z``, the force's n x 3 first when ``sigma_f`` > 0, then the displacement's when
-    ``sigma_d`` > 0), the marker positions ``ref_mm`` + displacement, and the resultant force and
-    moment (:func:`resultants`). Returns (force, displacement, positions, resultant force, resultant
-    moment); each noisy value is ``x + (0 + sigma z)``, as ``x + Generator.normal(0, sigma)``."""
-    n = force.shape[0]
-    f_out = np.empty((n, 3))
-    d_out = np.empty((n, 3))
-    pos = np.empty((n, 3))
+def measured_frames(
+    idx, stick, f_on_object, Nc, normals0, pad_rot_g, kn_pad, kt_pad, z, sigma_f, sigma_d, ref_mm
+):
+    """Both pads' frames as the sensors report them (:meth:`PatchModel.measured_arrays`): the
+    noise-free arrays of :func:`sensor_arrays`, Gaussian noise of ``sigma_f`` on the forces and of
+    ``sigma_d`` on the displacements from the standard normals ``z`` (per pad, its force's n x 3 when
+    ``sigma_f`` > 0, then its displacement's when ``sigma_d`` > 0), the marker positions ``ref_mm`` +
+    displacement, and the resultant force and moment (:func:`resultants`). Each noisy value is
+    ``x + (0 + sigma z)``, as ``x + Generator.normal(0, sigma)``. Returns (force, displacement,
+    normals, positions), each 2 x N x 3, the resultant force and moment, each 2 x 1 x 3, and over
+    both pads the measured sums of the points that slip (``stick`` False; :func:`measured_sums`,
+    de-biased for ``sigma_f``): (sum |f_t,i|, sum |f_n,i|)."""
+    force, disp, normals = sensor_arrays(idx, f_on_object, Nc, normals0, pad_rot_g, kn_pad, kt_pad)
+    n = normals0.shape[1]
+    pos = np.empty((2, n, 3))
+    rf = np.empty((2, 1, 3))
+    rm = np.empty((2, 1, 3))
+    m = z.shape[0] // 2
     zd = 3 * n if sigma_f > 0.0 else 0
-    for i in range(n):
-        for b in range(3):
-            f = force[i, b]
-            if sigma_f > 0.0:
-                f = f + (0.0 + sigma_f * z[3 * i + b])
-            d = disp[i, b]
-            if sigma_d > 0.0:
-                d = d + (0.0 + sigma_d * z[zd + 3 * i + b])
-            f_out[i, b] = f
-            d_out[i, b] = d
-            pos[i, b] = ref_mm[i, b] + d
-    rf, rm = resultants(pos, f_out)
-    return f_out, d_out, pos, rf, rm
+    for p in range(2):
+        z0 = p * m
+        for i in range(n):
+            for b in range(3):
+                if sigma_f > 0.0:
+                    force[p, i, b] = force[p, i, b] + (0.0 + sigma_f * z[z0 + 3 * i + b])
+                if sigma_d > 0.0:
+                    disp[p, i, b] = disp[p, i, b] + (0.0 + sigma_d * z[z0 + zd + 3 * i + b])
+                pos[p, i, b] = ref_mm[i, b] + disp[p, i, b]
+        f1, m1 = resultants(pos[p], force[p])
+        rf[p] = f1
+        rm[p] = m1
+    slip = np.zeros(2)
+    for p in range(2):  # per pad in index order, as measured_sums over each pad's mask
+        st = 0.0
+        sn = 0.0
+        for j in range(idx.shape[0]):
+            k = idx[j]
+            if k // n != p or stick[j]:
+                continue
+            i = k % n
+            f0, f1_, f2 = force[p, i, 0], force[p, i, 1], force[p, i, 2]
+            n0, n1, n2 = normals[p, i, 0], normals[p, i, 1], normals[p, i, 2]
+            fn = f0 * n0 + f1_ * n1 + f2 * n2
+            t0, t1, t2 = f0 - fn * n0, f1_ - fn * n1, f2 - fn * n2
+            st += math.sqrt(max(t0 * t0 + t1 * t1 + t2 * t2 - 2.0 * sigma_f * sigma_f, 0.0))
+            sn += abs(fn)
+        slip[0] += st
+        slip[1] += sn
+    return force, disp, normals, pos, rf, rm, slip
 
 
 @njit(cache=True)

@@ -162,7 +162,7 @@ def _config_value(v: Any) -> Any:
 
 
 def _vec3(v: Any) -> tuple[float, float, float]:
-    x, y, z = map(float, v)
+    x, y, z = v.tolist() if isinstance(v, np.ndarray) else map(float, v)
     return (x, y, z)
 
 
@@ -636,12 +636,14 @@ class SimBackend(BackendBase):
         tcp = self.tcp
         pose = tcp.pos.tobytes() + tcp.rot.tobytes()
         width = self.servo.width_mm
-        moved = pose != self._shown[0]
-        if not moved and width == self._shown[1]:
+        if pose == self._shown[0]:
+            if width != self._shown[1]:
+                self.world.set_gripper_opening(width * 5e-4)
+                self._shown = (pose, width)
             return
         pos, quat = self._flange()
         self.world.set_gripper(pos, quat, width * 5e-4)
-        if moved and self.update_arm_ik:
+        if self.update_arm_ik:
             self._q = self.world.arm_ik(pos, quat, self._q)
         self._shown = (pose, width)
 

@@ -229,6 +229,10 @@ class SimWorld:
     def set_gripper(self, flange_pos: F64, flange_quat: tuple[float, ...], half_width_m: float) -> None:
         c = self.cid
         pb.resetBasePositionAndOrientation(self.gripper, flange_pos.tolist(), flange_quat, physicsClientId=c)
+        self.set_gripper_opening(half_width_m)
+
+    def set_gripper_opening(self, half_width_m: float) -> None:
+        c = self.cid
         pb.resetJointState(self.gripper, 0, half_width_m, physicsClientId=c)
         pb.resetJointState(self.gripper, 2, half_width_m, physicsClientId=c)
 

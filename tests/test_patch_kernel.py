@@ -65,16 +65,20 @@ def _replay(recorded: Any, kernel: str) -> list[Any]:
     pm = PatchModel(pad, ObjectGeometry(*geometry), object_compliance_mm_per_n=compliance, kernel=kernel)
     pm.set_pad_layout(_R_PAD_G, pad.apex_height_mm * 1e-3)
     out = []
-    for kind, kw in calls:
+    for i, (kind, kw) in enumerate(calls):
         st = pm.step_gripper(**kw) if kind == "full" else pm.step_linear(**kw)
         if st is None:
             out.append(None)
             continue
         arrays = pm.sensor_arrays()
         truth = (*pm.pad_normal_tangential_n(), pm.stick_fraction(), pm.slip_load_fraction())
+        # a noisy frame (the same normals for both kernels) and its slipping points' measured sums
+        z = np.random.default_rng(i).standard_normal(12 * pm.n_per_pad)
+        measured = pm.measured_arrays(z, 0.02, 0.001)
         out.append(
-            (st.idx, st.stick, st.wrench_on_object, st.pad_force_n, st.force_on_object_n, arrays, truth)
-        )
+            (st.idx, st.stick, st.wrench_on_object, st.pad_force_n, st.force_on_object_n, arrays, truth,
+             measured)
+        )  # fmt: skip
     return out
 
 
@@ -84,7 +88,7 @@ def test_compiled_kernel_matches_the_numpy_reference_point_by_point(shape: str) 
     ref, got = _replay(recorded, "numpy"), _replay(recorded, "numba")
     full_steps = sum(kind == "full" for kind, _ in recorded[0])
     assert full_steps > 500
-    slipping = 0
+    slipping = slip_frames = 0
     for a, b in zip(ref, got, strict=True):
         assert (a is None) == (b is None)  # the same steps run on the linearisation
         if a is None:
@@ -101,26 +105,15 @@ def test_compiled_kernel_matches_the_numpy_reference_point_by_point(shape: str) 
             np.testing.assert_allclose(nb, na, rtol=0, atol=1e-12)
         # the noise-free truth per pad: F_n, F_t, stick fraction, slip load fraction
         np.testing.assert_allclose(np.array(b[6]), np.array(a[6]), rtol=0, atol=1e-9)
+        (pads_a, slip_a), (pads_b, slip_b) = a[7], b[7]
+        for xa, xb in zip(pads_a, pads_b, strict=True):  # forces, displacements, normals, positions,
+            for ya, yb in zip(xa, xb, strict=True):  # resultant force and moment
+                np.testing.assert_allclose(yb, ya, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(slip_b, slip_a, rtol=0, atol=1e-9)
+        if not a[1].all():
+            slip_frames += slip_a[1] > 0
     assert slipping > 100  # the recording reaches partial and full slip
-
-
-def test_the_compiled_measured_sums_equal_the_numpy_ones() -> None:
-    """GroundTruth.slip_points_force_n of a noisy frame: the sums over the slipping points."""
-    from twin.sim import patch_kernel
-    from twin.sim.patch import measured_sums as _measured_sums
-
-    rng = np.random.default_rng(0)
-    for _ in range(200):
-        n = int(rng.integers(1, 400))
-        normals = rng.normal(size=(n, 3))
-        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-        force = rng.normal(0.0, 0.05, (n, 3))
-        mask = rng.random(n) < rng.random()
-        sigma = float(rng.choice([0.0, 5e-4, 0.05]))
-        ref = _measured_sums(force[mask], normals[mask], sigma)
-        np.testing.assert_allclose(
-            patch_kernel.measured_sums(force, normals, mask, sigma), ref, rtol=1e-12, atol=1e-15
-        )
+    assert slip_frames > 20, slip_frames  # and the slipping points' sums are compared on loaded points
 
 
 def test_the_compiled_resultants_equal_the_numpy_ones() -> None:

@@ -137,7 +137,6 @@ def compile_kernel() -> None:
     pm.sensor_arrays()
     pm.step_linear(**state, external_wrench=np.zeros(6))
     pm.stick_fraction()
-    _kernel.measured_sums(np.zeros((4, 3)), np.zeros((4, 3)), np.ones(4, dtype=np.bool_), 1e-3)
     _kernel.resultants(np.zeros((4, 3)), np.zeros((4, 3)))
     pm.measured_arrays(np.zeros(4 * pm.n_per_pad * 3), 1e-3, 1e-3)  # and measured_frames
     _COMPILED = True

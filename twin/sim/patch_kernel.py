@@ -618,23 +618,6 @@ def pad_truth(force_on_object, normals, stick, k1):
 
 
 @njit(cache=True)
-def measured_sums(force, normals, mask, sigma):
-    """(sum |f_t,i|, sum |f_n,i|) over the points of ``mask`` of a measured (noisy) frame, |f_t,i|
-    de-biased in the square for 2-D Gaussian noise of ``sigma`` per component."""
-    st = 0.0
-    sn = 0.0
-    for i in range(force.shape[0]):
-        if mask[i]:
-            f0, f1, f2 = force[i, 0], force[i, 1], force[i, 2]
-            n0, n1, n2 = normals[i, 0], normals[i, 1], normals[i, 2]
-            fn = f0 * n0 + f1 * n1 + f2 * n2
-            t0, t1, t2 = f0 - fn * n0, f1 - fn * n1, f2 - fn * n2
-            st += math.sqrt(max(t0 * t0 + t1 * t1 + t2 * t2 - 2.0 * sigma * sigma, 0.0))
-            sn += abs(fn)
-    return st, sn
-
-
-@njit(cache=True)
 def measured_frames(
     idx, stick, f_on_object, Nc, normals0, pad_rot_g, kn_pad, kt_pad, z, sigma_f, sigma_d, ref_mm
 ):
@@ -645,8 +628,8 @@ def measured_frames(
     displacement, and the resultant force and moment (:func:`resultants`). Each noisy value is
     ``x + (0 + sigma z)``, as ``x + Generator.normal(0, sigma)``. Returns (force, displacement,
     normals, positions), each 2 x N x 3, the resultant force and moment, each 2 x 1 x 3, and over
-    both pads the measured sums of the points that slip (``stick`` False; :func:`measured_sums`,
-    de-biased for ``sigma_f``): (sum |f_t,i|, sum |f_n,i|)."""
+    both pads the measured sums of the points that slip (``stick`` False), (sum |f_t,i|, sum |f_n,i|),
+    with |f_t,i| de-biased in the square for 2-D noise of ``sigma_f`` as the numpy path does it."""
     force, disp, normals = sensor_arrays(idx, f_on_object, Nc, normals0, pad_rot_g, kn_pad, kt_pad)
     n = normals0.shape[1]
     pos = np.empty((2, n, 3))
@@ -667,7 +650,7 @@ def measured_frames(
         rf[p] = f1
         rm[p] = m1
     slip = np.zeros(2)
-    for p in range(2):  # per pad in index order, as measured_sums over each pad's mask
+    for p in range(2):  # per pad, in index order, as the numpy path sums over each pad's mask
         st = 0.0
         sn = 0.0
         for j in range(idx.shape[0]):

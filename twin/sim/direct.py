@@ -38,7 +38,7 @@ from numba import njit, types
 from numba.extending import intrinsic
 
 from twin.sim import patch_kernel as pk
-from twin.sim.kinematics import GripperServo
+from twin.sim.kinematics import GripperServo, profile_at
 
 __all__ = ["CApi", "c_api", "client_handle", "run_steps"]
 
@@ -311,6 +311,9 @@ S_WIDTH, S_TARGET, S_SPEED, S_FORCE, S_VELOCITY, S_OBJ, S_SETTLED, S_ACTIVE = (
 )
 
 
+_profile_at = njit(cache=True, inline="always")(profile_at)
+
+
 @njit(cache=True)
 def _tcp_update(m, pos, lin_vel, ang_vel, lin_acc, dt):
     """TcpTrajectory.update on a motion array (TcpTrajectory.motion) that is not at rest: a moveL
@@ -323,18 +326,8 @@ def _tcp_update(m, pos, lin_vel, ang_vel, lin_acc, dt):
         return
     t = m[1] + dt
     m[1] = t
-    t_acc, t_cr, t_dec, vp, v0, a, L = m[2], m[3], m[4], m[5], m[6], m[7], m[8]
-    if t < t_acc:
-        s, sd = v0 * t + 0.5 * a * t * t, v0 + a * t
-    elif t < t_acc + t_cr:
-        s, sd = v0 * t_acc + 0.5 * a * t_acc**2 + vp * (t - t_acc), vp
-    elif t < t_acc + t_cr + t_dec:
-        s1 = v0 * t_acc + 0.5 * a * t_acc**2 + vp * t_cr
-        tt = t - t_acc - t_cr
-        s, sd = s1 + vp * tt - 0.5 * a * tt * tt, vp - a * tt
-    else:
-        s, sd = L, 0.0
-    s = min(s, L)
+    L = m[8]
+    s, sd = _profile_at(t, m[2], m[3], m[4], m[5], m[6], m[7], L)
     frac = s / L
     k = frac * L if m[9] != 0.0 else 0.0
     arrived = s >= L

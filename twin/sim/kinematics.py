@@ -32,7 +32,7 @@ from controllers.robotiq_units import (
     width_mm_to_position,
 )
 
-__all__ = ["GripperServo", "TcpTrajectory", "matrix_to_rotvec", "rotvec_to_matrix", "trapezoid"]
+__all__ = ["GripperServo", "TcpTrajectory", "matrix_to_rotvec", "profile_at", "rotvec_to_matrix", "trapezoid"]
 
 F64 = NDArray[np.float64]
 MAX_LIN_SPEED_M_S = 3.0
@@ -89,6 +89,25 @@ def trapezoid(length: float, v0: float, vmax: float, amax: float) -> tuple[float
     vp2 = amax * length + v0**2 / 2.0
     vp = math.sqrt(max(vp2, v0**2))
     return (vp - v0) / amax, 0.0, vp / amax, vp
+
+
+def profile_at(
+    t: float, t_acc: float, t_cruise: float, t_dec: float, v_peak: float, v0: float, a: float, length: float
+) -> tuple[float, float]:
+    """(distance, speed) at time ``t`` along a :func:`trapezoid` profile (its first four values)
+    started at speed ``v0`` with acceleration ``a`` over ``length``; the distance is at most
+    ``length``. Plain arithmetic on floats, which compiled drivers run as it is (twin.sim.direct)."""
+    if t < t_acc:
+        s, sd = v0 * t + 0.5 * a * t * t, v0 + a * t
+    elif t < t_acc + t_cruise:
+        s, sd = v0 * t_acc + 0.5 * a * t_acc**2 + v_peak * (t - t_acc), v_peak
+    elif t < t_acc + t_cruise + t_dec:
+        s1 = v0 * t_acc + 0.5 * a * t_acc**2 + v_peak * t_cruise
+        tt = t - t_acc - t_cruise
+        s, sd = s1 + v_peak * tt - 0.5 * a * tt * tt, v_peak - a * tt
+    else:
+        s, sd = length, 0.0
+    return min(s, length), sd
 
 
 class TcpTrajectory:
@@ -275,18 +294,8 @@ class TcpTrajectory:
         p["t"] += dt
         t = p["t"]
         t_acc, t_cr, t_dec, vp = p["prof"]
-        v0, a, L = p["v0"], p["a"], p["L"]
-        if t < t_acc:
-            s, sd = v0 * t + 0.5 * a * t * t, v0 + a * t
-        elif t < t_acc + t_cr:
-            s, sd = v0 * t_acc + 0.5 * a * t_acc**2 + vp * (t - t_acc), vp
-        elif t < t_acc + t_cr + t_dec:
-            s1 = v0 * t_acc + 0.5 * a * t_acc**2 + vp * t_cr
-            tt = t - t_acc - t_cr
-            s, sd = s1 + vp * tt - 0.5 * a * tt * tt, vp - a * tt
-        else:
-            s, sd = L, 0.0
-        s = min(s, L)
+        L = p["L"]
+        s, sd = profile_at(t, t_acc, t_cr, t_dec, vp, p["v0"], p["a"], L)
         frac = s / L
         self.pos = p["p0"] + p["dir"] * (frac * L if p["moves"] else 0.0)
         if p["turns"]:

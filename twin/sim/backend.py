@@ -259,6 +259,8 @@ class SimBackend(BackendBase):
         self._delivered_index = -1
         self._q = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
         self._shown: tuple[bytes, float] = (b"", -1.0)  # the TCP pose and opening the scene shows
+        self._gripper_shown: tuple[Any, Any] = (None, None)  # (inputs, GripperState) of the last read
+        self._arm_shown: tuple[Any, ...] = (None, None, None, None)  # (pos, rot, pose, twist) at rest
         self._grip_force_n = 0.0
         self._grasp_ref: F64 | None = None
         self._ever_held = False
@@ -650,19 +652,22 @@ class SimBackend(BackendBase):
     def _gripper_state(self) -> GripperState:
         s = self.servo
         active = self.state is LifecycleState.ACTIVE
-        return GripperState(
-            POS=s.position_register,
-            PRE=s.requested_pos,
-            OBJ=s.obj if active else 3,
-            STA=3 if active else 0,
-            FLT=0,
-            width_mm=float(s.width_mm),
-        )
+        key = (s.width_mm, s.requested_pos, s.obj, active)
+        if self._gripper_shown[0] != key:  # the registers change only with these
+            self._gripper_shown = (key, GripperState(
+                POS=s.position_register,
+                PRE=s.requested_pos,
+                OBJ=s.obj if active else 3,
+                STA=3 if active else 0,
+                FLT=0,
+                width_mm=float(s.width_mm),
+            ))  # fmt: skip
+        return self._gripper_shown[1]
 
     def _arm_state(self) -> ArmState:
-        return ArmState(
-            tcp_pose=self.tcp.pose(),
-            tcp_speed=self.tcp.twist(),
-            q=_vec6(self._q),
-            timestamp_s=self.time_s,
-        )
+        tcp = self.tcp
+        shown = self._arm_shown
+        if not (tcp.at_rest and shown[0] is tcp.pos and shown[1] is tcp.rot):
+            # kept only when made at rest: nothing changes then until the next motion request
+            shown = self._arm_shown = (tcp.pos if tcp.at_rest else None, tcp.rot, tcp.pose(), tcp.twist())
+        return ArmState(tcp_pose=shown[2], tcp_speed=shown[3], q=_vec6(self._q), timestamp_s=self.time_s)

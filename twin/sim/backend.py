@@ -492,7 +492,8 @@ class SimBackend(BackendBase):
         return direct.GRIPPED if not self._ever_held else -1
 
     def _physics_step(self) -> None:
-        # the twin's hot loop: what a step must do, with as few Python operations as that allows
+        # one physics step through pybullet's Python API; twin.sim.direct.run_steps is the same step
+        # compiled, and the two must stay in step (tests/test_sim_direct.py)
         w = self.world
         tcp = self.tcp
         servo = self.servo

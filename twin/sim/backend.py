@@ -136,8 +136,9 @@ class SimConfig(Section, frozen=True):
     direct_steps: Annotated[
         bool,
         meta(
-            "run the steps between frames in which only the object moves in one compiled call through "
-            "PyBullet's C API (Linux; the same results as the Python API's path, which serves otherwise)"
+            "run the steps between frames in which only the object and the fingers move in one compiled "
+            "call through PyBullet's C API (Linux; the same results as the Python API's path, which "
+            "serves otherwise)"
         ),
     ] = True
     update_arm_ik: Annotated[bool, meta("compute ArmState.q by IK on every read")] = True
@@ -202,10 +203,6 @@ class SimBackend(BackendBase):
         self.implicit = c.implicit
         self.multirate = c.multirate and self.implicit
         self.update_arm_ik = c.update_arm_ik
-        # the compiled steps serve the compiled kernel's implicit steps, headless
-        self._direct_requested = (
-            c.direct_steps and c.tactile_kernel == "numba" and self.implicit and not c.gui
-        )
         xy = c.object_xy_m
         yaw = c.object_yaw_rad
         table_mu = c.table_mu
@@ -234,10 +231,11 @@ class SimBackend(BackendBase):
         if c.tactile_kernel == "numba":
             compile_kernel()  # here, not in the first steps of a run
         self._direct: tuple[NDArray[np.int64], int] | None = None  # (C API addresses, client handle)
-        if self._direct_requested:
+        # the compiled steps serve the compiled kernel's implicit steps, headless
+        if c.direct_steps and c.tactile_kernel == "numba" and self.implicit and not c.gui:
             api, handle = direct.c_api(), direct.client_handle(self._world.cid, self._world.object)
             if api is not None and handle is not None:
-                self._direct = (np.array(api, dtype=np.int64), handle)
+                self._direct = (api, handle)
         self.patch = PatchModel(
             self.pad,
             ObjectGeometry(spec.shape, spec.size),
@@ -417,7 +415,7 @@ class SimBackend(BackendBase):
 
     def _advance(self, max_steps: int) -> int:
         """At least one and at most ``max_steps`` physics steps, up to the next frame; returns how
-        many. Steps in which only the object moves run in one compiled call
+        many. Steps in which only the object and the fingers move run in one compiled call
         (:func:`twin.sim.direct.run_steps`) when the C API is at hand; the others, one by one,
         in :meth:`_physics_step`."""
         grasp = self._direct_grasp()

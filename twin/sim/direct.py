@@ -29,7 +29,6 @@ import math
 import platform
 import struct
 import sys
-from typing import NamedTuple
 
 import numpy as np
 import pybullet as pb
@@ -40,7 +39,7 @@ from numba.extending import intrinsic
 from twin.sim import patch_kernel as pk
 from twin.sim.kinematics import GripperServo, profile_at
 
-__all__ = ["CApi", "c_api", "client_handle", "run_steps"]
+__all__ = ["c_api", "client_handle", "run_steps"]
 
 # the statuses the kernel checks (EnumSharedMemoryServerStatus in examples/SharedMemory/
 # SharedMemoryPublic.h of pybullet 3.2; client_handle checks the first against a request)
@@ -63,7 +62,7 @@ _FUNCTIONS = (
     "b3GetContactPointInformation",
     "b3GetNumBodies",
 )
-# positions of the functions in the address array run_steps takes (CApi's fields)
+# positions of the functions in the address array of c_api, which run_steps takes
 (_STEP_INIT, _SUBMIT, _STATUS_TYPE, _STATE_INIT, _GET_STATE, _FORCE_INIT, _APPLY_FORCE, _APPLY_TORQUE,
  _CONTACT_INIT, _FILTER_A, _FILTER_B, _CONTACT_INFO, _NUM_BODIES) = range(len(_FUNCTIONS))  # fmt: skip
 #: b3ContactPointData (SharedMemoryPublic.h): five ints, then doubles from byte 24; 176 bytes
@@ -78,24 +77,6 @@ _NORMAL_ON_B, _NORMAL_FORCE, _FRICTION_1, _FRICTION_2, _DIRECTION_1, _DIRECTION_
 )
 # error codes of run_steps
 OK, ERR_STATE, ERR_CONTACTS, ERR_STEP = 0, 1, 2, 3
-
-
-class CApi(NamedTuple):
-    """Addresses of the C API's functions (:data:`_FUNCTIONS`, in that order)."""
-
-    step_init: int
-    submit: int
-    status_type: int
-    state_init: int
-    get_state: int
-    force_init: int
-    apply_force: int
-    apply_torque: int
-    contact_init: int
-    filter_a: int
-    filter_b: int
-    contact_info: int
-    num_bodies: int
 
 
 def _elf_symbols(path: str, names: set[bytes]) -> dict[bytes, int]:
@@ -160,49 +141,52 @@ def _elf_symbols(path: str, names: set[bytes]) -> dict[bytes, int]:
 #: pybullet.getAPIVersion() of the headers the layouts and status values here are read from
 API_VERSION = 202010061
 MAX_PHYSICS_CLIENTS = 1024  # pybullet.c
-_LIB: ctypes.CDLL | None = None
+_API: np.ndarray | None = None  # c_api's answer in this process, once found
+_LOOKED = False  # whether _locate has looked (its answer does not change within a process)
 _TABLE: int | None = None  # address of sPhysicsClients1 in this process
 
 
-def _locate() -> int | None:
-    global _LIB, _TABLE
-    if _TABLE is not None:
-        return _TABLE
+def _locate() -> None:
+    """Find the client table and the C API's addresses (into _TABLE and _API), once."""
+    global _API, _LOOKED, _TABLE
+    if _LOOKED:
+        return
+    _LOOKED = True
     if not sys.platform.startswith("linux") or platform.machine() not in ("x86_64", "aarch64"):
-        return None  # the int64-for-int calls below rely on these ABIs
+        return  # the int64-for-int calls below rely on these ABIs
     names = (b"sPhysicsClients1", b"b3InitStepSimulationCommand", b"b3GetNumBodies")
     try:
         lib = ctypes.CDLL(pb.__file__)
         syms = _elf_symbols(pb.__file__, set(names))
     except OSError:
-        return None
+        return
     if len(syms) != len(names):
-        return None
+        return
     step, count = (ctypes.cast(getattr(lib, n.decode()), ctypes.c_void_p).value for n in names[1:])
     if step is None or count is None:
-        return None
+        return
     base = step - syms[names[1]]
     if count - base != syms[names[2]]:  # the file's symbols are not those of the loaded module
-        return None
-    _LIB = lib
-    _TABLE = base + syms[names[0]]
-    return _TABLE
+        return
+    addr = [ctypes.cast(getattr(lib, n), ctypes.c_void_p).value for n in _FUNCTIONS]
+    if all(addr):
+        _API = np.array(addr, dtype=np.int64)
+        _TABLE = base + syms[names[0]]
 
 
-def c_api() -> CApi | None:
-    """The C API's function addresses, or None where :func:`client_handle` cannot work."""
-    if _locate() is None or _LIB is None:
-        return None
-    addr = [ctypes.cast(getattr(_LIB, n), ctypes.c_void_p).value for n in _FUNCTIONS]
-    return CApi(*(int(a) for a in addr))  # type: ignore[arg-type]  # all found: the library exports them
+def c_api() -> np.ndarray | None:
+    """The C API's function addresses (int64, in :data:`_FUNCTIONS`'s order), or None where
+    :func:`client_handle` cannot work."""
+    _locate()
+    return _API
 
 
 def client_handle(physics_client_id: int, body: int) -> int | None:
     """The C API handle of a pybullet connection made from Python, checked: None if it cannot be
     found (not Linux, no symbol table, another pybullet API version) or does not answer as the
     Python API does (the body count, and ``body``'s position through a state request)."""
-    table = _locate()
-    api = c_api()
+    _locate()
+    table, api = _TABLE, _API
     if table is None or api is None or not 0 <= physics_client_id < MAX_PHYSICS_CLIENTS:
         return None
     if pb.getAPIVersion(physicsClientId=physics_client_id) != API_VERSION:
@@ -211,13 +195,13 @@ def client_handle(physics_client_id: int, body: int) -> int | None:
     if not handle:
         return None
     vp, i = ctypes.c_void_p, ctypes.c_int
-    num_bodies = ctypes.CFUNCTYPE(i, vp)(api.num_bodies)
+    num_bodies = ctypes.CFUNCTYPE(i, vp)(int(api[_NUM_BODIES]))
     if num_bodies(handle) != pb.getNumBodies(physicsClientId=physics_client_id):
         return None
-    state_init = ctypes.CFUNCTYPE(vp, vp, i)(api.state_init)
-    submit = ctypes.CFUNCTYPE(vp, vp, vp)(api.submit)
-    status_type = ctypes.CFUNCTYPE(i, vp)(api.status_type)
-    get_state = ctypes.CFUNCTYPE(i, vp, vp, vp, vp, vp, vp, vp, vp)(api.get_state)
+    state_init = ctypes.CFUNCTYPE(vp, vp, i)(int(api[_STATE_INIT]))
+    submit = ctypes.CFUNCTYPE(vp, vp, vp)(int(api[_SUBMIT]))
+    status_type = ctypes.CFUNCTYPE(i, vp)(int(api[_STATUS_TYPE]))
+    get_state = ctypes.CFUNCTYPE(i, vp, vp, vp, vp, vp, vp, vp, vp)(int(api[_GET_STATE]))
     status = submit(handle, state_init(handle, body))
     if status_type(status) != CMD_ACTUAL_STATE_UPDATE_COMPLETED:
         return None
@@ -232,8 +216,8 @@ def client_handle(physics_client_id: int, body: int) -> int | None:
 # -- calling C from numba -------------------------------------------------------------------------
 def _c_call(ret: str):
     """An intrinsic ``call(address, args)`` calling the C function at ``address`` with the int64
-    tuple ``args`` (handles, pointers and ints: on x86-64 each travels in a 64-bit register, of
-    which an int parameter reads the low half) and returning an int64 (``"i64"``), an int
+    tuple ``args`` (handles, pointers and ints: on x86-64 and aarch64 each travels in a 64-bit
+    register, of which an int parameter reads the low half) and returning an int64 (``"i64"``), an int
     (``"i32"``) or nothing (``"void"``)."""
 
     @intrinsic
@@ -391,7 +375,7 @@ def run_steps(
     ``servo`` is the gripper's state (GripperServo.state), ``motion`` the TCP's (TcpTrajectory.motion)
     with its position, velocities and acceleration: all advanced in place as their update methods do.
 
-    ``api`` are the :class:`CApi` addresses, ``h`` the client handle, ``body`` and ``table`` the
+    ``api`` are the :func:`c_api` addresses, ``h`` the client handle, ``body`` and ``table`` the
     object's and the table's ids. ``lin_ok`` (PatchModel.linear_ok), ``has_last``, ``last_n`` and the
     first and last contact indices describe the patch's last step; the patch's arrays
     (PatchModel.kernel_args) are updated in place.

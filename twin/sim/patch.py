@@ -116,17 +116,17 @@ _COMPILED = False
 
 
 def compile_kernel() -> None:
-    """Compile the numba kernel's functions (or load them from numba's disk cache) by running each
-    once on a sphere squeezed between the pads, so that a twin's first steps do not pay for it
-    (compiling takes seconds on a machine's first run, loading about half a second). Once per
-    process."""
+    """Compile the numba kernel's functions the twin runs (or load them from numba's disk cache) by
+    running each once on a sphere squeezed between the pads, so that a twin's first steps do not pay
+    for it (compiling takes seconds on a machine's first run, loading about half a second). Once per
+    process. The noise-free ``sensor_arrays`` and ``resultants`` alone, which only tests call, load
+    when first called."""
     global _COMPILED
     if _COMPILED:
         return
     pad = PadParams()
     pm = PatchModel(pad, ObjectGeometry("sphere", {"radius_m": 0.0302}), kernel="numba")
     pm.set_pad_layout(R_TOOL_PAD, pad.apex_height_mm * 1e-3)
-    pm.sensor_arrays()
     z3, i3 = np.zeros(3), np.eye(3)
     state: dict[str, Any] = dict(grip_rot=i3, grip_pos=z3, grip_lin_vel=z3, grip_ang_vel=z3, obj_pos=z3,
                                  obj_rot=i3, obj_lin_vel=z3, obj_ang_vel=z3, dt_s=1 / 240)  # fmt: skip
@@ -134,10 +134,8 @@ def compile_kernel() -> None:
         pm.step_gripper(**state, half_width_m=0.03, finger_speed_m_s=0.0, mu=0.5, mass_kg=0.02,
                         inertia_diag=np.full(3, 7e-6), external_wrench=np.zeros(6),
                         implicit=implicit)  # fmt: skip
-    pm.sensor_arrays()
     pm.step_linear(**state, external_wrench=np.zeros(6))
     pm.stick_fraction()
-    _kernel.resultants(np.zeros((4, 3)), np.zeros((4, 3)))
     pm.measured_arrays(np.zeros(4 * pm.n_per_pad * 3), 1e-3, 1e-3)  # and measured_frames
     _COMPILED = True
 
@@ -725,6 +723,8 @@ class PatchModel:
             external_wrench is not None, bool(implicit), *self.kernel_args,
         )  # fmt: skip
         step = self.compiled_result(idx, stick, pts, out, self._last_dV.copy(), mu, dt_s, implicit)
+        if implicit and len(idx):
+            self.linear_ok = self._proportional
         self.last = step
         return step
 
@@ -744,7 +744,6 @@ class PatchModel:
         def per_point() -> F64:
             return np.asarray(_kernel.per_point_forces(dV, pts, dt_s, kn, cn, mu))
 
-        self.linear_ok = self._proportional
         return PatchStep(idx, stick, wrench, pad_force, lazy=per_point, normals=Nc)
 
     def linear_result(self, out: F64, prev: PatchStep) -> PatchStep:

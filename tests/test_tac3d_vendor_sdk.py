@@ -84,10 +84,14 @@ def test_sdk_receives_bit_exact_frames(sdk_rig) -> None:
 def test_sdk_getframe_fifo_matches_our_decoder(sdk_rig) -> None:
     """The SDK's own getFrame(SN) (a FIFO of maxQSize frames, oldest first) yields the same dict as our
     reassembler decodes from the same datagrams: same keys in the same order, bit-exact arrays."""
-    sdk, _em, source = sdk_rig
+    sdk, em, source = sdk_rig
     sn = SNS[0]
     sdk.wait_for_frame(sn, timeout_s=3.0)
     time.sleep(0.2)  # > maxQSize frames at 60 Hz: the queue holds the 5 oldest-of-newest
+    # read the FIFO with its producer stopped: the SDK trims it by a qsize() check and then a blocking
+    # get(), so a getFrame() between the two leaves its receive thread blocked for good
+    em.close()
+    sdk.close()
     got = [f for _ in range(10) if (f := sdk.sensor.getFrame(sn)) is not None]
     assert 1 <= len(got) <= 6
     idx = [f["index"] for f in got]

@@ -40,8 +40,9 @@ class ScriptedRig(BackendBase):
     """A test double: the grip force follows the commanded width into a compliant object, the
     tangential load follows the arm's height (the weight transfers as it lifts)."""
 
-    def __init__(self, *, corrupt_ticks=(), stale_ticks=()) -> None:
+    def __init__(self, *, corrupt_ticks=(), stale_ticks=(), empty=False) -> None:
         super().__init__(name="scripted")
+        self.empty = empty  # nothing between the fingers: the reach fails
         self.t = 0.0
         self.width = 80.0
         self.z = 0.3
@@ -53,7 +54,7 @@ class ScriptedRig(BackendBase):
         self.tick = 0
 
     def _on_read(self) -> Observation:
-        fn = max(0.0, 2.0 * (40.0 - self.width))
+        fn = 0.0 if self.empty else max(0.0, 2.0 * (40.0 - self.width))
         load = min(1.0, (self.z - 0.3) / 0.003) * 0.4
         ft = min(load / 2, 0.8 * fn)
         stale = self.tick in self.stale_ticks
@@ -158,3 +159,20 @@ def test_commands_are_refused_unless_active():
     assert rig.state is LifecycleState.FINALIZED
     with pytest.raises(BackendStateError):
         rig.read()
+
+
+def test_a_failed_reach_opens_the_gripper_before_the_run_ends():
+    """Nothing between the fingers: the reach times out, the sequencer asks for the release, and the run
+    goes on (past its duration if need be) until the release is commanded fully open."""
+    rig = ScriptedRig(empty=True)
+    rig.configure()
+    sc = parse_scenario({**SCENARIO, "duration_s": 2.5, "steps": [{"phase": "reach", "timeout_s": 2.0},
+                                                                  *SCENARIO["steps"][1:]]})  # fmt: skip
+    result = Runner(rig, sc, seed=0).run()
+    assert rig.writes[-1].gripper is not None
+    assert rig.writes[-1].gripper.POS == ru.width_mm_to_position(ru.STROKE_MM)  # the open command went out
+    t_abort = next(t for t, e in result.events if e == "reach_failed_abort")
+    opening = [r["width_cmd_mm"] for r in result.rows if r["t_s"] > t_abort]
+    assert opening == sorted(opening) and opening[-1] == pytest.approx(ru.STROKE_MM)
+    assert "reach_failed_released" in [e for _, e in result.events]
+    assert result.rows[-1]["t_s"] > 2.5  # past the duration: the release was not cut short

@@ -243,7 +243,9 @@ class Runner:
         next_deadline = wall0
         tick = 0
         n_ticks = math.ceil(self.duration_s / self.period_s)
-        while tick < n_ticks and not self.stop_requested:
+        # a failed reach's release runs past the scenario's duration, bounded, until it is commanded open
+        n_abort = n_ticks + math.ceil(RELEASE_GRACE_S / self.period_s)
+        while (tick < n_ticks or (seq.aborting and tick < n_abort)) and not self.stop_requested:
             events: list[str] = []
             self._drain_commands(stack, events)
             c0 = time.perf_counter()
@@ -412,6 +414,8 @@ class Runner:
         return row
 
 
+#: how long a run may go on past its duration to open the gripper after a failed reach
+RELEASE_GRACE_S = 5.0
 _QUIET_EVENTS = frozenset({"range_limited", "step_limited", "quantization_hold"})
 _HOLDING = (Phase.LIFT.value, Phase.HOLD.value, Phase.REPLACE.value)
 

@@ -40,6 +40,9 @@ class Sequencer:
         self._target: np.ndarray | None = None
         self.release_started_s: float | None = None
         self._timed_out = False
+        #: a reach that failed: the grasp is released, and the scenario ends once the release is commanded
+        #: open (the runner writes that tick's command before it stops)
+        self.aborting = False
 
     @property
     def step(self) -> Step | None:
@@ -94,6 +97,11 @@ class Sequencer:
         events: list[str] = []
         if self.finished or self.step is None:
             return SequencerTick(None, self.index, True, ())
+        if self.aborting:
+            if out.phase is Phase.RELEASE and out.command.width_mm >= self.controller.config.release_width_mm:
+                self.finished = True
+                events.append("reach_failed_released")
+            return SequencerTick(None, self.index, self.finished, tuple(events))
         step = self.step
         cmd: ArmMotion | None = None
         if self._target is None or self._arm_at_target(arm):
@@ -115,11 +123,12 @@ class Sequencer:
         if step.phase is Phase.REACH and (
             "reach_failed" in out.events or (done and out.phase is Phase.REACH)
         ):
-            # closed fully or timed out without touching anything: open and end the scenario
+            # closed fully or timed out without touching anything: open, then end the scenario
             events.append("reach_failed_abort")
             self.controller.request(Phase.RELEASE)
             self.release_started_s = t_s
-            self.finished = True
+            self.aborting = True
+            return SequencerTick(None, self.index, False, tuple(events))
         if done and not self.finished:
             events += self._enter(self.index + 1, t_s)
             if cmd is None:

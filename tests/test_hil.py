@@ -45,7 +45,7 @@ def test_hil_cup_watering_closed_loop(tmp_path: Path, source: str) -> None:
         "arm_refused",
         "arm_disconnects",
         "arm_writes_dropped",
-        "watchdog_holds",
+        "interlock_holds",
     ):
         assert c[k] == 0, (k, c)
     assert c["tactile_zeroed"] == 2 and c["gripper_moves"] > 10 and c["arm_commands"] >= 4
@@ -105,3 +105,37 @@ def test_twin_mirror_follows_the_real_state() -> None:
         assert mirror.updates == 1
     finally:
         mirror.close()
+
+
+@pytest.mark.skipif(importlib.util.find_spec("rtde_receive") is None, reason="ur_rtde not installed")
+def test_rig_dry_run_against_the_emulators_leaves_the_controllers_program_untouched(tmp_path: Path) -> None:
+    """`python -m twin rig --dry-run` over ur_rtde against the UR controller emulator: it reads the arm
+    through the receive interface alone, so no control script is uploaded, and the controller's program
+    counters and runtime state are as they were (on a real UR, whatever the operator runs keeps running)."""
+    import yaml
+
+    from twin.emulators.hil import start_emulators
+    from twin.emulators.ur_controller import pick_loopback_host
+
+    with start_emulators("cup_watering", arm_wire="rtde", ur_host=pick_loopback_host()) as ems:
+        assert ems.ur is not None
+
+        def program_state() -> dict[str, object]:
+            h = ems.ur.call("health")  # type: ignore[union-attr]
+            keys = ("programs_started", "programs_stopped", "programs_refused", "runtime_state", "program")
+            return {k: h[k] for k in keys}
+
+        before = program_state()
+        width = ems.observation().gripper.width_mm
+        rig = tmp_path / "rig.yaml"
+        rig.write_text(yaml.safe_dump(ems.rig_config(confirm_motion=False)))
+        out = tmp_path / "dry.json"
+        rc = main(["rig", str(rig), "--scenario", "cup_watering", "--dry-run", "--duration", "2", "-q",
+                   "--summary", str(out)])  # fmt: skip
+        assert rc == 0
+        assert program_state() == before and before["programs_started"] == 0
+        s = json.loads(out.read_text())
+        real = s["real"]
+        assert real["dry_run"] and real["counters"]["dry_run_commands"] > 30  # it ran and wrote nothing
+        assert real["counters"]["reads"] > 30 and real["counters"]["arm_errors"] == 0
+        assert ems.observation().gripper.width_mm == pytest.approx(width)  # the fingers never moved

@@ -467,7 +467,7 @@ def test_bomb_stream_through_hil_keeps_the_loop_ticking() -> None:
     assert len(walls) > 90 and gaps.max() < 0.1, (len(walls), gaps.max())
     bad_yaml = sum(t["receiver"]["bad_yaml"] for t in health["tactile"].values())
     assert bad_yaml >= 0.9 * sent[0] > 100, (bad_yaml, sent[0])
-    assert health["counters"]["watchdog_holds"] == 0
+    assert health["counters"]["interlock_holds"] == 0
     assert rss_mib() - rss0 < 50
 
 

@@ -93,15 +93,19 @@ class Rig:
         )
         return self.emulator
 
-    def arm_factory(self, robot_ip: str) -> tuple[TwinArmControl, TwinArmReceive]:
+    def arm_factory(
+        self, robot_ip: str, *, read_only: bool = False
+    ) -> tuple[TwinArmControl | None, TwinArmReceive]:
         c, r = TwinArmControl(self.twin, self.lock), TwinArmReceive(self.twin, self.lock)
         r._link = c._link  # one link, as the HIL factory does
-        self.arms.append((c, r))
-        return c, r
+        self.arms.append((None if read_only else c, r))
+        return self.arms[-1]
 
     @property
     def control(self) -> TwinArmControl:
-        return self.arms[-1][0]
+        c = self.arms[-1][0]
+        assert c is not None, "a read-only arm has no control interface"
+        return c
 
     def config(self, **over: Any) -> dict[str, Any]:
         cfg: dict[str, Any] = {
@@ -263,7 +267,7 @@ def test_dry_run_connects_and_reads_but_never_writes(rig: Rig) -> None:
     b.write(Command(arm=ArmMotion("stop")))
     b.deactivate()
     assert rig.server.sets() == []  # no reset, no activation, no move
-    assert rig.control.calls == []  # no arm motion, not even a stop
+    assert [c for c, _ in rig.arms] == [None]  # no control interface at all: nothing to move the arm with
     em = rig.emulator
     assert em is not None and em.calibrations(SNS[0]) == 0  # no $C
     assert len(b.dry_run_commands) == 2 and b.health()["counters"]["dry_run_commands"] == 2
@@ -318,19 +322,22 @@ def test_watchdog_holds_gripper_then_stops_arm_then_resumes(rig: Rig) -> None:
     n_sets = len(rig.server.sets())
     read_for(b, 0.25)
     h = b.health()
-    assert h["holding"] and h["counters"]["watchdog_holds"] == 1
+    assert h["holding"] and h["counters"]["interlock_holds"] == 1
+    assert h["interlock"] and set(h["interlock"]) <= {"tactile_stale:left", "tactile_stale:right"}
+    assert not h["arm_stopped"]
     assert not any(c[0] == "stopL" for c in rig.control.calls)  # not yet
     b.write(Command(GripperRequest(150, 50, 10)))
     assert len(rig.server.sets()) == n_sets  # held: no new POS
     read_for(b, 0.35)
     h = b.health()
-    assert h["counters"]["watchdog_arm_stops"] == 1 and rig.control.calls[-1][0] == "stopL"
+    assert h["counters"]["interlock_arm_stops"] == 1 and rig.control.calls[-1][0] == "stopL"
+    assert h["counters"]["interlock_tactile_silent"] == 2 and h["arm_stopped"]
     b.write(Command(arm=ArmMotion("moveL", (0.45, 0.0, 0.25, math.pi, 0, 0))))
     assert rig.control.calls[-1][0] == "stopL" and b.health()["counters"]["arm_refused"] == 1
     rig.start_emulator(first_index=100_000, init_frames=0)  # the cores come back
     read_for(b, 0.3)
     h = b.health()
-    assert not h["holding"] and h["counters"]["watchdog_resumes"] == 1
+    assert not h["holding"] and h["counters"]["interlock_resumes"] == 1 and h["interlock"] == []
     b.write(Command(GripperRequest(150, 50, 10)))
     assert rig.server.sets()[-1].startswith("SET POS")
 
@@ -418,9 +425,12 @@ def test_arm_disconnect_reconnects(builtin_rig: Rig) -> None:
     b.read()
     b.write(Command(arm=ArmMotion("moveL", (0.45, 0.0, 0.2, math.pi, 0, 0))))
     c = b.health()["counters"]
-    assert c["arm_disconnects"] == 1 and c["arm_writes_dropped"] == 1
+    assert c["arm_disconnects"] == 1 and c["arm_refused"] == 1 and c["interlock_arm_lost"] == 1
     read_for(b, 0.3)
-    assert b.health()["arm_connected"] and b.health()["counters"]["arm_reconnects"] == 1
+    h = b.health()
+    assert h["arm_connected"] and h["counters"]["arm_reconnects"] == 1 and h["interlock"] == []
+    b.write(Command(arm=ArmMotion("moveL", (0.45, 0.0, 0.2, math.pi, 0, 0))))
+    assert rig.control.calls[-1][0] == "moveL"  # the new link takes motions again
 
 
 # ---------------------------------------------------------------------------------------- bad input
@@ -585,3 +595,183 @@ def test_a_motion_the_controller_rejects_is_counted_not_taken(builtin_rig: Rig) 
     c = b.health()["counters"]
     assert c["arm_motion_rejected"] == 1 and c["arm_commands"] == 1 and c["arm_safety_halts"] == 1
     assert "fault" in b.health()["arm_halted"]
+
+
+# ------------------------------------------------------------------------------ the interlock, combined
+
+
+def test_a_gripper_fault_clearing_while_the_stream_is_stale_keeps_the_hold_and_the_stop(
+    builtin_rig: Rig,
+) -> None:
+    rig = builtin_rig
+    b = active(rig)
+    rig.server.inject_fault(0x08)
+    b.read()
+    assert rig.control.calls[-1][0] == "stopL"
+    assert rig.emulator is not None
+    rig.emulator.close()  # and the sensors fall silent
+    read_for(b, 0.2)
+    rig.server.inject_fault(0)  # the fault clears while the stream is still stale
+    b.read()
+    n = len(rig.server.sets())
+    b.write(Command(GripperRequest(150, 50, 10), ArmMotion("moveL", (0.45, 0.0, 0.25, math.pi, 0, 0))))
+    assert len(rig.server.sets()) == n  # no move on stale data
+    assert rig.control.calls[-1][0] == "stopL"  # and the arm stays stopped
+    h = b.health()
+    assert h["gripper_fault"] == 0 and "gripper_fault" not in h["interlock"]
+    assert {"tactile_stale:left", "tactile_stale:right"} <= set(h["interlock"])
+    assert h["holding"] and h["gripper_mode"] == "frozen" and h["arm_stopped"]
+    rig.start_emulator(first_index=100_000, init_frames=0)
+    read_for(b, 0.3)
+    h = b.health()
+    assert h["interlock"] == [] and not h["holding"] and not h["arm_stopped"]
+    b.write(
+        Command(GripperRequest(150, 50, 10), ArmMotion("moveL", (0.45, 0.0, 0.25, math.pi, 0, 0), speed=0.05))
+    )
+    assert rig.server.sets()[-1].startswith("SET POS") and rig.control.calls[-1][0] == "moveL"
+
+
+def test_the_stream_returning_does_not_resume_an_arm_that_a_lost_gripper_stopped(builtin_rig: Rig) -> None:
+    rig = builtin_rig
+    b = active(rig)
+    rig.server.close()  # the gripper's server is gone: every reconnect fails
+    b.read()
+    assert rig.control.calls[-1][0] == "stopL"
+    assert rig.emulator is not None
+    rig.emulator.close()
+    read_for(b, 0.25)
+    rig.start_emulator(first_index=100_000, init_frames=0)  # the frames come back, the gripper does not
+    read_for(b, 0.3)
+    n_calls = len(rig.control.calls)
+    b.write(Command(arm=ArmMotion("moveL", (0.45, 0.0, 0.25, math.pi, 0, 0), speed=0.05)))
+    assert len(rig.control.calls) == n_calls and b.health()["counters"]["arm_refused"] == 1
+    h = b.health()
+    assert h["interlock"] == ["gripper_lost"] and h["arm_stopped"] and h["counters"]["interlock_resumes"] == 0
+
+
+def test_a_gripper_fault_present_at_activation_is_reset_before_anything_moves(builtin_rig: Rig) -> None:
+    from twin.real.robotiq_client import RobotiqClient
+
+    rig = builtin_rig
+    client = RobotiqClient("127.0.0.1", rig.server.port, timeout_s=0.5)
+    client.activate(timeout_s=2.0)  # the gripper is already active (STA 3) ...
+    client.close()
+    rig.server.inject_fault(0x08)  # ... and reports a fault
+    rig.server.lines.clear()
+    b = active(rig)
+    assert "SET ACT 0" in rig.server.sets() and "SET ACT 1" in rig.server.sets()  # reset, then activated
+    o = b.read()
+    assert o.gripper.FLT == 0 and b.health()["interlock"] == []
+    assert any("gripper fault 0x08" in e and "resetting" in e for e in b.health()["events"])
+
+
+class StuckFaultServer(RecordingServer):
+    """A gripper whose fault outlasts a reset (a hardware fault: power-cycle it)."""
+
+    stuck = 0x0B
+
+    def handle_request(self, line: bytes) -> bytes | None:
+        reply = super().handle_request(line)
+        self._regs["FLT"] = self.stuck
+        return reply
+
+
+def test_a_gripper_fault_that_outlasts_the_reset_refuses_the_activation(builtin_rig: Rig) -> None:
+    rig = builtin_rig
+    server = StuckFaultServer(KinematicGripperModel(), port=0, activation_time_s=0.05)
+    try:
+        b = rig.backend()
+        b.configure(rig.config(gripper={"port": server.port, "activate_timeout_s": 0.5}))
+        with pytest.raises(RigConnectionError, match=r"gripper"):
+            b.activate()
+        assert not any(x.startswith("SET POS") for x in server.sets())  # nothing moved
+        assert rig.arms[-1][0] is not None and rig.control.calls == []
+    finally:
+        server.close()
+
+
+# ---------------------------------------------------------------------- the watchdog's times, delivered
+
+
+class FakeTime:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+class FakeStream:
+    """Both sensors' frames at 30 Hz on a fake clock until ``stop_at``: a wait advances the clock to the
+    next frame, or by its whole timeout if none comes (no sockets, no wall time)."""
+
+    def __init__(self, clock: FakeTime, sns: tuple[str, ...], stop_at: float = math.inf) -> None:
+        self.clock, self.sns, self.stop_at = clock, sns, stop_at
+        self.t0 = clock.now
+
+    def _time(self, k: int) -> float:
+        return self.t0 + k / 30.0
+
+    def wait_for_frame(
+        self, sn: str, *, timeout_s: float, newer_than_index: int | None = None
+    ) -> dict[str, Any]:
+        now = self.clock.now
+        newest = math.floor((min(now, self.stop_at - 1e-9) - self.t0) * 30.0 + 1e-9)
+        if newer_than_index is None or newest > newer_than_index:
+            return synthetic_tac3d_frame(sn, index=newest, timestamp_s=newest / 30.0)
+        k = newer_than_index + 1
+        if self._time(k) <= now + timeout_s and self._time(k) < self.stop_at:
+            self.clock.now = max(now, self._time(k))
+            return synthetic_tac3d_frame(sn, index=k, timestamp_s=k / 30.0)
+        self.clock.now = now + max(timeout_s, 0.0)
+        raise SensorTimeoutError(f"no frame from {sn} within {timeout_s} s")
+
+    def calibrate(self, sn: str) -> None:
+        pass
+
+    def frame_age_s(self, sn: str) -> float:
+        return 0.0
+
+    def close(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize("frame_timeout_s, stale_s, stop_s", [(0.1, 0.2, 0.5), (0.3, 0.3, 0.35)])
+def test_the_hold_and_the_stop_come_when_configured_after_the_last_fresh_frame(
+    builtin_rig: Rig, frame_timeout_s: float, stale_s: float, stop_s: float
+) -> None:
+    """The runner's real-time loop at 30 Hz on a fake clock: the sensors fall silent, and the hold and
+    the arm stop come within one control period of the configured times, whatever the read's own timeout
+    (the second case's timeout of 0.3 s would have put the stop at 0.6 s if the read waited it out)."""
+    rig = builtin_rig
+    clock = FakeTime()
+    stream = FakeStream(clock, SNS)
+    b = rig.backend(source_factory=lambda kind, **opts: stream, clock=clock)
+    b.configure(rig.config(tactile={"frame_timeout_s": frame_timeout_s},
+                           watchdog={"stale_frame_s": stale_s, "arm_stop_after_s": stop_s}))  # fmt: skip
+    b.activate()
+    b.write(Command(arm=ArmMotion("moveL", (0.45, 0.0, 0.2, math.pi, 0, 0), speed=0.05)))
+    period = 1 / 30
+    stream.stop_at = clock.now + 0.5
+    last_fresh, held_at, stopped_at, ticks = None, None, None, []
+    next_tick = clock.now
+    while stopped_at is None and len(ticks) < 200:
+        o = b.read()
+        h = b.health()
+        if any(o.tactile_fresh):
+            last_fresh = clock.now
+        ticks.append(clock.now)
+        if h["holding"] and held_at is None:
+            held_at = (clock.now, len(ticks))
+        if h["arm_stopped"] and stopped_at is None:
+            stopped_at = (clock.now, len(ticks))
+        next_tick += period
+        clock.now = max(clock.now, next_tick)  # the runner's real-time pacing
+    assert last_fresh is not None and held_at is not None and stopped_at is not None
+    assert stale_s <= held_at[0] - last_fresh <= stale_s + period
+    assert stop_s <= stopped_at[0] - last_fresh <= stop_s + period
+    assert rig.control.calls[-1][0] == "stopL"
+    last_tick = ticks.index(last_fresh) + 1
+    # in control ticks: a tick a period while the reads wait at most a period, else as the timeout allows
+    assert held_at[1] - last_tick <= math.ceil(stale_s / min(period, frame_timeout_s)) + 1
+    assert stopped_at[1] - held_at[1] <= math.ceil((stop_s - stale_s) / min(period, frame_timeout_s)) + 1

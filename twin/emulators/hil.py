@@ -328,7 +328,9 @@ class Emulators:
     def arm_adapters(self) -> tuple[TwinArmControl, TwinArmReceive]:
         if self.arm_factory is None:
             raise TwinError("the arm is served over RTDE: connect ur_rtde to it, there are no adapters")
-        return self.arm_factory(self.host)
+        control, receive = self.arm_factory(self.host)
+        assert control is not None
+        return control, receive
 
     def fault(self, name: str) -> Any:
         """Inject a fault of the arm's controller: ``protective_stop``, ``drop_rtde`` or ``stop_program``."""

@@ -253,12 +253,14 @@ class TwinArmReceive:
 
 def twin_arm_factory(
     sim: Any, lock: threading.RLock, *, observe: Callable[[], Any] | None = None
-) -> Callable[[str], tuple[TwinArmControl, TwinArmReceive]]:
-    """An ``arm_factory(robot_ip) -> (control, receive)`` for :class:`~twin.real.backend.RealBackend` that
-    returns adapters over ``sim`` (the robot IP is ignored). Both adapters share one link state."""
+) -> Callable[..., tuple[TwinArmControl | None, TwinArmReceive]]:
+    """An ``arm_factory(robot_ip, read_only=False) -> (control, receive)`` for
+    :class:`~twin.real.backend.RealBackend` that returns adapters over ``sim`` (the robot IP is ignored;
+    control is None when ``read_only``). Both adapters share one link state."""
 
-    def factory(robot_ip: str) -> tuple[TwinArmControl, TwinArmReceive]:
+    def factory(robot_ip: str, *, read_only: bool = False) -> tuple[TwinArmControl | None, TwinArmReceive]:
         link = _Link()
-        return TwinArmControl(sim, lock, link=link), TwinArmReceive(sim, lock, link=link, observe=observe)
+        control = None if read_only else TwinArmControl(sim, lock, link=link)
+        return control, TwinArmReceive(sim, lock, link=link, observe=observe)
 
     return factory

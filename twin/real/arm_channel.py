@@ -1,16 +1,20 @@
 """The rig's arm channel: the UR5e through ur_rtde (``RTDEControlInterface`` and
 ``RTDEReceiveInterface``, run in a driver process of their own by :func:`ur_rtde_factory`:
-:mod:`twin.real.ur_rtde_driver` says why), or any ``arm_factory(robot_ip) -> (control, receive)``
-with the same method names.
+:mod:`twin.real.ur_rtde_driver` says why), or any ``arm_factory(robot_ip, read_only=...) -> (control,
+receive)`` with the same method names.
 
-:class:`ArmChannel` reads the TCP pose, speed and joints every tick, latches a halt by the robot
-controller (a safety mode other than normal or reduced, a robot mode other than running, or the
-control script no longer running: stopped from the dashboard or the pendant, or ended by a runtime
-error) until the next activation, reconnects with backoff, and writes motions within the rig's
-limits (:mod:`twin.real.limits`). ``stop()`` is the safety stop the backend's watchdog and the
-gripper's faults call (``speedStop`` / ``servoStop`` after a speedL / servoL, since ur_rtde's script
-runs those in threads that a stopL leaves running; stopL otherwise); ``stopped`` holds until the
-backend clears it.
+:class:`ArmChannel` reads the TCP pose, speed and joints every tick and reports why the robot
+controller halts the arm, if it does (:attr:`ArmChannel.halt_cause`: a safety mode other than normal
+or reduced, a robot mode other than running, or the control script no longer running: stopped from
+the dashboard or the pendant, or ended by a runtime error) and whether its link is up
+(:attr:`ArmChannel.ok`); the backend's interlock (:mod:`twin.real.interlock`) decides what follows.
+It reconnects with backoff and writes motions within the rig's limits (:mod:`twin.real.limits`).
+``stop()`` is the safety stop the interlock asks for (``speedStop`` / ``servoStop`` after a speedL /
+servoL, since ur_rtde's script runs those in threads that a stopL leaves running; stopL otherwise).
+
+In a dry run the channel is **read-only**: the factory builds the receive interface alone (no control
+interface, so no control script is uploaded and the robot controller runs no program of ours, and
+whatever the operator runs keeps running), and nothing is written.
 
 Both interfaces are watched. When either reports itself disconnected (or a call fails), the pair is
 replaced: in a thread of the channel's own, the old pair is disconnected (for the ur_rtde driver,
@@ -40,7 +44,8 @@ __all__ = ["ArmChannel", "ArmFactory", "arm_state_of", "ur_rtde_factory", "ur_rt
 
 logger = logging.getLogger(__name__)
 
-ArmFactory = Callable[[str], tuple[Any, Any]]
+#: ``arm_factory(robot_ip, read_only=...) -> (control, receive)``; ``control`` is None when read-only
+ArmFactory = Callable[..., tuple[Any, Any]]
 
 _ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 #: ur_rtde ``getRobotMode()`` of a powered arm running its program
@@ -61,8 +66,9 @@ def ur_rtde_installed() -> bool:
     return all(importlib.util.find_spec(m) is not None for m in ("rtde_control", "rtde_receive"))
 
 
-def ur_rtde_factory(robot_ip: str, *, frequency_hz: float = -1.0) -> tuple[Any, Any]:
-    """ur_rtde's control and receive interfaces for ``robot_ip``, in a driver process."""
+def ur_rtde_factory(robot_ip: str, *, frequency_hz: float = -1.0, read_only: bool = False) -> tuple[Any, Any]:
+    """ur_rtde's control and receive interfaces for ``robot_ip``, in a driver process; with ``read_only``
+    the receive interface alone (control None: no control script is uploaded)."""
     if not ur_rtde_installed():
         raise RigConnectionError(
             "ur_rtde is not installed; install the hardware extra: pip install 'gentle-grasp[hardware]'"
@@ -70,7 +76,7 @@ def ur_rtde_factory(robot_ip: str, *, frequency_hz: float = -1.0) -> tuple[Any, 
     from twin.real.ur_rtde_driver import start_ur_rtde_driver
 
     try:
-        control, receive = start_ur_rtde_driver(robot_ip, frequency_hz)
+        control, receive = start_ur_rtde_driver(robot_ip, frequency_hz, read_only=read_only)
     except RuntimeError as e:
         raise RigConnectionError(
             f"cannot connect to the UR controller at {robot_ip} over RTDE (port 30004): {e}; is the arm on, "
@@ -116,10 +122,8 @@ class ArmChannel(DeviceChannel):
         self._retry_s = 0.0
         self._backoff_s = 0.1
         self.arm_state = ArmState(_ZERO6, _ZERO6, _ZERO6, 0.0)
-        self.stopped = False  # a safety stop holds the arm (the watchdog, a gripper fault)
-        # the robot controller itself halted the arm (protective stop, e-stop, not running):
-        # latched until the next activate, since the scenario's motion is void after it
-        self.halted: str | None = None
+        #: why the robot controller halts the arm now (protective stop, e-stop, not running), or None
+        self.halt_cause: str | None = None
         self.safety_mode: int | None = None
         self.robot_mode: int | None = None
         self._last_kind: str | None = None  # the last motion written (which stop ends it)
@@ -134,10 +138,10 @@ class ArmChannel(DeviceChannel):
         rig = self.rig
         if self._factory is not None:
             try:
-                return self._factory(rig.robot_ip)
+                return self._factory(rig.robot_ip, read_only=rig.dry_run)
             except RuntimeError as e:
                 raise RigConnectionError(f"cannot connect to the arm at {rig.robot_ip}: {e}") from e
-        return ur_rtde_factory(rig.robot_ip, frequency_hz=rig.rtde.frequency_hz)
+        return ur_rtde_factory(rig.robot_ip, frequency_hz=rig.rtde.frequency_hz, read_only=rig.dry_run)
 
     def prepare(self, *, timeout_s: float = 5.0) -> None:
         """Before anything moves: if the control interface says its script is not running (stopped from
@@ -182,10 +186,9 @@ class ArmChannel(DeviceChannel):
         self.check_modes(state)
 
     def check_modes(self, state: dict[str, Any] | None = None) -> None:
-        """Latch a halt of the arm by the robot controller (safety mode other than normal or
-        reduced, a robot mode other than running, or the control script not running): arm writes
-        are refused until the next activate, the gripper keeps regulating its grip (an object is
-        not let go mid-air), and an event records it. ``state``: this tick's :func:`arm_state_of`."""
+        """Update :attr:`halt_cause` from the safety mode, the robot mode and whether the control script
+        runs (``state``: this tick's :func:`arm_state_of`, else read now); a new cause is counted and
+        logged. Without a control interface (a dry run) the script's state is not known."""
         if state is None:
             try:
                 state = arm_state_of(self.control, self.receive)
@@ -201,14 +204,10 @@ class ArmChannel(DeviceChannel):
             why = f"robot mode {robot} (not running)"
         elif running is False:
             why = "the control script is not running (stopped on the controller)"
-        if why is not None and self.halted is None:
-            self.halted = why
+        if why is not None and self.halt_cause is None:
             self.counters["arm_safety_halts"] += 1
-            self._event(
-                f"arm: halted by the robot controller, {why}: arm writes refused until the next "
-                "activate; the gripper keeps its grip",
-                level=logging.ERROR,
-            )
+            self._event(f"arm: halted by the robot controller, {why}", level=logging.ERROR)
+        self.halt_cause = why
 
     def _swap_in(self) -> bool:
         """When the recovery thread is done: its new pair in place (True), or the next attempt scheduled
@@ -257,7 +256,7 @@ class ArmChannel(DeviceChannel):
         self.ok = False
 
     def stop(self, why: str) -> None:
-        self.stopped = True
+        """The safety stop (nothing in a dry run or without a link)."""
         if self.rig.dry_run or self.control is None or not self.ok:
             return
         try:
@@ -277,7 +276,7 @@ class ArmChannel(DeviceChannel):
             c.stopL(acceleration)
         self._last_kind = None
 
-    def _refuse(self, why: str) -> None:
+    def refuse(self, why: str) -> None:
         self.counters["arm_refused"] += 1
         self._event(f"arm command refused: {why}")
 
@@ -286,15 +285,9 @@ class ArmChannel(DeviceChannel):
         if not self.ok or self.control is None:
             self.counters["arm_writes_dropped"] += 1
             return
-        if self.halted is not None and a.kind != "stop":
-            self._refuse(f"{a.kind} after the robot controller halted the arm ({self.halted})")
-            return
-        if self.stopped and a.kind != "stop":
-            self._refuse(f"{a.kind} while a safety stop holds the arm")
-            return
         lim = limit_arm(a, tcp_pose=self.arm_state.tcp_pose, rig=rig)
         if lim.refused is not None:
-            self._refuse(lim.refused)
+            self.refuse(lim.refused)
             return
         ok = True
         try:

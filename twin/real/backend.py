@@ -1,8 +1,8 @@
 """RealBackend: the UR5e + Robotiq 2F-85 + two Tac3D rig behind the backend interface, registered ``"real"``.
 
 * arm: ur_rtde's ``RTDEControlInterface`` / ``RTDEReceiveInterface`` (imported lazily, inside
-  :func:`ur_rtde_factory`); any ``arm_factory(robot_ip) -> (control, receive)`` with the same method names
-  can stand in (the HIL passes :func:`twin.emulators.twin_adapters.twin_arm_factory`);
+  :func:`ur_rtde_factory`); any ``arm_factory(robot_ip, read_only=...) -> (control, receive)`` with the
+  same method names can stand in (the HIL passes :func:`twin.emulators.twin_adapters.twin_arm_factory`);
 * gripper: the Robotiq URCap socket protocol through :class:`~twin.real.robotiq_client.RobotiqClient`;
 * tactile: two Tac3D sensors by SN and UDP port through the built-in receiver or the vendor SDK
   (:func:`~twin.real.tac3d_receiver.make_tac3d_source`), zeroed with ``$C`` at activation.
@@ -15,15 +15,16 @@ On a real rig there is no ground truth: ``RealBackend`` has no ``ground_truth``;
 
 By device: the rig config (:mod:`twin.real.rig_config`), the limits (:mod:`twin.real.limits`, pure
 functions), the tactile, arm and gripper channels (:mod:`~twin.real.tactile_channel`,
-:mod:`~twin.real.arm_channel`, :mod:`~twin.real.gripper_channel`). ``RealBackend`` composes them
-and keeps what ties them together: the lifecycle, the watchdog on stale tactile frames (it holds
-the gripper and stops the arm) and the reactions to a gripper fault or a lost gripper (the arm
-stops).
+:mod:`~twin.real.arm_channel`, :mod:`~twin.real.gripper_channel`), which report their devices'
+state, and the interlock (:mod:`twin.real.interlock`, pure), which alone decides from that state,
+on every read, whether the gripper may move and whether the arm must stop. ``RealBackend``
+composes them: the lifecycle, the interlock's inputs, its stop and its filter on every write.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -40,6 +41,7 @@ from twin.real.arm_channel import ArmChannel, ArmFactory, ur_rtde_factory
 from twin.real.channel import ChannelContext
 from twin.real.errors import RigConnectionError
 from twin.real.gripper_channel import GripperChannel
+from twin.real.interlock import REASON_KINDS, GripperMode, Interlock, InterlockInputs, Transition
 from twin.real.rig_config import RigConfig
 from twin.real.tactile_channel import TactileChannel
 
@@ -53,7 +55,7 @@ SourceFactory = Callable[..., Any]
 
 
 class RealBackend(BackendBase):
-    """The real rig. ``arm_factory(robot_ip) -> (control, receive)`` defaults to ur_rtde;
+    """The real rig. ``arm_factory(robot_ip, read_only=...) -> (control, receive)`` defaults to ur_rtde;
     ``source_factory(kind, **options)`` to :func:`~twin.real.tac3d_receiver.make_tac3d_source`;
     ``confirm_motion`` (the CLI's ``--i-understand-the-robot-will-move``) overrides the YAML's when True."""
 
@@ -88,14 +90,16 @@ class RealBackend(BackendBase):
                 "tactile_read_timeouts",
                 "tactile_invalid_frames",
                 "tactile_zeroed",
-                "watchdog_holds",
-                "watchdog_arm_stops",
-                "watchdog_resumes",
+                *(f"interlock_{kind}" for kind in REASON_KINDS),
+                "interlock_holds",
+                "interlock_arm_stops",
+                "interlock_resumes",
                 "gripper_moves",
                 "gripper_moves_skipped",
                 "gripper_force_capped",
                 "gripper_step_limited",
                 "gripper_held_writes",
+                "gripper_opening_refused",
                 "gripper_disconnects",
                 "gripper_reconnects",
                 "gripper_errors",
@@ -117,7 +121,10 @@ class RealBackend(BackendBase):
         self.events: list[tuple[float, str]] = []
         self._t0 = self._clock()
         self._last_fresh_s: list[float] = [self._t0, self._t0]
-        self._hold = False
+        watchdog = self.rig.watchdog if self.rig is not None else None
+        self.interlock = Interlock(
+            watchdog.stale_frame_s if watchdog else 0.2, watchdog.arm_stop_after_s if watchdog else 0.5
+        )
         self.dry_run_commands = []
 
     def _event(self, what: str, *, level: int = logging.WARNING) -> None:
@@ -145,13 +152,7 @@ class RealBackend(BackendBase):
         self._reset_state()
         ctx = ChannelContext(self.counters, self._event, self._clock, self.name)
         self._tactile = TactileChannel(rig, ctx, source_factory=self._source_factory)
-        self._grip = GripperChannel(
-            rig,
-            ctx,
-            on_fault=self._gripper_fault,
-            on_fault_cleared=self._gripper_fault_cleared,
-            on_lost=self._gripper_lost,
-        )
+        self._grip = GripperChannel(rig, ctx)
         self._arm = ArmChannel(rig, ctx, arm_factory=self._arm_factory)
         try:
             self._tactile.connect()
@@ -177,19 +178,6 @@ class RealBackend(BackendBase):
             raise TwinError(f"{self.name}: not configured")
         return self._grip
 
-    def _gripper_fault(self) -> None:
-        self._hold = True
-        if self.state is LifecycleState.ACTIVE:
-            self._arm_channel.stop("gripper fault")
-
-    def _gripper_fault_cleared(self) -> None:
-        self._hold = False
-        self._arm_channel.stopped = False
-
-    def _gripper_lost(self) -> None:
-        if self.state is LifecycleState.ACTIVE:
-            self._arm_channel.stop("gripper lost")
-
     @property
     def _arm_channel(self) -> ArmChannel:
         if self._arm is None:
@@ -205,24 +193,25 @@ class RealBackend(BackendBase):
     def _on_activate(self) -> None:
         rig = self._cfg
         self._t0 = self._clock()
-        # 1. every sensor sends (bounded), 2. zero them while nothing touches, 3. the gripper is active
+        # 1. every sensor sends (bounded), 2. zero them while nothing touches, 3. the gripper is active and
+        # without a fault, 4. the arm runs the control script and the robot controller does not halt it
         self._sensors.start(zero=rig.tactile.zero_on_start and not rig.dry_run)
         if rig.tactile.zero_on_start and rig.dry_run:
             self._event("dry run: tactile zeroing ($C) skipped", level=logging.INFO)
         self._gripper.start()
         arm = self._arm_channel
-        arm.halted = None
         if not rig.dry_run:
             arm.prepare()
         arm.read()
-        if arm.halted is not None and not rig.dry_run:
+        if arm.halt_cause is not None and not rig.dry_run:
             raise RigConnectionError(
-                f"{self.name}: the arm is not ready to move: {arm.halted}; clear it on the teach "
+                f"{self.name}: the arm is not ready to move: {arm.halt_cause}; clear it on the teach "
                 "pendant (or the dashboard server) and activate again"
             )
         now = self._clock()
         self._last_fresh_s = [now, now]
-        self._hold = arm.stopped = False
+        self.interlock.reset()
+        self._decide(now)
 
     def _on_deactivate(self) -> None:
         if self._cfg.dry_run:
@@ -243,15 +232,19 @@ class RealBackend(BackendBase):
     # -- read ----------------------------------------------------------------------------------------
     def _on_read(self) -> Observation:
         self.counters["reads"] += 1
-        fresh = self._sensors.read()
+        active = self.state is LifecycleState.ACTIVE
+        # the wait for a frame ends by the interlock's next deadline, so its reaction comes on time
+        sides = tuple(s.side for s in self._cfg.sensors)
+        until = self.interlock.next_deadline(tuple(self._last_fresh_s), sides) if active else math.inf
+        fresh = self._sensors.read(until=until)
         now = self._clock()
         for i, f in enumerate(fresh):
             if f:
                 self._last_fresh_s[i] = now
-        if self.state is LifecycleState.ACTIVE:
-            self._watchdog(now)
         self._gripper.read()
         self._arm_channel.read()
+        if active:
+            self._decide(now)
         frames = tuple(f if f is not None else {} for f in self._sensors.frames)
         return Observation(
             time_s=now - self._t0,
@@ -261,23 +254,46 @@ class RealBackend(BackendBase):
             tactile_fresh=tuple(fresh),
         )
 
-    def _watchdog(self, now: float) -> None:
-        rig = self._cfg
-        age = now - min(self._last_fresh_s)
-        if age > rig.watchdog.stale_frame_s:
-            if not self._hold:
-                self._hold = True
-                self.counters["watchdog_holds"] += 1
-                self._event(f"watchdog: tactile frames stale for {age:.3f} s: holding the gripper")
-            if age > rig.watchdog.arm_stop_after_s and not self._arm_channel.stopped:
-                self.counters["watchdog_arm_stops"] += 1
-                self._event(f"watchdog: tactile frames stale for {age:.3f} s: stopping the arm")
-                self._arm_channel.stop("watchdog")
-        elif self._hold and not self._gripper.fault:
-            self._hold = False
-            self._arm_channel.stopped = False
-            self.counters["watchdog_resumes"] += 1
-            self._event("watchdog: tactile frames back: resuming", level=logging.INFO)
+    def _decide(self, now: float) -> None:
+        """The interlock recomputed from the channels' state; its stop sent and its changes logged."""
+        grip, arm = self._gripper, self._arm_channel
+        before = self.interlock.gripper_mode
+        t = self.interlock.update(
+            InterlockInputs(
+                now=now,
+                last_fresh_s=tuple(self._last_fresh_s),
+                sides=tuple(s.side for s in self._cfg.sensors),
+                gripper_fault=grip.fault,
+                gripper_fault_name=grip.fault_name,
+                gripper_connected=grip.ok,
+                arm_halt=arm.halt_cause,
+                arm_connected=arm.ok,
+            )
+        )
+        self._log_transition(t, before)
+        if t.arm_stop:
+            self.counters["interlock_arm_stops"] += 1
+            arm.stop(", ".join(r.key for r in self.interlock.active.values() if r.stops_arm))
+
+    def _log_transition(self, t: Transition, before: GripperMode) -> None:
+        il = self.interlock
+        for r in t.raised:
+            self.counters[f"interlock_{r.kind}"] += 1
+            effect = ("gripper frozen" if r.freezes_gripper else "gripper may not open") + (
+                ", arm stopped" if r.stops_arm else ""
+            )
+            self._event(f"interlock: {r.key} ({r.detail}): {effect}")
+        for r in t.cleared:
+            left = ", ".join(il.reasons)
+            self._event(
+                f"interlock: {r.key} cleared" + (f"; still active: {left}" if left else ""),
+                level=logging.INFO,
+            )
+        if before is GripperMode.FREE and il.gripper_mode is not GripperMode.FREE:
+            self.counters["interlock_holds"] += 1
+        if t.resumed:
+            self.counters["interlock_resumes"] += 1
+            self._event("interlock: no reason active: the gripper and the arm resume", level=logging.INFO)
 
     # -- write ---------------------------------------------------------------------------------------
     def _on_write(self, command: Command) -> None:
@@ -290,9 +306,16 @@ class RealBackend(BackendBase):
             return
         if command.gripper is not None:
             g = command.gripper
-            self._gripper.write(g.POS, g.SPE, g.FOR, hold=self._hold)
+            self._gripper.write(g.POS, g.SPE, g.FOR, mode=self.interlock.gripper_mode)
         if command.arm is not None:
-            self._arm_channel.write(command.arm)
+            arm = self._arm_channel
+            if self.interlock.arm_stopped and command.arm.kind != "stop":
+                why = ", ".join(self.interlock.reasons)
+                arm.refuse(f"{command.arm.kind} while the interlock stops the arm ({why})")
+            else:
+                arm.write(command.arm)
+                if arm.halt_cause is not None or not arm.ok:  # the controller rejected it, or the link failed
+                    self._decide(self._clock())
 
     # -- health --------------------------------------------------------------------------------------
     def health(self) -> dict[str, Any]:
@@ -303,9 +326,13 @@ class RealBackend(BackendBase):
             "dry_run": bool(rig and rig.dry_run),
             "gripper_connected": bool(self._grip and self._grip.ok),
             "arm_connected": bool(self._arm and self._arm.ok),
-            "holding": self._hold,
-            "arm_stopped": bool(self._arm and self._arm.stopped),
-            "arm_halted": self._arm.halted if self._arm else None,
+            "interlock": list(self.interlock.reasons),
+            "gripper_mode": self.interlock.gripper_mode.value,
+            "holding": self.interlock.gripper_mode is not GripperMode.FREE,
+            "arm_stopped": self.interlock.arm_stopped,
+            "arm_halted": self.interlock.active["arm_halted"].detail
+            if "arm_halted" in self.interlock.active
+            else None,
             "arm_safety_mode": self._arm.safety_mode if self._arm else None,
             "arm_robot_mode": self._arm.robot_mode if self._arm else None,
             "gripper_fault": self._grip.fault if self._grip else 0,

@@ -1,22 +1,23 @@
 """The rig's gripper channel: the Robotiq 2F-85 through the URCap socket protocol
 (:class:`~twin.real.robotiq_client.RobotiqClient`).
 
-:class:`GripperChannel` reads the status registers every tick, reconnects with backoff (and
-sends the current request again on the new connection), reports faults and a lost connection
-to the backend (which holds the grip and stops the arm), activates the gripper at start-up when
-it is not active, and writes moves within the rig's limits (:func:`twin.real.limits.limit_gripper`),
-skipping a request already sent.
+:class:`GripperChannel` reads the status registers every tick and reports them (:attr:`fault`, the FLT
+register; :attr:`ok`, whether the socket is up), reconnects with backoff (and sends the current request
+again on the new connection), activates the gripper at start-up when it is not active or reports a
+fault, and writes moves within the rig's limits (:func:`twin.real.limits.limit_gripper`) in the mode
+the backend's interlock allows (:class:`~twin.real.interlock.GripperMode`), skipping a request already
+sent. It decides nothing about the arm: the interlock reads its state.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
 
 from controllers.robotiq_units import position_to_width_mm
 from twin.backend import GripperState
 from twin.real.channel import ChannelContext, DeviceChannel
 from twin.real.errors import GripperError, RigConnectionError
+from twin.real.interlock import GripperMode
 from twin.real.limits import limit_gripper
 from twin.real.rig_config import RigConfig
 from twin.real.robotiq_client import FAULT_CODES, RobotiqClient
@@ -27,22 +28,10 @@ logger = logging.getLogger(__name__)
 
 
 class GripperChannel(DeviceChannel):
-    """The gripper of ``rig`` (see the module docstring); ``on_fault``, ``on_fault_cleared`` and
-    ``on_lost`` are the backend's safety reactions."""
+    """The gripper of ``rig`` (see the module docstring)."""
 
-    def __init__(
-        self,
-        rig: RigConfig,
-        ctx: ChannelContext,
-        *,
-        on_fault: Callable[[], None],
-        on_fault_cleared: Callable[[], None],
-        on_lost: Callable[[], None],
-    ) -> None:
+    def __init__(self, rig: RigConfig, ctx: ChannelContext) -> None:
         super().__init__(rig, ctx)
-        self._on_fault = on_fault
-        self._on_fault_cleared = on_fault_cleared
-        self._on_lost = on_lost
         self.client: RobotiqClient | None = None
         self.ok = False
         self._retry_s = 0.0
@@ -51,6 +40,10 @@ class GripperChannel(DeviceChannel):
         self.last_sent: tuple[int, int, int] | None = None
         self.last_pos: int | None = None
         self.fault = 0
+
+    @property
+    def fault_name(self) -> str:
+        return FAULT_CODES.get(self.fault, "unknown code") if self.fault else ""
 
     def connect(self) -> None:
         rig = self.rig
@@ -61,19 +54,30 @@ class GripperChannel(DeviceChannel):
         self.ok = True
 
     def start(self) -> None:
-        """Read the gripper; activate it unless active (not in a dry run); start from its position."""
+        """Read the gripper; activate it unless it is active, or reset and activate it when it reports a
+        fault (not in a dry run); start from its position. A fault that outlasts the reset refuses the
+        start (:class:`RigConnectionError`): nothing moves with a faulted gripper."""
         rig = self.rig
         self.read()
-        if self.gripper_state.STA != 3:
+        st = self.gripper_state
+        if st.STA != 3 or st.FLT != 0:
             if rig.dry_run:
-                self._event(f"dry run: gripper not active (STA {self.gripper_state.STA}); not activating it")
+                self._event(f"dry run: gripper STA {st.STA}, FLT 0x{st.FLT:02X}; not activating it")
             else:
                 assert self.client is not None
+                if st.FLT != 0:
+                    self._event(f"gripper fault 0x{st.FLT:02X} ({self.fault_name}) at start: resetting it")
                 try:
-                    self.client.activate(timeout_s=rig.gripper.activate_timeout_s)
+                    self.client.activate(timeout_s=rig.gripper.activate_timeout_s, force_reset=st.FLT != 0)
                 except GripperError as e:
                     raise RigConnectionError(f"{self.name}: gripper activation failed: {e}") from e
                 self.read()
+                if self.gripper_state.FLT != 0 or not self.ok:
+                    what = f"fault 0x{self.fault:02X} ({self.fault_name})" if self.ok else "lost"
+                    raise RigConnectionError(
+                        f"{self.name}: the gripper is {what} after its reset and activation; clear it "
+                        "(power-cycle the gripper if it persists) and activate again"
+                    )
         self.last_pos = self.gripper_state.POS
         self.last_sent = None
 
@@ -107,21 +111,15 @@ class GripperChannel(DeviceChannel):
         if st.FLT != self.fault:
             if st.FLT != 0:
                 self.counters["gripper_faults"] += 1
-                self._event(
-                    f"gripper fault 0x{st.FLT:02X} ({FAULT_CODES.get(st.FLT, 'unknown code')}): "
-                    "holding the gripper and stopping the arm"
-                )
-                self._on_fault()
+                self._event(f"gripper fault 0x{st.FLT:02X} ({FAULT_CODES.get(st.FLT, 'unknown code')})")
             else:
                 self._event("gripper fault cleared", level=logging.INFO)
-                self._on_fault_cleared()
             self.fault = st.FLT
 
     def lost(self, e: Exception) -> None:
         if self.ok:
             self.counters["gripper_disconnects"] += 1
-            self._event(f"gripper connection lost ({e}); reconnecting; arm stopped")
-            self._on_lost()
+            self._event(f"gripper connection lost ({e}); reconnecting")
         else:
             self.counters["gripper_errors"] += 1
         self.ok = False
@@ -129,15 +127,17 @@ class GripperChannel(DeviceChannel):
         if self.client is not None:
             self.client.close()
 
-    def write(self, pos: int, spe: int, force: int, *, hold: bool) -> None:
+    def write(self, pos: int, spe: int, force: int, *, mode: GripperMode) -> None:
+        """Send a move within the limits: none while ``mode`` is frozen, and no opening past the last
+        position sent while it is no-open (the request closes or keeps the position)."""
         rig = self.rig
-        if hold:
-            self.counters["gripper_held_writes"] += 1
-            return
-        if not self.ok or self.client is None:
+        if mode is GripperMode.FROZEN or not self.ok or self.client is None:
             self.counters["gripper_held_writes"] += 1
             return
         ref = self.last_pos if self.last_pos is not None else self.gripper_state.POS
+        if mode is GripperMode.NO_OPEN and pos < ref:  # a smaller POS is a wider opening
+            self.counters["gripper_opening_refused"] += 1
+            pos = ref
         lim = limit_gripper(pos, spe, force, last_pos=ref, rig=rig)
         self.counters["gripper_force_capped"] += int(lim.force_capped)
         self.counters["gripper_step_limited"] += int(lim.step_limited)

@@ -10,7 +10,7 @@ Config (a rig YAML, see ``configs/rig.example.yaml``; unknown keys raise :class:
       bind_ip: 0.0.0.0              # where the sensor cores send (Tac3D -i <this host> -p <port>)
       zero_on_start: true           # $C per sensor at activate; nothing may touch the pads then
       first_frame_timeout_s: 3.0    # activate refuses if a sensor sends nothing within this
-      frame_timeout_s: 0.1          # read() waits at most this for the next frame
+      frame_timeout_s: 0.1          # read() waits at most this for a frame (never past a watchdog deadline)
       sensors: [{SN: AD2-0065L, port: 9988, side: left}, {SN: AD2-0066R, port: 9989, side: right}]
     limits:
       max_speed_m_s: 0.25           # moveL/servoL speed and speedL linear speed are clamped to this
@@ -19,13 +19,15 @@ Config (a rig YAML, see ``configs/rig.example.yaml``; unknown keys raise :class:
       max_gripper_step_counts: 20   # POS moves at most this many counts per tick from the last one sent
       max_servo_step_m: 0.01        # a servoL target farther than this from the actual TCP is refused
       max_speed_time_s: 0.5         # speedL's time is clamped to this (0 = until the next command)
+      max_angular_speed_rad_s: 1.0  # speedL's angular speed is scaled to this
       workspace: {x_m: [0.2, 0.8], y_m: [-0.5, 0.5], z_m: [0.0, 0.6]}   # TCP targets outside are refused
+      orientation: {nominal_rotvec: [3.1416, 0, 0], max_tilt_deg: 30}  # tool axes outside the cone: refused
     watchdog:
       stale_frame_s: 0.2            # no fresh tactile frame for this long: hold the gripper (no new POS)
       arm_stop_after_s: 0.5         # and for this long (>= stale_frame_s): stopL the arm
       stop_acc_m_s2: 2.0            # deceleration of every safety stop
     confirm_motion: false           # must be true (or --i-understand-the-robot-will-move), unless dry_run
-    dry_run: false                  # connect and read, never write: write() records the command only
+    dry_run: false                  # connect and read, never write: no control script, write() records only
     mirror: false                   # the CLI shows the twin following the real state (TwinMirror)
 
 The keys the CLI's ``backend_config(scenario)`` adds for the twin (``object``, ``seed``, ``frame_hz``,
@@ -35,6 +37,7 @@ real rig has its own object, friction and noise.
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Any, Literal
 
 import msgspec
@@ -49,6 +52,7 @@ __all__ = [
     "TWIN_ONLY_KEYS",
     "Gripper",
     "Limits",
+    "Orientation",
     "RigConfig",
     "Rtde",
     "SensorSpec",
@@ -139,7 +143,9 @@ class Tactile(Section, frozen=True):
     frame_timeout_s: Annotated[
         float,
         _seconds(
-            2.0, "read() waits at most this for the next frame", "a running sensor sends 30 frames a second"
+            2.0,
+            "read() waits at most this for the next frame, and never past the watchdog's next deadline",
+            "a running sensor sends 30 frames a second",
         ),
     ] = 0.1
 
@@ -174,6 +180,32 @@ class Workspace(Section, frozen=True):
     @property
     def box(self) -> tuple[tuple[float, float], tuple[float, float], tuple[float, float]]:
         return (self.x_m, self.y_m, self.z_m)
+
+
+class Orientation(Section, frozen=True):
+    nominal_rotvec: Annotated[
+        tuple[float, float, float],
+        meta(
+            description="the tool's nominal orientation, a UR rotation vector in the base frame (pi, 0, 0: "
+            "the tool axis straight down)",
+            unit="rad",
+        ),
+    ] = (math.pi, 0.0, 0.0)
+    max_tilt_deg: Annotated[
+        float,
+        meta(
+            "a target whose tool axis is farther than this from the nominal's is refused (a turn about the "
+            "tool axis is free)",
+            "deg",
+            "an angle between two axes",
+            ge=0,
+            le=180.0,
+        ),
+    ] = 30.0
+
+    def __post_init__(self) -> None:
+        if not all(math.isfinite(x) for x in self.nominal_rotvec):
+            raise ValueError("nominal_rotvec: must be finite")
 
 
 class Limits(Section, frozen=True):
@@ -220,6 +252,16 @@ class Limits(Section, frozen=True):
             le=0.05,
         ),
     ] = 0.01
+    max_angular_speed_rad_s: Annotated[
+        float,
+        meta(
+            "speedL's angular speed and a moveL's rotation rate are bounded by this",
+            "rad/s",
+            "the UR5e's tool turns at most about pi rad/s",
+            gt=0,
+            le=3.2,
+        ),
+    ] = 1.0
     max_speed_time_s: Annotated[
         float,
         meta(
@@ -231,20 +273,25 @@ class Limits(Section, frozen=True):
         ),
     ] = 0.5
     workspace: Annotated[Workspace, meta("TCP targets outside this box are refused")] = Workspace()
+    orientation: Annotated[Orientation, meta("tool orientations outside this cone are refused")] = (
+        Orientation()
+    )
 
 
 class Watchdog(Section, frozen=True):
     stale_frame_s: Annotated[
         float,
         _seconds(
-            2.0, "no fresh tactile frame this long: hold the gripper", "the sensors send 30 frames a second"
+            2.0,
+            "no fresh frame from a sensor this long: freeze the gripper",
+            "the sensors send 30 frames a second",
         ),
     ] = 0.2
     arm_stop_after_s: Annotated[
         float,
         _seconds(
             5.0,
-            "and this long (>= stale_frame_s): stopL the arm",
+            "and this long (>= stale_frame_s): stop the arm",
             "the arm must stop soon after the sensors fall silent",
         ),
     ] = 0.5
@@ -273,7 +320,10 @@ class RigConfig(Section, frozen=True):
     confirm_motion: Annotated[
         bool, meta(description="must be true (or --i-understand-the-robot-will-move), unless dry_run")
     ] = False
-    dry_run: Annotated[bool, meta(description="connect and read, never write")] = False
+    dry_run: Annotated[
+        bool,
+        meta(description="connect and read, never write (the arm through ur_rtde's receive interface alone)"),
+    ] = False
     mirror: Annotated[bool, meta(description="a display-only twin follows the rig on the dashboard")] = False
     gui: Annotated[bool, meta(description="the mirror opens PyBullet's window")] = False
 

@@ -111,11 +111,13 @@ class TactileChannel(DeviceChannel):
                 idx = f.get("index")
                 self.frames[i] = f
 
-    def read(self) -> list[bool]:
-        """The newest frame per sensor (in :attr:`frames`); which of them are fresh."""
+    def read(self, *, until: float = math.inf) -> list[bool]:
+        """The newest frame per sensor (in :attr:`frames`); which of them are fresh. Waits at most
+        ``frame_timeout_s``, and never past ``until`` (the interlock's next deadline, on the backend's
+        clock), so that a reaction to stale frames is not delayed by the wait for one."""
         rig = self.rig
         fresh = [False, False]
-        deadline = self._clock() + rig.tactile.frame_timeout_s
+        deadline = min(self._clock() + rig.tactile.frame_timeout_s, until)
         first = True
         for i, s in enumerate(rig.sensors):
             # wait (bounded) for the first sensor's next frame: the loop paces at the sensor rate; the

@@ -44,15 +44,17 @@ CALL_TIMEOUT_S = 10.0
 
 def _child_main() -> None:
     conn = connect_to_parent()
-    robot_ip, frequency_hz = conn.recv()
+    robot_ip, frequency_hz, read_only = conn.recv()
     try:
-        import rtde_control
         import rtde_receive
 
-        ifaces = {
+        ifaces: dict[str, Any] = {
             "receive": rtde_receive.RTDEReceiveInterface(robot_ip, frequency_hz, list(RECEIVED_VARIABLES)),
-            "control": rtde_control.RTDEControlInterface(robot_ip, frequency_hz),
         }
+        if not read_only:  # the control interface uploads ur_rtde's control script: a program runs
+            import rtde_control
+
+            ifaces["control"] = rtde_control.RTDEControlInterface(robot_ip, frequency_hz)
     except (ImportError, RuntimeError) as e:
         conn.send(("error", one_line(e)))
         return
@@ -68,10 +70,10 @@ def _child_main() -> None:
             break
         try:
             if method == "__state__":
-                conn.send(("ok", arm_state_of(ifaces["control"], ifaces["receive"])))
+                conn.send(("ok", arm_state_of(ifaces.get("control"), ifaces["receive"])))
                 continue
             conn.send(("ok", getattr(ifaces[iface], method)(*args)))
-        except (RuntimeError, ValueError, TypeError, AttributeError) as e:
+        except (RuntimeError, ValueError, TypeError, AttributeError, KeyError) as e:
             conn.send(("error", one_line(e)))
     for obj in ifaces.values():
         try:
@@ -86,14 +88,15 @@ def _child_main() -> None:
 
 
 class UrRtdeDriver:
-    """One driver process for the arm at ``robot_ip`` (see the module docstring); raises ``RuntimeError``
-    if ur_rtde cannot connect (its message) or the process does not start."""
+    """One driver process for the arm at ``robot_ip`` (see the module docstring); with ``read_only`` it
+    builds the receive interface alone. Raises ``RuntimeError`` if ur_rtde cannot connect (its message)
+    or the process does not start."""
 
-    def __init__(self, robot_ip: str, frequency_hz: float = -1.0) -> None:
+    def __init__(self, robot_ip: str, frequency_hz: float = -1.0, *, read_only: bool = False) -> None:
         self._lock = threading.Lock()
         self._closed = False
         self._proc, self._conn = start_child("twin.real.ur_rtde_driver", timeout_s=_START_TIMEOUT_S)
-        self._conn.send((robot_ip, float(frequency_hz)))
+        self._conn.send((robot_ip, float(frequency_hz), bool(read_only)))
         status, value = self._receive(_START_TIMEOUT_S, "connect")
         if status != "ok":
             end_child(self._proc)
@@ -168,10 +171,13 @@ class _Interface:
         return self._driver.call("", "__state__")
 
 
-def start_ur_rtde_driver(robot_ip: str, frequency_hz: float = -1.0) -> tuple[Any, Any]:
-    """(control, receive) proxies over a new driver process for ``robot_ip``."""
-    driver = UrRtdeDriver(robot_ip, frequency_hz)
-    return _Interface(driver, "control"), _Interface(driver, "receive")
+def start_ur_rtde_driver(
+    robot_ip: str, frequency_hz: float = -1.0, *, read_only: bool = False
+) -> tuple[Any, Any]:
+    """(control, receive) proxies over a new driver process for ``robot_ip``; control is None with
+    ``read_only`` (the driver has no control interface)."""
+    driver = UrRtdeDriver(robot_ip, frequency_hz, read_only=read_only)
+    return (None if read_only else _Interface(driver, "control")), _Interface(driver, "receive")
 
 
 if __name__ == "__main__":

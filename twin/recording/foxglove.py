@@ -40,7 +40,7 @@ GRIPPER_BASE_TO_TCP_M = 0.15
 FIELD_TOPICS = ("/tactile/left/field", "/tactile/right/field")
 _FLOAT32 = 7  # foxglove.NumericType
 _LOG_INFO, _LOG_WARNING = 2, 3
-_WARN_WORDS = ("catch", "slip", "drop", "short_hold", "halt", "watchdog")
+_WARN_WORDS = ("catch", "slip", "drop", "short_hold", "halt", "watchdog", "interlock")
 
 
 def _obj(props: dict[str, Any], required: Sequence[str] | None = None) -> dict[str, Any]:

@@ -101,10 +101,11 @@ def test_pairing_with_the_oracle_on_the_same_trial() -> None:
 
 # -- the table ---------------------------------------------------------------------------------------
 def test_table_columns_intervals_and_absent_figures() -> None:
-    for title in ("drop % [95 % CI]", "grip / oracle", "catch med/p90 ms", "catch slip mm",
+    vs = "grip / oracle med / geo mean / p90 / max"
+    for title in ("drop % [95 % CI]", "lost where the oracle held", vs, "catch med/p90 ms", "catch slip mm",
                   "events needing response (failed)"):  # fmt: skip
         assert title in MD_COLUMN_TITLES
-    assert len(MD_COLUMN_TITLES) <= 13
+    assert len(MD_COLUMN_TITLES) <= 14
     # without interval fields the Wilson interval comes from drop_rate x trials: 2 of 40
     lo, hi = drop_interval({"drop_rate": 0.05, "trials": 40})
     assert lo == pytest.approx(0.01383, abs=1e-4) and hi == pytest.approx(0.16501, abs=1e-4)
@@ -113,7 +114,9 @@ def test_table_columns_intervals_and_absent_figures() -> None:
                           "drop_rate_ci_high": 0.9}) == (0.1, 0.9)  # fmt: skip
     assert drop_interval({"drop_rate": None, "trials": 0}) is None
     bare = {"method": "a/b", "trials": 40, "drop_rate": 0.05}
-    full = {**bare, "method": "c/d", "grip_ratio_vs_oracle_median": 2.5, "events_needed": 7,
+    full = {**bare, "method": "c/d", "grip_ratio_vs_oracle_median": 2.5, "grip_ratio_vs_oracle_geomean": 1.8,
+            "grip_ratio_vs_oracle_p90": 4.0, "grip_ratio_vs_oracle_max": 12.0, "drops_beyond_oracle": 1,
+            "events_needed": 7,
             "events_failed": 1, "events_catch_median_s": 0.033, "events_catch_p90_s": 0.1,
             "events_catch_slip_median_mm": 0.42}  # fmt: skip
     lines = markdown_table([bare, full]).splitlines()
@@ -121,9 +124,10 @@ def test_table_columns_intervals_and_absent_figures() -> None:
     cells = [dict(zip(MD_COLUMN_TITLES, (c.strip() for c in ln.strip("|").split("|")), strict=True))
              for ln in lines[2:]]  # fmt: skip
     assert cells[0]["drop % [95 % CI]"] == "5 [1-17]"
-    for title in ("grip / oracle", "events needing response (failed)", "catch med/p90 ms", "catch slip mm"):
+    for title in (vs, "events needing response (failed)", "catch med/p90 ms", "catch slip mm"):
         assert cells[0][title] == "-"
-    assert cells[1]["grip / oracle"] == "2.5" and cells[1]["events needing response (failed)"] == "7 (1)"
+    assert cells[1][vs] == "2.5 / 1.8 / 4 / 12" and cells[1]["events needing response (failed)"] == "7 (1)"
+    assert cells[1]["lost where the oracle held"] == "1"
     assert cells[1]["catch med/p90 ms"] == "33 / 100" and cells[1]["catch slip mm"] == "0.42"
 
 

@@ -249,6 +249,7 @@ def test_summary_counts_and_medians() -> None:
     lo, hi = wilson_interval(2, 7)
     assert (s["drop_rate_ci_low"], s["drop_rate_ci_high"]) == (pytest.approx(lo), pytest.approx(hi))
     assert s["drops_beyond_oracle"] is None and s["grip_ratio_vs_oracle_median"] is None
+    assert s["grip_ratio_vs_oracle_geomean"] is None and s["grip_ratio_vs_oracle_max"] is None
     # the old load-step fields are still there
     assert {"load_steps", "load_step_failures", "load_step_response_median_s"} <= set(s)
 
@@ -270,6 +271,9 @@ def test_summary_against_the_oracle() -> None:
     s = summarise_method("a/b", results)
     assert s["drops_beyond_oracle"] == 1
     assert s["grip_ratio_vs_oracle_median"] == pytest.approx(2.0)  # held trials only
+    assert s["grip_ratio_vs_oracle_geomean"] == pytest.approx((1.5 * 2.5) ** 0.5)  # its tail, the same trials
+    assert s["grip_ratio_vs_oracle_p90"] == pytest.approx(1.5 + 0.9 * 1.0)
+    assert s["grip_ratio_vs_oracle_max"] == pytest.approx(2.5)
     assert s["load_step_events_failed"] == 3
     empty = summarise_method("a/b", [])
     assert empty["trials"] == 0 and empty["drop_rate_ci_low"] is None and empty["events_needed"] == 0

@@ -459,7 +459,8 @@ def _reaction_field_names(counts: str, figures: str) -> tuple[str, ...]:
 #: the per-method summary's fields, in table order
 SUMMARY_FIELDS = (
     "method", "trials", "errors", "drop_rate", "drop_rate_ci_low", "drop_rate_ci_high",
-    "drops_beyond_oracle", "grip_ratio_vs_oracle_median",
+    "drops_beyond_oracle", "grip_ratio_vs_oracle_median", "grip_ratio_vs_oracle_geomean",
+    "grip_ratio_vs_oracle_p90", "grip_ratio_vs_oracle_max",
     *(f for counts, figures, _ in _REACTION_POOLS for f in _reaction_field_names(counts, figures)),
     "held_rate", "max_slip_mm_median", "max_slip_mm_max",
     "grip_ratio_median", "grip_ratio_iqr", "grip_ratio_p90",
@@ -511,7 +512,10 @@ def summarise_method(method: str, results: Sequence[dict[str, Any]]) -> dict[str
     :func:`wilson_interval`); ``drops_beyond_oracle``: trials this method dropped that the oracle
     did not (the rows' ``oracle_dropped``), None when no row says what the oracle did;
     ``grip_ratio_vs_oracle_median``: the median over held trials of the rows'
-    ``grip_ratio_vs_oracle`` (the trial's grip ratio over the oracle's on the same trial).
+    ``grip_ratio_vs_oracle`` (the trial's grip ratio over the oracle's on the same trial), and its
+    tail over the same trials: ``..._geomean`` (the geometric mean: a trial squeezing 4x weighs
+    as much as one at 1/4x, and a third of the trials at 3-18x cannot hide behind a median of 1),
+    ``..._p90`` and ``..._max``.
 
     Reaction, for all events (``events_*``) and per kind (``load_step_*``, ``wet_*``): how many
     needed a response (``..._events_needed``), needed none (``..._not_needed``), met no carried
@@ -550,6 +554,7 @@ def summarise_method(method: str, results: Sequence[dict[str, Any]]) -> dict[str
     slips = _finite(r.get("max_slip_mm") for r in ok)
     ci: tuple[float | None, float | None] = wilson_interval(sum(dropped), n) if n else (None, None)
     vs_oracle = [r for r in ok if r.get("oracle_dropped") is not None]
+    vs_held = [v for v in _finite(r.get("grip_ratio_vs_oracle") for r in ok if r.get("held")) if v > 0.0]
     out = {
         "method": method,
         "trials": n,
@@ -560,7 +565,10 @@ def summarise_method(method: str, results: Sequence[dict[str, Any]]) -> dict[str
         "drops_beyond_oracle": (
             sum(1 for r in vs_oracle if r.get("dropped") and not r["oracle_dropped"]) if vs_oracle else None
         ),
-        "grip_ratio_vs_oracle_median": _median(r.get("grip_ratio_vs_oracle") for r in ok if r.get("held")),
+        "grip_ratio_vs_oracle_median": _median(vs_held),
+        "grip_ratio_vs_oracle_geomean": float(np.exp(np.mean(np.log(vs_held)))) if vs_held else None,
+        "grip_ratio_vs_oracle_p90": _p90(vs_held),
+        "grip_ratio_vs_oracle_max": max(vs_held) if vs_held else None,
         "held_rate": (sum(held) / n) if n else None,
         "max_slip_mm_median": _median(slips),
         "max_slip_mm_max": max(slips) if slips else None,

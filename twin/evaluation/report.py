@@ -71,6 +71,14 @@ def _two(s: dict[str, Any], a: str, b: str, kind: str = "", *, paren: bool = Fal
     return f"{_fmt(va, kind)} ({_fmt(vb, kind)})" if paren else f"{_fmt(va, kind)} / {_fmt(vb, kind)}"
 
 
+def _vs_oracle_cell(s: dict[str, Any]) -> str:
+    """The per-trial grip over the oracle's: its median and its tail."""
+    keys = ("median", "geomean", "p90", "max")
+    if all(s.get(f"grip_ratio_vs_oracle_{k}") is None for k in keys):
+        return "-"
+    return " / ".join(_fmt(s.get(f"grip_ratio_vs_oracle_{k}")) for k in keys)
+
+
 def _method_cell(s: dict[str, Any]) -> str:
     return str(s["method"]) + (f" ({s['errors']} errors)" if s.get("errors") else "")
 
@@ -82,9 +90,10 @@ _MD_COLUMNS: tuple[tuple[str, Callable[[dict[str, Any]], str]], ...] = (
     ("trials", lambda s: _fmt(s.get("trials"))),
     ("held", lambda s: _fmt(s.get("held_rate"), "pct")),
     ("drop % [95 % CI]", _drop_cell),
+    ("lost where the oracle held", lambda s: _fmt(s.get("drops_beyond_oracle"))),
     ("max slip med / max [mm]", lambda s: _two(s, "max_slip_mm_median", "max_slip_mm_max")),
     ("grip ratio med (IQR)", lambda s: _two(s, "grip_ratio_median", "grip_ratio_iqr", paren=True)),
-    ("grip / oracle", lambda s: _fmt(s.get("grip_ratio_vs_oracle_median"))),
+    ("grip / oracle med / geo mean / p90 / max", _vs_oracle_cell),
     ("grip ratio, held, not resolution-limited (limited)",
      lambda s: _two(s, "grip_ratio_median_held_unlimited", "resolution_limited_trials", paren=True)),
     ("mu rel err, slip ring (field reference)",

@@ -11,13 +11,23 @@ work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 # from a copy of the tracked files, so the build leaves nothing in the checkout
 mkdir "$work/src"
-git ls-files -z controllers twin pyproject.toml README.md LICENSE 2>/dev/null | xargs -0 cp --parents -t "$work/src"
+git ls-files -z controllers twin urdf pyproject.toml setup.py MANIFEST.in README.md LICENSE 2>/dev/null \
+  | xargs -0 cp --parents -t "$work/src"
 .venv/bin/python -m pip wheel -q --no-deps -w "$work/dist" "$work/src" 2>&1 | grep -v "is ignored" || true
 wheel=$(ls "$work"/dist/gentle_grasp-*.whl)
 base=$(.venv/bin/python -c 'import sys; print(sys._base_executable)')
 "$base" -m venv "$work/venv"
 "$work/venv/bin/python" -m pip install -q "$wheel" 2>&1 | grep -v "is ignored" || true
 mkdir "$work/empty"
+# the robot description (urdf/ at the top of the tree) travels inside the wheel as twin/urdf/
+(cd "$work/empty" && "$work/venv/bin/python" -c '
+import sys
+from twin.resources import URDF_NAMES, urdf_path
+for name in URDF_NAMES:
+    p = urdf_path(name)
+    assert p.is_file() and "site-packages" in str(p), p
+print(f"wheel_check: the wheel carries {len(URDF_NAMES)} URDFs ({urdf_path(URDF_NAMES[0]).parent})")
+')
 (cd "$work/empty" && "$work/venv/bin/gentle-grasp" run --scenario shake --fast --headless --summary s.json -q)
 "$work/venv/bin/python" - "$work/empty/s.json" <<'PY'
 import json, sys

@@ -55,3 +55,23 @@ def test_no_notes_outside_the_repository_are_cited() -> None:
         if bare.search(line)
     ]
     assert not hits, hits
+
+
+def test_the_tree_has_the_specified_layout_and_the_readme_table_names_real_paths() -> None:
+    """urdf/, controllers/, twin/, tests/ and launch_scripts/ at the top of the tree, and every path of
+    the README's "Where things live" table there; a checkout loads its URDFs from urdf/ (a wheel from
+    the copy inside the package: scripts/wheel_check.sh checks that one)."""
+    from twin.resources import URDF_NAMES, urdf_path
+
+    for top in ("urdf", "controllers", "twin", "tests", "launch_scripts"):
+        assert (ROOT / top).is_dir(), top
+    assert not (ROOT / "twin" / "urdf").exists()  # one copy of the robot description
+    for name in URDF_NAMES:
+        assert urdf_path(name) == ROOT / "urdf" / name
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    table = readme.split("## Where things live", 1)[1].split("\n## ", 1)[0]
+    cells = [row.split("|")[1] for row in table.splitlines() if row.startswith("| `")]
+    paths = [p for cell in cells for p in re.findall(r"`([^`]+)`", cell)]
+    assert len(paths) >= 10
+    missing = [p for p in paths if not (ROOT / p.rstrip("/")).exists()]
+    assert not missing, missing

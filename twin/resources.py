@@ -1,5 +1,9 @@
-"""Files shipped inside the package (URDFs, schemas, scenarios), found through ``importlib.resources`` so
-they load the same from a checkout, an editable install or a wheel installed anywhere."""
+"""Files shipped with the package (URDFs, schemas, scenarios), found the same from a checkout, an editable
+install or a wheel installed anywhere.
+
+The robot description is ``urdf/`` at the top of the tree, beside ``twin/``: a checkout (and an
+editable install of it) reads it there; a wheel carries it inside the package as ``twin/urdf/``
+(setup.py copies it at build time), found through ``importlib.resources``."""
 
 from __future__ import annotations
 
@@ -17,7 +21,8 @@ def urdf_path(name: str) -> Path:
     refers to its meshes by relative path, so the package must be installed unzipped, as pip does)."""
     if name not in URDF_NAMES:
         raise ValueError(f"no packaged URDF {name!r}; there are {', '.join(URDF_NAMES)}")
-    path = Path(str(files("twin") / "urdf" / name))
+    checkout = Path(__file__).resolve().parent.parent / "urdf" / name
+    path = checkout if checkout.is_file() else Path(str(files("twin") / "urdf" / name))
     if not path.is_file():
         raise FileNotFoundError(f"the packaged URDF {name} is missing at {path} (a broken install?)")
     return path

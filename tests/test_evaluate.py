@@ -17,6 +17,7 @@ import pytest
 from twin.errors import TwinConfigError
 from twin.evaluation import (
     DEFAULT_METHODS,
+    Method,
     build_scenario,
     generate_trials,
     list_suites,
@@ -69,9 +70,16 @@ def test_suite_errors_name_the_key(raw: dict, needle: str) -> None:
 def test_packaged_suites_load() -> None:
     assert {"smoke", "standard"} <= set(list_suites())
     s = load_suite("standard")
-    # the default methods, and the true-mu reference beside the oracle
-    assert s.trials == 40 and s.methods[:-2] == DEFAULT_METHODS[:-1] and s.methods[-1] == DEFAULT_METHODS[-1]
+    # the default methods, the recommended stack without per-object input beside it, and the true-mu
+    # reference beside the oracle
+    no_input = Method("field", "catch", {"grasp.contact_detection": "field"})
+    assert s.trials == 40 and [m for m in s.methods[:-2] if m != no_input] == list(DEFAULT_METHODS[:-1])
+    assert s.methods[-1] == DEFAULT_METHODS[-1] and no_input in s.methods
     assert (s.methods[-2].estimator, s.methods[-2].controller) == ("paper", "catch_true_mu")
+    for name in ("stress", "wet_stick"):
+        held = load_suite(name)
+        assert held.held_out and held.tuning_seed is None and no_input in held.methods
+    assert s.tuning_seed == 2026 and load_suite("smoke").tuning_seed == 1
     assert load_suite("smoke").trials <= 8
     with pytest.raises(TwinConfigError, match=r"unknown suite 'nope'; known: .*smoke"):
         load_suite("nope")
@@ -99,7 +107,8 @@ def test_trials_are_deterministic_and_paired() -> None:
     assert len(tasks) == s.trials * len(s.methods)
     by_method: dict[str, list] = {}
     for t in tasks:
-        by_method.setdefault(f"{t['method']['estimator']}/{t['method']['controller']}", []).append(t["trial"])
+        label = f"{t['method']['estimator']}/{t['method']['controller']} {t['method']['set']}"
+        by_method.setdefault(label, []).append(t["trial"])
     assert len(by_method) == len(s.methods)
     first = next(iter(by_method.values()))
     assert all(v == first for v in by_method.values())

@@ -155,10 +155,12 @@ def test_seeds_write_one_folder_per_seed_and_a_pooled_summary(tmp_path: Path) ->
     from twin.cli import main
 
     path = tmp_path / "tiny.yaml"
-    path.write_text(yaml.safe_dump(TINY))
+    path.write_text(yaml.safe_dump({**TINY, "tuned": True}))
     out = tmp_path / "out"
-    args = ["evaluate", "--suite", str(path), "--seeds", "5", "6", "--workers", "2", "-q", "--out", str(out)]
+    args = ["evaluate", "--suite", str(path), "--seeds", "5", "6", "--workers", "2", "-q", "--out", str(out),
+            "--no-figures"]  # fmt: skip
     assert main(args) == 0
+    assert not list(out.rglob("*.png"))  # --no-figures: no figure at all, the outcome plots included
     per_seed = {}
     for k in (5, 6):
         d = out / f"seed{k}"
@@ -178,6 +180,20 @@ def test_seeds_write_one_folder_per_seed_and_a_pooled_summary(tmp_path: Path) ->
     assert "| paper/fixed_force | 4 |" in md
     pooled_rows = (out / "trials.csv").read_text().splitlines()
     assert len(pooled_rows) == 1 + 2 * 2 * 2  # header, 2 seeds x 2 trials x 2 methods
+
+
+def test_a_suite_nobody_tuned_on_claims_no_tuning_seed(tmp_path: Path) -> None:
+    """A user's suite (not marked tuned) at its own seed is "seed 3", not "the tuning seed", and another
+    seed is not "held out" from anything."""
+    suite = parse_suite({**TINY, "trials": 1, "methods": [{"estimator": "paper", "controller": "paper"}]})
+    assert suite.tuning_seed is None
+    res = run_suite(suite, out=tmp_path / "o", workers=1, figures=False, progress=False)
+    assert res.meta["held_out"] is None and res.meta["tuning_seed"] is None
+    md = (tmp_path / "o" / "summary.md").read_text()
+    assert "(seed 3)" in md and "tuning seed" not in md and "held out" not in md
+    assert parse_suite({**TINY, "tuned": True}).tuning_seed == 3
+    with pytest.raises(TwinConfigError, match="tuned"):
+        parse_suite({**TINY, "tuned": True, "held_out": True})
 
 
 def test_seeds_arguments_are_checked(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

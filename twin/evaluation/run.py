@@ -45,8 +45,9 @@ class EvaluationResult:
         self.rows, self.summaries, self.meta, self.files = rows, summaries, meta, files
 
 
-def make_tasks(suite: Suite, *, figures: bool = True) -> list[dict[str, Any]]:
-    """Every (trial, method) pair, trial-major, then one figure run per (figure scenario, method)."""
+def make_tasks(suite: Suite, *, figures: bool = True, plugins: Sequence[str] = ()) -> list[dict[str, Any]]:
+    """Every (trial, method) pair, trial-major, then one figure run per (figure scenario, method); each
+    task names the ``plugins`` its worker imports first."""
     trials = generate_trials(suite)
     tasks: list[dict[str, Any]] = []
     for t in trials:
@@ -64,6 +65,8 @@ def make_tasks(suite: Suite, *, figures: bool = True) -> list[dict[str, Any]]:
                      "method": {"estimator": m.estimator, "controller": m.controller,
                                 "set": [[k, v] for k, v in m.set.items()]}}
                 )  # fmt: skip
+    for task in tasks:
+        task["plugins"] = list(plugins)
     # the slow figure runs first, so that they do not trail at the end of a parallel run
     return sorted(tasks, key=lambda t: t["kind"] != "figure")
 
@@ -131,17 +134,22 @@ def run_suite(
     progress: bool = True,
     tuning_seed: int | None = None,
     label: str | None = None,
+    plugins: Sequence[str] = (),
 ) -> EvaluationResult:
     """Run the suite; write its outputs to ``out`` (nothing is written when out is None).
 
     ``tuning_seed`` (the suite's own seed from its file, when ``suite.seed`` may have been
     overridden) lets the table say whether this run's seed is held out (a suite marked
-    ``held_out`` is, at any seed); ``label`` names the run on the progress line.
+    ``held_out`` is, at any seed); ``label`` names the run on the progress line; ``plugins`` are the
+    modules every worker imports first (:mod:`twin.plugins`). Every method's estimator and controller
+    must be known, here and in the workers, before any trial starts.
     """
+    from twin.evaluation.execute import check_methods, registered_names
     from twin.evaluation.suite import Trial
 
     workers = workers or os.cpu_count() or 1
-    tasks = make_tasks(suite, figures=figures)
+    tasks = make_tasks(suite, figures=figures, plugins=plugins)
+    check_methods([t["method"] for t in tasks], registered_names(plugins), "this process")
     bar = Progress(label or suite.name, len(tasks), enabled=progress)
     t0 = time.perf_counter()
     try:
@@ -202,7 +210,7 @@ def run_suite(
                         traces.append((lab, r["trace"]))
                 if traces:
                     files.append(plot_paper_figure(f, traces, out / f"fig_{f}.png"))
-        files += _write_outcome_plots(rows, labels, out)
+            files += _write_outcome_plots(rows, labels, out)
     return EvaluationResult(rows, summaries, meta, files)
 
 
@@ -233,6 +241,7 @@ def run_seeds(
     ray_address: str | None = None,
     figures: bool = True,
     progress: bool = True,
+    plugins: Sequence[str] = (),
 ) -> EvaluationResult:
     """Run the suite once per master seed and pool the trials of all of them.
 
@@ -258,6 +267,7 @@ def run_seeds(
             progress=progress,
             tuning_seed=tuning,
             label=f"{suite.name} seed {k}",
+            plugins=plugins,
         )
         runs.append((k, res))
     wall = time.perf_counter() - t0
@@ -269,7 +279,8 @@ def run_seeds(
         "source": suite.source,
         "seeds": list(seeds),
         "tuning_seed": tuning,
-        "held_out": tuning not in seeds,  # always so for a held-out suite (tuning None)
+        # a held-out suite always; a tuned one unless its tuning seed is among them; else nothing to say
+        "held_out": True if suite.held_out else (None if tuning is None else tuning not in seeds),
         "trials_per_seed": suite.trials,
         "trials": suite.trials * len(seeds),
         "methods": labels,

@@ -218,6 +218,9 @@ class Suite(Section, frozen=True):
     description: str = ""
     seed: Annotated[int, meta("master seed: the trials follow from it alone", ge=0, le=MAX_SEED)] = 0
     held_out: Annotated[bool, meta("nothing is tuned on this suite (it has no tuning seed)")] = False
+    tuned: Annotated[
+        bool, meta("the packaged stacks were tuned on this suite at its seed (its seed is the tuning seed)")
+    ] = False
     methods: Annotated[tuple[Method, ...], meta("{estimator, controller} pairs", min_length=1)] = (
         DEFAULT_METHODS
     )
@@ -254,6 +257,8 @@ class Suite(Section, frozen=True):
         _ranges(self, "mu", "mass_factor", "event_time_s", "sensor_noise_n")
         if not names(self.base) or not all(names(self.base)):
             raise ValueError("base: a name or a non-empty list of names")
+        if self.tuned and self.held_out:
+            raise ValueError("tuned: a held-out suite is one nothing was tuned on")
         if self.axes:
             msgspec.structs.force_setattr(self, "methods", _expand(self.methods, self.axes))
         if len({m.label for m in self.methods}) != len(self.methods):
@@ -266,8 +271,9 @@ class Suite(Section, frozen=True):
 
     @property
     def tuning_seed(self) -> int | None:
-        """The seed parameters may be tuned on: the suite's own, or None for a held-out suite."""
-        return None if self.held_out else self.seed
+        """The seed the packaged stacks were tuned on: the suite's own for a suite marked ``tuned``, else
+        None (a held-out suite, or one nobody tuned anything on: its tables then name the seeds only)."""
+        return self.seed if self.tuned and not self.held_out else None
 
 
 @dataclass(frozen=True, slots=True)

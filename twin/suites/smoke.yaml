@@ -3,6 +3,7 @@
 name: smoke
 description: Six short randomized trials (dry and wet, load steps, a shake, noise) for CI.
 seed: 1
+tuned: true
 trials: 6
 base: [pick_cup]
 objects: [cup, kiwifruit, soft_toy]

@@ -8,12 +8,14 @@ description: >
   40 randomized trials: any catalogue object, mu 0.2-1.2, 40 % dry-to-wet (mu x 0.5-0.8 over
   2-3 s), mass x 0.8-1.5, 50 % load steps (+50-150 % in 0.1 s), 30 % shakes, tactile noise.
 seed: 2026
+tuned: true
 trials: 40
 methods:
   - {estimator: paper, controller: paper}
   - {estimator: field, controller: paper}
   - {estimator: field, controller: risk_aware}
   - {estimator: field, controller: catch}
+  - {estimator: field, controller: catch, set: {grasp.contact_detection: field}}
   - {estimator: paper, controller: fixed_force}
   - {estimator: paper, controller: catch_true_mu}
   - {estimator: paper, controller: oracle}

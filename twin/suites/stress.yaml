@@ -15,6 +15,7 @@ methods:
   - {estimator: field, controller: paper}
   - {estimator: field, controller: risk_aware}
   - {estimator: field, controller: catch}
+  - {estimator: field, controller: catch, set: {grasp.contact_detection: field}}
   - {estimator: paper, controller: fixed_force}
   - {estimator: paper, controller: catch_true_mu}
   - {estimator: paper, controller: oracle}

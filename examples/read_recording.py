@@ -35,6 +35,7 @@ def main() -> None:
         print("(pandas is not installed: recording_frame skipped)")
     else:
         print(frame[["time_s", "cf", "cf_target", "dx_mm"]].describe().loc[["mean", "max"]])
+        print("phases:", " -> ".join(dict.fromkeys(frame["phase"])))  # strings are kept too
 
 
 if __name__ == "__main__":

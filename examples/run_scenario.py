@@ -1,6 +1,8 @@
 """Run a scenario on the twin from Python and look at its ticks.
 
-python examples/run_scenario.py [--scenario shake] [--controller catch --estimator field]
+python examples/run_scenario.py [--scenario shake] [--estimator paper --controller paper]
+
+The recommended stack (field / catch) unless --estimator and --controller say otherwise.
 """
 
 from __future__ import annotations
@@ -10,13 +12,14 @@ import argparse
 import numpy as np
 
 from twin.api import run_scenario
+from twin.estimators import RECOMMENDED_STACK
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scenario", default="pick_cup")
-    ap.add_argument("--estimator", default="paper")
-    ap.add_argument("--controller", default="paper")
+    ap.add_argument("--estimator", default=RECOMMENDED_STACK[0])
+    ap.add_argument("--controller", default=RECOMMENDED_STACK[1])
     args = ap.parse_args()
 
     result = run_scenario(args.scenario, estimator=args.estimator, controller=args.controller, duration_s=8.0)

@@ -73,6 +73,6 @@ def test_replay_on_the_dashboard_stays_bit_exact(tmp_path: Path, capsys) -> None
     assert main([*run, "--record", str(rec), "-q"]) == 0
     replay = ["replay", str(rec), "--dashboard", "--port", "0", "--fast"]
     assert main([*replay, "--summary", str(out), "-q"]) == 0
-    assert "dashboard: http://" in capsys.readouterr().out
+    assert "dashboard: http://" in capsys.readouterr().err  # banners on stderr, stdout the summary
     r = json.loads(out.read_text())["replay"]
     assert r["ticks_compared"] > 30 and r["mu_hat_exact_ticks"] == r["ticks_compared"]

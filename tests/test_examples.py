@@ -12,7 +12,11 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 EXPECT = {
     "run_scenario.py": ["pick_cup: held True", "phases: reach -> load -> lift -> hold"],
     "read_recording.py": ["150 ticks", "/contact: 150 messages", "mean"],
-    "custom_controller.py": ["paper / paper", "wide_noise / cautious  held True"],
+    "custom_controller.py": [
+        "field / catch",
+        "wide_noise / cautious  held True",
+        "wide_noise/cautious    2 trials",  # evaluated by the worker processes too
+    ],
     "sweep.py": ["| grasp.cf_target | seed | held |", "| 0.4 | 0 | True |"],
 }
 

@@ -44,7 +44,7 @@ from twin.backend import (
     frame_forces_normals,
 )
 from twin.errors import TwinConfigError, brief
-from twin.estimators import ESTIMATORS, TRUTH_CONTROLLERS, GraspStack, make_stack
+from twin.estimators import ESTIMATORS, RECOMMENDED_STACK, TRUTH_CONTROLLERS, GraspStack, make_stack
 from twin.scenario import Scenario
 from twin.sequencer import Sequencer
 
@@ -107,8 +107,8 @@ class Runner:
         backend: Backend,
         scenario: Scenario,
         *,
-        estimator: str = "paper",
-        controller: str = "paper",
+        estimator: str = RECOMMENDED_STACK[0],
+        controller: str = RECOMMENDED_STACK[1],
         seed: int = 0,
         pacing: Pacing = "fast",
         duration_s: float | None = None,

@@ -25,9 +25,11 @@ import logging
 import sys
 
 from controllers import ControllerError
+from twin.cli.flags import add_plugin_flag, resolve_stack
 from twin.cli.session import dashboard_read_only
 from twin.cliargs import OneLineParser
 from twin.errors import TwinError
+from twin.plugins import load_entry_points, load_plugins, plugins_in_argv
 
 __all__ = ["build_parser", "dashboard_read_only", "main", "version"]
 
@@ -50,17 +52,29 @@ def build_parser() -> OneLineParser:
     p = OneLineParser(prog="python -m twin", description="Gentle grasp: twin, real rig, tools.")
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     p.add_argument("--version", action="version", version=f"gentle-grasp {version()}")
+    add_plugin_flag(p)
     sub = p.add_subparsers(dest="command", required=True)
     for name in COMMAND_MODULES:
         importlib.import_module(name).register_cli(sub)
+    for command in sub.choices.values():  # --plugin is taken before or after the command's name
+        add_plugin_flag(command)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        # the plugins first: the parser checks estimator and controller names against the registry
+        load_entry_points()
+        load_plugins(plugins_in_argv(argv))
+    except TwinError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as e:  # --help (0) or a bad argument (2, one line already on stderr)
         return e.code if isinstance(e.code, int) else 2
+    resolve_stack(args)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
     )

@@ -43,7 +43,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             raise TwinError(f"the default output folder: {e}; pass --out") from None
     common: dict[str, Any] = {
         "out": out, "workers": args.workers, "ray_address": args.ray, "figures": not args.no_figures,
-        "progress": not args.quiet,
+        "progress": not args.quiet, "plugins": list(args.plugin),
     }  # fmt: skip
     if args.seeds:
         res = run_seeds(suite, args.seeds, **common)
@@ -83,7 +83,8 @@ def register_cli(subparsers: Any) -> None:
     seeds.add_argument(
         "--seeds", type=seed, nargs="+", metavar="SEED", default=None,
         help="run the suite once per master seed (outputs in <out>/seed<k>/) and pool them in <out>/; "
-        "the suite's own seed is the tuning seed, the others are held out",
+        "on a suite the stacks were tuned on (standard, smoke) its own seed is the tuning seed and the "
+        "others are held out",
     )  # fmt: skip
     e.add_argument("--no-figures", action="store_true", help="skip the paper-figure runs and plots")
     e.add_argument("--strict", action="store_true", help="exit 1 if any run raised")

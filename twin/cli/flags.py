@@ -3,25 +3,78 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 
 from twin.cliargs import MAX_OVERRIDES, duration_s, output_file, override, port, seed
+from twin.errors import brief
 
-__all__ = ["add_run_flags", "scenario_overrides"]
+__all__ = ["STACKS", "add_plugin_flag", "add_run_flags", "resolve_stack", "scenario_overrides", "stack_name"]
+
+#: the named stacks ``--stack`` sets: the recommended one (docs/results.md) and the paper's own
+STACKS = {"recommended": None, "paper": ("paper", "paper")}
 
 
-def _names(kind: str) -> str:
+def _names(kind: str, *, truth: bool = True) -> str:
     """The registered names of ``kind`` (at the time the parser is built), for the help texts."""
     if kind == "estimator":
         from twin.estimators import ESTIMATORS
 
         return ", ".join(sorted(ESTIMATORS))
     if kind == "controller":
-        from twin.estimators import CONTROLLERS
+        from twin.estimators import CONTROLLERS, TRUTH_CONTROLLERS
 
-        return ", ".join(sorted(CONTROLLERS))
+        return ", ".join(sorted(n for n in CONTROLLERS if truth or n not in TRUTH_CONTROLLERS))
     from twin.scenario import list_scenarios
 
     return ", ".join(list_scenarios())
+
+
+def stack_name(kind: str, *, truth: bool = True) -> Callable[[str], str]:
+    """An argparse type: a registered estimator or controller name (with ``truth`` False, not one that
+    reads ground truth: the real rig has none), checked when the command line is parsed."""
+
+    def check(text: str) -> str:
+        from twin.estimators import CONTROLLERS, ESTIMATORS, TRUTH_CONTROLLERS
+
+        known = ESTIMATORS if kind == "estimator" else CONTROLLERS
+        if text not in known:
+            raise argparse.ArgumentTypeError(
+                f"unknown {kind} {brief(text)}; known: {_names(kind, truth=truth)} "
+                "(your own: --plugin MODULE, docs/api.md)"
+            )
+        if not truth and text in TRUTH_CONTROLLERS:
+            raise argparse.ArgumentTypeError(
+                f"controller {brief(text)} reads ground truth (an evaluation reference); this command has "
+                "none"
+            )
+        return text
+
+    return check
+
+
+def resolve_stack(args: argparse.Namespace) -> None:
+    """Fill ``args.estimator`` and ``args.controller`` from ``--stack`` where they were not given (the
+    recommended stack by default; an explicit ``--estimator`` or ``--controller`` wins)."""
+    if not hasattr(args, "stack"):
+        return
+    from twin.estimators import RECOMMENDED_STACK
+
+    est, ctl = STACKS[args.stack] or RECOMMENDED_STACK
+    if args.estimator is None:
+        args.estimator = est
+    if args.controller is None:
+        args.controller = ctl
+
+
+def add_plugin_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--plugin",
+        metavar="MODULE",
+        action="append",
+        default=[],
+        help="import this module first: its controllers and observation models are then chosen by name "
+        "(repeatable; docs/api.md)",
+    )
 
 
 def scenario_overrides(args: argparse.Namespace) -> list[tuple[str, object]]:
@@ -34,8 +87,10 @@ def scenario_overrides(args: argparse.Namespace) -> list[tuple[str, object]]:
     return pairs
 
 
-def add_run_flags(p: argparse.ArgumentParser) -> None:
-    """Scenario and stack, seed and duration, the outputs (summary, trace, recording), the dashboard."""
+def add_run_flags(p: argparse.ArgumentParser, *, truth: bool = True) -> None:
+    """Scenario and stack, seed and duration, the outputs (summary, trace, recording), the dashboard.
+    ``truth`` False: the command has no ground truth (the real rig), so its controllers are those that
+    do not read it."""
     p.add_argument(
         "--scenario",
         default="cup_watering",
@@ -50,10 +105,23 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
         "grasp.cf_target=0.3, estimator.field.point_noise_n=0.001, mu=0.4, steps.3.duration_s=5",
     )
     p.add_argument(
-        "--estimator", default="paper", help=f"observation model: {_names('estimator')}; default paper"
+        "--stack",
+        choices=tuple(STACKS),
+        default="recommended",
+        help="the estimator and controller: recommended (field / catch, docs/results.md; the default) or "
+        "paper (the paper's own filter and controller); --estimator and --controller override it",
     )
     p.add_argument(
-        "--controller", default="paper", help=f"controller: {_names('controller')}; default paper"
+        "--estimator",
+        type=stack_name("estimator"),
+        default=None,
+        help=f"observation model: {_names('estimator')}; default the stack's",
+    )
+    p.add_argument(
+        "--controller",
+        type=stack_name("controller", truth=truth),
+        default=None,
+        help=f"controller: {_names('controller', truth=truth)}; default the stack's",
     )
     p.add_argument("--seed", type=seed, default=None, help="random seed (default: the scenario's)")
     p.add_argument(

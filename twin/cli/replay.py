@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
+from twin.cli.flags import stack_name
 from twin.cli.session import report_recording
 from twin.cliargs import MAX_OVERRIDES, output_file, port, seed
-from twin.errors import TwinError
+from twin.errors import TwinError, brief
 from twin.recording.writer import replay_metadata
 from twin.tabular import jsonable, write_csv
 
@@ -20,8 +22,14 @@ def register_cli(sub: Any) -> None:
     rp = sub.add_parser("replay", help="re-run the estimator and controller on a recording (offline)")
     rp.add_argument("recording", metavar="RUN.mcap", help="a recording made with run --record")
     rp.add_argument("--scenario", default=None, help="override the scenario recorded in the file")
-    rp.add_argument("--estimator", default=None, help="observation model name (default: the recorded one)")
-    rp.add_argument("--controller", default=None, help="controller name (default: the recorded one)")
+    rp.add_argument(
+        "--estimator", type=stack_name("estimator"), default=None,
+        help="observation model name (default: the recorded one)",
+    )
+    rp.add_argument(
+        "--controller", type=stack_name("controller"), default=None,
+        help="controller name (default: the recorded one)",
+    )  # fmt: skip
     rp.add_argument("--seed", type=seed, default=None, help="random seed (default: the recorded one)")
     rp.add_argument(
         "--summary",
@@ -70,8 +78,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     overrides = [(str(k), v) for k, v in run.get("set", [])][:MAX_OVERRIDES]
     scenario = load_scenario(scenario_arg, overrides)
     seed = args.seed if args.seed is not None else int(run.get("seed", scenario.seed))
-    estimator = args.estimator or run.get("estimator", "paper")
-    controller = args.controller or run.get("controller", "paper")
+    estimator = args.estimator or str(run.get("estimator", "paper"))
+    controller = args.controller or str(run.get("controller", "paper"))
+    _check_recorded_names(args.recording, estimator, controller)
     n = backend.n_ticks  # type: ignore[attr-defined]
     recorder = None
     if args.record:
@@ -90,7 +99,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         # read-only: a control would change the replayed run and its comparison with the recording
         dashboard = Dashboard(host=args.host, port=args.port, read_only=True, estimators=(estimator,))
         sinks.append(dashboard.publish)
-        print(f"dashboard: {dashboard.url}", flush=True)
+        print(f"dashboard: {dashboard.url}", file=sys.stderr, flush=True)
     runner = Runner(
         backend,
         scenario,
@@ -124,6 +133,20 @@ def cmd_replay(args: argparse.Namespace) -> int:
         brief = {k: v for k, v in summary.items() if k not in ("events", "counters")}
         print(json.dumps(brief, indent=2), flush=True)
     return 0
+
+
+def _check_recorded_names(path: str, estimator: str, controller: str) -> None:
+    """The stack a recording names must be registered here: a one-line error that says the name came from
+    the file, and how to load it or choose another, before anything runs."""
+    from twin.estimators import CONTROLLERS, ESTIMATORS
+
+    for kind, name, known in (("estimator", estimator, ESTIMATORS), ("controller", controller, CONTROLLERS)):
+        if name not in known:
+            raise TwinError(
+                f"{path} was recorded with the {kind} {brief(name)}, which is not registered here: load "
+                f"the module that registers it with --plugin MODULE, or choose another with --{kind} "
+                f"(known: {', '.join(sorted(known))})"
+            )
 
 
 def cmd_plot(args: argparse.Namespace) -> int:

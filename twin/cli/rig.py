@@ -81,7 +81,7 @@ def register_cli(sub: Any) -> None:
     r.add_argument(
         "rig_yaml", metavar="RIG.yaml", help="the rig config (configs/rig.example.yaml documents it)"
     )
-    add_run_flags(r)
+    add_run_flags(r, truth=False)
     r.add_argument("--dry-run", action="store_true", help="connect and read, never write")
     r.add_argument(
         "--i-understand-the-robot-will-move",

@@ -83,6 +83,7 @@ def report_recording(recorder: Any, *, quiet: bool) -> None:
         print(
             f"recorded {recorder.ticks_written} ticks to {recorder.path} "
             f"({recorder.bytes_written / 2**20:.1f} MiB)",
+            file=sys.stderr,
             flush=True,
         )
 
@@ -155,7 +156,7 @@ def run_session(
 
         live = FoxgloveLive(host=args.host, port=args.foxglove)
         sinks.append(live)
-        print(f"foxglove: ws://{args.host}:{live.port}", flush=True)
+        print(f"foxglove: ws://{args.host}:{live.port}", file=sys.stderr, flush=True)
     commands = None
     dashboard = None
     if args.dashboard:
@@ -179,7 +180,7 @@ def run_session(
         else:
             sinks.append(dashboard.publish)
         commands = dashboard.commands
-        print(f"dashboard: {dashboard.url}", flush=True)
+        print(f"dashboard: {dashboard.url}", file=sys.stderr, flush=True)
     progress = Progress(
         scenario.name, enabled=not args.quiet and (pacing == "realtime" or sys.stderr.isatty())
     )
@@ -230,6 +231,7 @@ def run_session(
                     break
                 print(
                     f"run ended; dashboard still at {dashboard.url}: press start or reset (Ctrl-C quits)",
+                    file=sys.stderr,
                     flush=True,
                 )
                 chosen = _wait_for_start(dashboard, estimator)

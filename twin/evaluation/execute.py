@@ -19,7 +19,7 @@ from typing import Any
 
 from twin.errors import brief
 
-__all__ = ["Progress", "run_local", "run_ray", "run_task"]
+__all__ = ["Progress", "check_methods", "registered_names", "run_local", "run_ray", "run_task"]
 
 #: row columns a figure task returns (the paper's figure needs no more)
 FIGURE_COLUMNS = (
@@ -66,6 +66,37 @@ def _clean(x: Any) -> Any:
     return x
 
 
+def _load_plugins(modules: Sequence[str]) -> None:
+    from twin.plugins import load_entry_points, load_plugins
+
+    load_entry_points()
+    load_plugins(modules)
+
+
+def registered_names(plugins: Sequence[str] = ()) -> dict[str, list[str]]:
+    """The estimators and controllers a worker knows once it has loaded ``plugins`` (the suite's
+    check that every method can run there, before the suite starts)."""
+    import twin.evaluation  # noqa: F401  (registers the references)
+    from twin.estimators import CONTROLLERS, ESTIMATORS
+
+    _load_plugins(plugins)
+    return {"estimator": sorted(ESTIMATORS), "controller": sorted(CONTROLLERS)}
+
+
+def check_methods(methods: Sequence[dict[str, Any]], known: dict[str, list[str]], where: str) -> None:
+    """A one-line :class:`TwinError` for the first method whose estimator or controller ``known`` lacks."""
+    from twin.errors import TwinError
+
+    for m in methods:
+        for kind in ("estimator", "controller"):
+            if m[kind] not in known[kind]:
+                raise TwinError(
+                    f"the {kind} {brief(m[kind])} is not registered in {where}: register it at the top level "
+                    "of an importable module and pass it with --plugin MODULE (twin.api.evaluate(plugins="
+                    "...)), or at the top of your script, outside its `if __name__ == '__main__':` block"
+                )
+
+
 def run_task(task: dict[str, Any]) -> dict[str, Any]:
     """Run one task; never raises (an error is returned in ``error``)."""
     from twin.evaluation.metrics import trial_metrics
@@ -76,6 +107,7 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     method = task["method"]
     overrides = [(str(k), v) for k, v in method.get("set", [])]
     try:
+        _load_plugins(task.get("plugins", ()))
         if task["kind"] == "trial":
             trial = Trial(**task["trial"])
             scenario = build_scenario(trial, suite_name=task["suite"], overrides=overrides)
@@ -152,14 +184,28 @@ def run_local(
         return results
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    from twin.errors import TwinError
 
     results = []
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-        futures = [pool.submit(run_task, t) for t in tasks]
-        for f in as_completed(futures):
-            r = f.result()
-            on_result(r)
-            results.append(r)
+    try:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            if tasks:  # a worker knows every method's names before any trial starts
+                plugins = tasks[0].get("plugins", ())
+                check_methods([t["method"] for t in tasks], pool.submit(registered_names, plugins).result(),
+                              "the evaluation's worker processes")  # fmt: skip
+            futures = [pool.submit(run_task, t) for t in tasks]
+            for f in as_completed(futures):
+                r = f.result()
+                on_result(r)
+                results.append(r)
+    except BrokenProcessPool:
+        raise TwinError(
+            "an evaluation worker process died while starting or running (workers import the script that "
+            "started the evaluation: a script needs its `if __name__ == '__main__':` guard; or run with "
+            "workers=1 / --workers 1 to see the error in this process)"
+        ) from None
     return results
 
 
@@ -196,6 +242,10 @@ def run_ray(
             ) from None
         started = True
     try:
+        if tasks:
+            plugins = tasks[0].get("plugins", ())
+            known = ray.get(ray.remote(num_cpus=1)(registered_names).remote(plugins))  # type: ignore[call-arg]
+            check_methods([t["method"] for t in tasks], known, "the Ray workers")
         remote = ray.remote(num_cpus=1, max_retries=1)(run_task)
         pending = [remote.remote(t) for t in tasks]
         results = []

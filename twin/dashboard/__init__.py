@@ -50,6 +50,7 @@ import queue
 import re
 import secrets
 import socket
+import sys
 import threading
 import time
 from collections import deque
@@ -75,7 +76,7 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-TCP_OFFSET_M = 0.15  # flange -> pad centre along the tool z axis (twin/urdf/gripper_2f85_tac3d.urdf)
+TCP_OFFSET_M = 0.15  # flange -> pad centre along the tool z axis (urdf/gripper_2f85_tac3d.urdf)
 HISTORY_S = 20.0
 
 #: titles of the panels, in the order they appear (the browser tests look them up by these)
@@ -765,6 +766,7 @@ def _start_viser(viser: Any, host: str, port: int, gate: _Gate) -> Any:
 
     def build() -> None:
         try:
+            _banner_to_stderr()
             server = viser.ViserServer(host=host, port=port, verbose=False)
         except BaseException as e:  # handed to the constructing thread
             with box_lock:
@@ -805,6 +807,19 @@ def _start_viser(viser: Any, host: str, port: int, gate: _Gate) -> Any:
             "viser no longer passes its request handler to websockets.asyncio.server.serve"
         )
     return server
+
+
+def _banner_to_stderr() -> None:
+    """viser prints its address panel with ``rich.print`` whatever ``verbose`` says; rich's console then
+    writes to stderr, so that stdout carries the command's summary alone."""
+    try:
+        import rich
+
+        console = rich.get_console()
+        if console.file is sys.stdout:
+            console.file = sys.stderr
+    except Exception:  # rich is viser's dependency; without it there is no banner either
+        pass
 
 
 def _websockets_version() -> str:

@@ -11,6 +11,6 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh >&2
 PORT=${PORT:-8080}
-echo "sim: starting the twin; open the dashboard at http://localhost:${PORT} (printed again below)" >&2
+echo "sim: starting the twin with the recommended stack (field estimator, catch controller; --stack paper for the paper's); open the dashboard at http://localhost:${PORT} (printed again below)" >&2
 exec .venv/bin/python -m twin run --backend sim --scenario cup_watering --realtime --headless \
   --dashboard --port "${PORT}" --linger "$@"

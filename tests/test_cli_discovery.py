@@ -76,3 +76,72 @@ def test_replay_on_the_dashboard_stays_bit_exact(tmp_path: Path, capsys) -> None
     assert "dashboard: http://" in capsys.readouterr().err  # banners on stderr, stdout the summary
     r = json.loads(out.read_text())["replay"]
     assert r["ticks_compared"] > 30 and r["mu_hat_exact_ticks"] == r["ticks_compared"]
+
+
+def test_live_views_wait_for_a_viewer_until_ctrl_c(tmp_path: Path) -> None:
+    """`replay --dashboard --loop` replays until Ctrl-C (and --linger keeps the page up afterwards);
+    `run --foxglove --linger` keeps the Foxglove view up after the run. Both end cleanly on SIGINT,
+    stdout the summary only."""
+    import importlib.util
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    rec = tmp_path / "r.mcap"
+    assert main(["run", "--scenario", "pick_cup", "--fast", "--headless", "--duration", "1", "--record",
+                 str(rec), "-q"]) == 0  # fmt: skip
+    cmds = [["replay", str(rec), "--dashboard", "--port", "0", "--fast", "--loop"],
+            ["replay", str(rec), "--dashboard", "--port", "0", "--fast", "--linger"]]  # fmt: skip
+    if importlib.util.find_spec("foxglove") is not None:
+        cmds.append(["run", "--scenario", "pick_cup", "--fast", "--headless", "--duration", "1",
+                     "--foxglove", "0", "--linger"])  # fmt: skip
+    for cmd in cmds:
+        p = subprocess.Popen([sys.executable, "-m", "twin", *cmd], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)  # fmt: skip
+        time.sleep(6.0)  # well past the one-second run or replay: it is still up
+        assert p.poll() is None, (cmd, p.communicate())
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=30)
+        assert p.returncode == 0, (cmd, err[-1500:])
+        summary = json.loads(out)  # stdout: the summary alone
+        assert summary["scenario"] == "pick_cup"
+        assert "still" in err or "--loop" in cmd, err[-500:]
+    assert main(["replay", str(rec), "--loop", "-q"]) == 2  # without the dashboard: nothing to keep up
+
+
+def test_a_quiet_terminal_and_a_summary_on_stdout_that_equals_the_file(tmp_path: Path) -> None:
+    """stdout is the --summary file's JSON, counters and events included, with no float noise; stderr
+    has no pybullet banner; list names the suites; --gui without a display is one line."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "s.json"
+    env = {k: v for k, v in __import__("os").environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    r = subprocess.run([sys.executable, "-m", "twin", "run", "--scenario", "shake", "--fast", "--headless",
+                        "--duration", "1", "--summary", str(out)], capture_output=True, text=True,
+                       timeout=120, env=env)  # fmt: skip
+    assert r.returncode == 0 and "pybullet build time" not in r.stderr + r.stdout
+    printed, written = json.loads(r.stdout), json.loads(out.read_text())
+    assert printed == written and {"counters", "events"} <= set(printed)
+    assert printed["control_rate_hz"] == 30.0 and printed["estimator"] == "field"  # the recommended stack
+    r = subprocess.run([sys.executable, "-m", "twin", "list"], capture_output=True, text=True, timeout=60)
+    assert (
+        "suites:      smoke (tuning), standard (tuning), stress (held out), wet_stick (held out)" in r.stdout
+    )
+    assert r.stderr == ""
+    r = subprocess.run([sys.executable, "-m", "twin", "run", "--gui", "--duration", "1"], capture_output=True,
+                       text=True, timeout=60, env=env)  # fmt: skip
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "needs a display" in r.stderr
+
+
+def test_the_evaluation_table_fits_an_80_column_terminal() -> None:
+    from twin.evaluation.report import terminal_table
+
+    tail = {"median": 2.35, "geomean": 2.31, "p90": 6.3, "max": 28.8}
+    rows = [{"method": "field/catch grasp.contact_detection=field", "trials": 160, "held_rate": 0.99,
+             "drops_beyond_oracle": 2, **{f"grip_ratio_vs_oracle_{k}": v for k, v in tail.items()}},
+            {"method": "paper/paper", "trials": 160}]  # fmt: skip
+    text = terminal_table(rows)
+    assert max(len(line) for line in text.splitlines()) <= 80
+    assert "field/catch grasp.contact_~" in text and "2.35  2.31   6.3  28.8" in text

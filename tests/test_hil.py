@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 import pytest
+import yaml
 
 from twin.cli import main
 
@@ -139,3 +140,45 @@ def test_rig_dry_run_against_the_emulators_leaves_the_controllers_program_untouc
         assert real["dry_run"] and real["counters"]["dry_run_commands"] > 30  # it ran and wrote nothing
         assert real["counters"]["reads"] > 30 and real["counters"]["arm_errors"] == 0
         assert ems.observation().gripper.width_mm == pytest.approx(width)  # the fingers never moved
+
+
+@pytest.mark.skipif(importlib.util.find_spec("rtde_receive") is None, reason="ur_rtde not installed")
+def test_the_emulators_command_writes_a_rig_yaml_that_a_dry_run_reads(tmp_path: Path) -> None:
+    """`python -m twin emulators --rig-yaml X` serves the twin under the SNs of configs/rig.example.yaml and
+    writes a rig config pointing at itself; `python -m twin rig X --dry-run` then reads every device and
+    the UR controller runs no program (its dashboard server says so)."""
+    import socket
+    import subprocess
+    import sys
+    import time
+
+    from twin.emulators.hil import free_ports
+    from twin.emulators.ur_controller import pick_loopback_host
+
+    host = pick_loopback_host()
+    rig_yaml, out = tmp_path / "emulated.yaml", tmp_path / "dry.json"
+    a, b = free_ports(2)
+    em = subprocess.Popen(
+        [sys.executable, "-m", "twin", "emulators", "--scenario", "pick_cup", "--tac3d-ports", str(a), str(b),
+         "--robotiq-port", "0", "--ur-host", host, "--rig-yaml", str(rig_yaml)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert em.stdout is not None and "Ctrl-C quits" in em.stdout.readline()
+        cfg = yaml.safe_load(rig_yaml.read_text())
+        assert [s["SN"] for s in cfg["tactile"]["sensors"]] == ["AD2-0065L", "AD2-0066R"]
+        assert cfg["robot_ip"] == host
+        rc = main(["rig", str(rig_yaml), "--scenario", "pick_cup", "--dry-run", "--duration", "2", "-q",
+                   "--summary", str(out)])  # fmt: skip
+        assert rc == 0
+        s = json.loads(out.read_text())
+        assert s["real"]["dry_run"] and s["real"]["counters"]["reads"] > 30
+        with socket.create_connection((host, 29999), timeout=5) as dash:
+            dash.recv(1024)  # the greeting
+            dash.sendall(b"get loaded program\nprogramState\n")
+            time.sleep(0.3)
+            reply = dash.recv(4096).decode()
+        assert "No program loaded" in reply and "STOPPED" in reply
+    finally:
+        em.terminate()
+        em.wait(timeout=20)

@@ -288,9 +288,11 @@ def test_unknown_sn_is_rejected_and_counted(builtin_rig: Rig) -> None:
     cfg = builtin_rig.config(tactile={"first_frame_timeout_s": 0.3})
     cfg["tactile"]["sensors"][1] = {"SN": "AD2-9999R", "port": builtin_rig.ports[1], "side": "right"}
     b.configure(cfg)  # the emulator sends AD2-0066R to that port
-    with pytest.raises(SensorTimeoutError, match="AD2-9999R"):
+    with pytest.raises(SensorTimeoutError, match="AD2-9999R") as e:
         b.activate()
     assert b.health()["tactile"]["AD2-9999R"]["receiver"]["unknown_sn"] > 0
+    # the error names the SN whose frames it rejected (the sensor the port really has)
+    assert "rejected frames of other SNs on that port: AD2-0066R (" in str(e.value)
 
 
 def test_gripper_unreachable_is_a_clear_error(builtin_rig: Rig) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import pytest
 import yaml
@@ -75,7 +76,7 @@ def _bad(path, value):
 @pytest.mark.parametrize(
     ("path", "value", "match"),
     [
-        (("colour",), "red", "colour: unknown key; known: control_hz"),
+        (("colour",), "red", "colour: unknown key; known: catalogue, control_hz"),
         (("object",), "teapot", "object: must be one of balloon"),
         (("name",), KeyError, "name: required"),
         (("mu",), -0.2, "mu values must be > 0"),
@@ -124,3 +125,38 @@ def test_unknown_scenario_lists_the_known_ones(tmp_path):
     with pytest.raises(TwinConfigError, match="not valid YAML"):
         load_scenario(str(bad))
     assert SCENARIO_DIR.is_dir()
+
+
+def test_an_object_of_your_own_by_name_from_a_catalogue_beside_the_scenario(tmp_path: Path) -> None:
+    """`catalogue:` in a scenario names a catalogue file of your own (relative to the scenario); its
+    objects join the packaged ones, the twin loads the object from it, and a run grasps it."""
+    import json
+
+    from twin.cli import main
+
+    (tmp_path / "mine.yaml").write_text(
+        "objects:\n  strawberry:\n    shape: ellipsoid\n    semi_axes_m: [0.022, 0.022, 0.025]\n"
+        "    mass_kg: 0.02\n    mu: 0.6\n    compliance_mm_per_n: 4.0\n    contact_threshold_n: 0.3\n"
+    )
+    lift = {"moves": [{"to": [0, 0, 0.05], "speed": 0.1, "acceleration": 0.5}]}
+    hold = {"phase": "hold", "until": "duration", "duration_s": 1.0}
+    steps = [
+        {"phase": "reach", "timeout_s": 8},
+        {"phase": "load", "timeout_s": 2},
+        {"phase": "lift", "arm": lift},
+        hold,
+    ]
+    scenario = {"name": "pick_strawberry", "object": "strawberry", "catalogue": "mine.yaml", "duration_s": 12,
+                "steps": steps}  # fmt: skip
+    path = tmp_path / "pick_strawberry.yaml"
+    path.write_text(yaml.safe_dump(scenario))
+    sc = load_scenario(path)
+    assert sc.object == "strawberry" and sc.catalogue == str((tmp_path / "mine.yaml").resolve())
+    assert sc.object_spec().mass_kg.values == (0.02,)
+    out = tmp_path / "s.json"
+    assert main(["run", "--scenario", str(path), "--fast", "--headless", "-q", "--summary", str(out)]) == 0
+    assert json.loads(out.read_text())["held"] is True
+    # a packaged object still works beside it; an unknown one says where objects come from
+    assert load_scenario(path, [("object", "cup")]).catalogue is None
+    with pytest.raises(TwinConfigError, match="catalogue:"):
+        load_scenario(path, [("catalogue", None), ("object", "strawberry")])

@@ -365,9 +365,7 @@ class Runner:
         return {"tactile_noise_n": self.point_noise_n, "point_threshold_n": self.point_threshold_n}
 
     def _contact_threshold(self) -> float:
-        from twin.objects import get_object
-
-        return get_object(self.scenario.object).contact_threshold_n
+        return float(self.scenario.object_spec().contact_threshold_n)
 
     @staticmethod
     def _row(
@@ -420,6 +418,10 @@ _QUIET_EVENTS = frozenset({"range_limited", "step_limited", "quantization_hold"}
 _HOLDING = (Phase.LIFT.value, Phase.HOLD.value, Phase.REPLACE.value)
 
 
+def _round9(x: float) -> float:
+    return float(f"{x:.9g}")
+
+
 def _median(xs: list[float]) -> float | None:
     xs = [x for x in xs if x is not None and math.isfinite(x)]
     return float(np.median(xs)) if xs else None
@@ -457,8 +459,9 @@ def summarise(
         "peak_normal_force_n": max(
             (r["fn_max_n"] for r in rows if math.isfinite(r["fn_max_n"])), default=0.0
         ),
-        "control_rate_hz": (len(rows) / sim_time) if sim_time > 0 else 0.0,
-        "sim_time_s": sim_time,
+        # rounded where a float sum leaves noise (30.000000000000004 Hz): 9 significant digits
+        "control_rate_hz": _round9(len(rows) / sim_time) if sim_time > 0 else 0.0,
+        "sim_time_s": _round9(sim_time),
         "wall_time_s": wall_time_s,
         "real_time_factor": sim_time / wall_time_s if wall_time_s > 0 else None,
     }

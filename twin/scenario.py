@@ -98,6 +98,15 @@ class Scenario:
     fixed_force: dict[str, Any] = field(default_factory=dict)
     risk: dict[str, Any] = field(default_factory=dict)
     source: str = ""
+    #: the catalogue file the object comes from, when it is not a packaged one (an absolute path)
+    catalogue: str | None = None
+
+    def object_spec(self) -> Any:
+        """The object's catalogue entry (:class:`~twin.objects.ObjectSpec`), from its own catalogue file
+        when it has one."""
+        from twin.objects import get_object
+
+        return get_object(self.object, catalogue=load_catalogue(self.catalogue) if self.catalogue else None)
 
     def grasp_config(self, contact_threshold_n: float, **overrides: Any) -> GraspConfig:
         """GraspConfig: defaults, then the object's contact threshold, then the scenario's, then overrides."""
@@ -200,9 +209,16 @@ class ScenarioFile(Section, frozen=True):
     """A scenario YAML file (see the module docstring)."""
 
     name: Annotated[str, meta("the scenario's name", min_length=1)]
-    object: Annotated[str, meta("a name from the object catalogue")]
+    object: Annotated[str, meta("a name from the object catalogue (the packaged one, or catalogue's)")]
     steps: Annotated[list[StepSpec], meta("run in order; the first is reach", min_length=1)]
     description: str = ""
+    catalogue: Annotated[
+        str | None,
+        meta(
+            "an object catalogue YAML of your own (a path, relative to this file's folder): its objects "
+            "join the packaged ones"
+        ),
+    ] = None
     mu: Annotated[float | ScheduleSpec | None, meta("friction: a number or a schedule")] = None
     mass_kg: Annotated[float | ScheduleSpec | None, meta("mass: a number or a schedule", "kg")] = None
     sensor_noise_n: Annotated[
@@ -245,9 +261,21 @@ def parse_scenario(raw: Any, *, source: str = "") -> Scenario:
     """Validate a scenario mapping (as loaded from YAML)."""
     f = parse(ScenarioFile, raw, "scenario")
     catalogue = load_catalogue()
+    own: str | None = None
+    if f.catalogue is not None:
+        where = Path(source).parent if source and Path(source).is_file() else Path.cwd()
+        path = Path(f.catalogue) if Path(f.catalogue).is_absolute() else where / f.catalogue
+        try:
+            mine = load_catalogue(path)
+        except TwinConfigError as e:
+            raise TwinConfigError(f"scenario catalogue: {e}") from None
+        if f.object in mine:  # the twin then loads the object from that file
+            own = str(path.resolve())
+        catalogue = {**catalogue, **mine}
     if f.object not in catalogue:
+        hint = "" if f.catalogue else " (an object of your own: name its catalogue file with catalogue:)"
         raise TwinConfigError(
-            f"scenario object: must be one of {', '.join(sorted(catalogue))}; got {brief(f.object)}"
+            f"scenario object: must be one of {', '.join(sorted(catalogue))}; got {brief(f.object)}{hint}"
         )
     steps = tuple(_step(spec, i) for i, spec in enumerate(f.steps))
     if steps[0].phase is not Phase.REACH:
@@ -261,6 +289,7 @@ def parse_scenario(raw: Any, *, source: str = "") -> Scenario:
     return Scenario(
         name=f.name,
         object=f.object,
+        catalogue=own,
         steps=steps,
         description=f.description,
         mu=sched(f.mu, "mu"),
@@ -298,6 +327,8 @@ def backend_config(scenario: Any, *, seed: int, headless: bool) -> dict[str, Any
         "gui": not headless,
         "gripper_start_width_mm": scenario.gripper_width_mm,
     }
+    if getattr(scenario, "catalogue", None):
+        cfg["catalogue"] = scenario.catalogue
     if scenario.mu is not None:
         cfg["mu"] = scenario.mu
     if scenario.mass_kg is not None:

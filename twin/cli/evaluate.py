@@ -50,7 +50,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     else:
         res = run_suite(suite, tuning_seed=tuning, **common)
     if not args.quiet:
-        print((out / "summary.md").read_text(), end="")
+        from twin.evaluation.report import terminal_table
+
+        print(terminal_table(res.summaries), end="")
+        print(f"every column: {out / 'summary.md'}")
         for p in res.files:
             print(f"wrote {p}")
     errors = res.meta["errors"]

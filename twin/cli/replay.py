@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +48,16 @@ def register_cli(sub: Any) -> None:
     rp.add_argument("--host", default="127.0.0.1", help="dashboard bind address; default 127.0.0.1")
     rp.add_argument("--port", type=port, default=8080, help="dashboard port; default 8080")
     rp.add_argument("--fast", action="store_true", help="with --dashboard: as fast as it computes")
+    rp.add_argument(
+        "--linger",
+        action="store_true",
+        help="with --dashboard: keep the page up after the replay, until Ctrl-C",
+    )
+    rp.add_argument(
+        "--loop",
+        action="store_true",
+        help="with --dashboard: replay again and again until Ctrl-C (the summary is the first pass's)",
+    )
     rp.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     rp.set_defaults(func=cmd_replay)
 
@@ -100,21 +111,40 @@ def cmd_replay(args: argparse.Namespace) -> int:
         dashboard = Dashboard(host=args.host, port=args.port, read_only=True, estimators=(estimator,))
         sinks.append(dashboard.publish)
         print(f"dashboard: {dashboard.url}", file=sys.stderr, flush=True)
-    runner = Runner(
-        backend,
-        scenario,
-        estimator=estimator,
-        controller=controller,
-        seed=seed,
-        pacing="realtime" if args.dashboard and not args.fast else "fast",
-        duration_s=(n - 0.5) / scenario.control_hz,  # exactly the recorded ticks
-        sinks=sinks,
-    )
+    if (args.loop or args.linger) and not args.dashboard:
+        raise TwinError("replay --loop and --linger keep the dashboard up: add --dashboard")
+
+    def replay_once() -> Any:
+        return Runner(
+            backend,
+            scenario,
+            estimator=estimator,
+            controller=controller,
+            seed=seed,
+            pacing="realtime" if args.dashboard and not args.fast else "fast",
+            duration_s=(n - 0.5) / scenario.control_hz,  # exactly the recorded ticks
+            sinks=sinks,
+        ).run()
+
     try:
-        result = runner.run()
+        result = replay_once()
+        if recorder is not None:  # the first pass only
+            recorder.close()
+            sinks.remove(recorder)
+        try:
+            while args.loop:
+                backend.configure({"path": args.recording})  # from the first tick again
+                replay_once()
+            if args.linger and dashboard is not None:
+                print(f"replay ended; dashboard still at {dashboard.url} (Ctrl-C quits)", file=sys.stderr,
+                      flush=True)  # fmt: skip
+                while True:
+                    time.sleep(0.5)
+        except KeyboardInterrupt:
+            pass
     finally:
         backend.close()
-        if recorder is not None:
+        if recorder is not None and not recorder.closed:
             recorder.close()
         if dashboard is not None:
             dashboard.close()
@@ -129,9 +159,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         write_csv(result.rows, Path(args.trace))
     if recorder is not None:
         report_recording(recorder, quiet=args.quiet)
-    if not args.quiet:
-        brief = {k: v for k, v in summary.items() if k not in ("events", "counters")}
-        print(json.dumps(brief, indent=2), flush=True)
+    if not args.quiet:  # stdout: the summary as --summary writes it
+        print(json.dumps(summary, indent=2), flush=True)
     return 0
 
 

@@ -1,6 +1,7 @@
 """The real rig's commands: the emulators, hardware in the loop, and a run on the rig::
 
     python -m twin emulators --scenario cup_watering     # serve the twin on the rig's wires; Ctrl-C quits
+    python -m twin emulators --rig-yaml emulated.yaml    # and write a rig config that points at them
     python -m twin hil --scenario cup_watering --summary s.json [--tactile-source vendor] [--dashboard]
     python -m twin hil --scenario cup_watering --arm-wire adapter   # the arm through Python adapters
     python -m twin rig configs/rig.example.yaml --scenario cup_watering --dry-run
@@ -19,14 +20,18 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 from twin.cli.flags import add_run_flags, scenario_overrides
 from twin.cli.session import open_recorder, run_session
-from twin.cliargs import seed
+from twin.cliargs import output_file, seed
 from twin.errors import TwinError
 
-__all__ = ["cmd_emulators", "cmd_hil", "cmd_rig", "register_cli"]
+__all__ = ["EXAMPLE_SNS", "cmd_emulators", "cmd_hil", "cmd_rig", "register_cli"]
+
+#: the sensors' SNs in configs/rig.example.yaml, which ``emulators`` sends under by default
+EXAMPLE_SNS = ("AD2-0065L", "AD2-0066R")
 
 
 def register_cli(sub: Any) -> None:
@@ -53,6 +58,21 @@ def register_cli(sub: Any) -> None:
         help="address of the UR controller (RTDE 30004, dashboard 29999, script 30002/30003); default --bind",
     )
     em.add_argument("--no-arm", action="store_true", help="do not serve the arm (no UR controller)")
+    em.add_argument(
+        "--tac3d-sn",
+        nargs=2,
+        metavar=("LEFT", "RIGHT"),
+        default=list(EXAMPLE_SNS),
+        help=f"the SNs the sensors send under; default {' '.join(EXAMPLE_SNS)}, those of "
+        "configs/rig.example.yaml",
+    )
+    em.add_argument(
+        "--rig-yaml",
+        metavar="PATH",
+        type=output_file,
+        default=None,
+        help="write a rig config pointing at these emulators here (for `rig PATH --dry-run`)",
+    )
     em.set_defaults(func=cmd_emulators)
 
     h = sub.add_parser("hil", help="hardware in the loop: the real backend against the emulated twin")
@@ -114,8 +134,15 @@ def cmd_emulators(args: argparse.Namespace) -> int:
         host=args.bind,
         arm_wire="adapter" if args.no_arm else "rtde",
         ur_host=args.ur_host,
+        tac3d_sns=args.tac3d_sn,
     )
     try:
+        if args.rig_yaml:
+            import yaml
+
+            cfg = ems.rig_config(confirm_motion=False)
+            head = "# a rig config for `python -m twin emulators` (written by its --rig-yaml)\n"
+            Path(args.rig_yaml).write_text(head + yaml.safe_dump(cfg, sort_keys=False))
         wires = ems.wires()
         arm = wires["arm"] if not args.no_arm else "not served (--no-arm)"
         print(

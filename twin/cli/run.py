@@ -24,7 +24,11 @@ def register_cli(sub: Any) -> None:
     view = r.add_mutually_exclusive_group()
     view.add_argument("--headless", action="store_true", help="no PyBullet window (default)")
     view.add_argument("--gui", action="store_true", help="open PyBullet's own window (needs a display)")
-    r.add_argument("--linger", action="store_true", help="keep the dashboard up after the run")
+    r.add_argument(
+        "--linger",
+        action="store_true",
+        help="keep the dashboard and the --foxglove view up after the run, until Ctrl-C",
+    )
     r.set_defaults(func=cmd_run)
 
 
@@ -32,6 +36,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from twin.backend import make_backend
     from twin.scenario import backend_config, load_scenario
 
+    if args.gui:
+        _check_display()
     scenario = load_scenario(args.scenario, scenario_overrides(args))
     seed = args.seed if args.seed is not None else scenario.seed
     recorder = open_recorder(args, scenario, seed)
@@ -50,3 +56,19 @@ def cmd_run(args: argparse.Namespace) -> int:
         if recorder is not None and not recorder.closed:
             recorder.close()
     return 0
+
+
+def _check_display() -> None:
+    """``--gui`` opens PyBullet's window: on Linux without a display that ends in a thread's chatter and
+    "cannot connect to X server", so say so in one line first."""
+    import os
+    import sys
+
+    from twin.errors import TwinError
+
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        raise TwinError(
+            "--gui needs a display (DISPLAY is not set): drop --gui, or use --dashboard in a browser"
+        )

@@ -108,6 +108,16 @@ def _wait_for_start(dashboard: Any, estimator: str) -> str | None:
         return None
 
 
+def _linger(where: str) -> None:
+    """Keep a live view up after the run, until Ctrl-C."""
+    print(f"run ended; {where} still up (Ctrl-C quits)", file=sys.stderr, flush=True)
+    try:
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        pass
+
+
 def open_recorder(args: argparse.Namespace, scenario: Any, seed: int) -> Any:
     """The ``--record`` file, opened before anything connects (a bad path fails first), or None."""
     if not getattr(args, "record", None):
@@ -218,13 +228,11 @@ def run_session(
                 recorder.close()
                 sinks.remove(recorder)
                 report_recording(recorder, quiet=args.quiet)
-            if not args.quiet:
-                brief = {k: v for k, v in summary.items() if k not in ("events", "counters", "real")}
-                if "real" in summary:
-                    brief["real_counters"] = {k: v for k, v in summary["real"]["counters"].items() if v}
-                    brief["tactile_rejected"] = summary["real"]["tactile_rejected"]
-                print(json.dumps(brief, indent=2), flush=True)
+            if not args.quiet:  # stdout: the summary as --summary writes it, and nothing else
+                print(json.dumps(summary, indent=2), flush=True)
             if dashboard is None or rerun_config is None:
+                if live is not None and getattr(args, "linger", False):
+                    _linger(f"foxglove: ws://{args.host}:{live.port}")
                 break
             if not runner.reset_requested:
                 if not getattr(args, "linger", False):

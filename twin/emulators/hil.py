@@ -166,7 +166,8 @@ class Emulators:
     :attr:`robotiq_port`). ``zero_on_calibrate``: whether ``$C`` re-zeroes the stream (the twin's pads have
     no drift to remove, so by default ``$C`` is counted and answered but bakes no frame's noise in).
     ``robotiq_options``: more keyword arguments of the Robotiq server (``max_connections``,
-    ``idle_timeout_s``, ``evict_idle_s``). ``arm_wire``: ``"rtde"`` serves a UR controller on ``ur_host``
+    ``idle_timeout_s``, ``evict_idle_s``). ``tac3d_sns``: the SNs the sensors send under (left, right;
+    default the twin's). ``arm_wire``: ``"rtde"`` serves a UR controller on ``ur_host``
     (default ``host``; ur_rtde needs its standard ports there) in a process of its own, with ``ur_options``
     (keyword arguments of :class:`~twin.emulators.ur_controller.URControllerEmulator`), ``"adapter"`` the
     Python adapters (:attr:`arm_factory`). Ports are checked before the twin is built; a bad port or a bind
@@ -188,6 +189,7 @@ class Emulators:
         arm_wire: str = "adapter",
         ur_host: str | None = None,
         ur_options: Mapping[str, Any] | None = None,
+        tac3d_sns: Sequence[str] | None = None,
     ) -> None:
         tac3d_ports = check_emulator_ports(tac3d_ports, robotiq_port) or []
         if arm_wire not in ARM_WIRES:
@@ -203,6 +205,13 @@ class Emulators:
         self.frame_period_s = 1.0 / float(getattr(self.sim, "frame_hz", 30.0))
         self._obs: Observation = self.sim.read()
         self.sensors: tuple[str, ...] = tuple(str(f["SN"]) for f in self._obs.tactile)
+        if tac3d_sns is not None:  # the SNs served on the wire (the left pad's first)
+            sns = tuple(str(x) for x in tac3d_sns)
+            if len(sns) != len(self.sensors) or len(set(sns)) != len(sns) or not all(sns):
+                raise TwinError(
+                    f"tac3d_sns: {len(self.sensors)} distinct SNs (left, right), got {brief(sns)}"
+                )
+            self.sensors = sns
         if len(tac3d_ports) != len(self.sensors):
             raise ValueError(
                 f"tac3d_ports needs {len(self.sensors)} ports (left, right), got {brief(tac3d_ports)}"

@@ -20,6 +20,7 @@ __all__ = [
     "plot_outcomes",
     "plot_paper_figure",
     "seeds_caption",
+    "terminal_table",
     "write_csv",
     "write_json",
 ]
@@ -118,6 +119,29 @@ def markdown_table(summaries: Sequence[dict[str, Any]]) -> str:
     lines = [head, sep]
     for s in summaries:
         lines.append("| " + " | ".join(cell(s) for _title, cell in _MD_COLUMNS) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def terminal_table(summaries: Sequence[dict[str, Any]], width: int = 80) -> str:
+    """The table's key figures in ``width`` columns, for a terminal (summary.md has every column):
+    method, trials, held, lost where the oracle held, and the grip over the oracle's per trial (median,
+    geometric mean, p90, max)."""
+    head = ("trials", "held", "lost", "grip/oracle med", "geo", "p90", "max")
+    widths = (6, 5, 4, 15, 5, 5, 5)
+    name_w = max(12, width - sum(widths) - len(widths) - 1)
+
+    def cell(v: Any, kind: str = "") -> str:
+        return _fmt(v, kind) if v is not None else "-"
+
+    lines = [f"{'method':<{name_w}} " + " ".join(f"{h:>{w}}" for h, w in zip(head, widths, strict=True))]
+    for s in summaries:
+        name = str(s["method"])
+        name = name if len(name) <= name_w else name[: name_w - 1] + "~"
+        vals = (
+            cell(s.get("trials")), cell(s.get("held_rate"), "pct"), cell(s.get("drops_beyond_oracle")),
+            *(cell(s.get(f"grip_ratio_vs_oracle_{k}")) for k in ("median", "geomean", "p90", "max")),
+        )  # fmt: skip
+        lines.append(f"{name:<{name_w}} " + " ".join(f"{v:>{w}}" for v, w in zip(vals, widths, strict=True)))
     return "\n".join(lines) + "\n"
 
 

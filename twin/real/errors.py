@@ -32,8 +32,9 @@ class Tac3DEncodeError(Tac3DError, ValueError):
 class Tac3DDecodeError(Tac3DError, ValueError):
     """Bytes that are not a valid Tac3D frame; ``reason`` names the counter it falls under."""
 
-    def __init__(self, reason: str, message: str) -> None:
+    def __init__(self, reason: str, message: str, *, sn: str | None = None) -> None:
         self.reason = reason
+        self.sn = sn  #: the frame's SN when the reason is an SN nobody expects
         super().__init__(message)
 
 

@@ -67,7 +67,17 @@ MIN_FORCE_CAP_N = 20.0
 MAX_WORKSPACE_M = 1.0
 #: keys ``twin.scenario.backend_config`` adds for the twin; accepted and ignored on a rig
 TWIN_ONLY_KEYS = frozenset(
-    {"object", "seed", "frame_hz", "gui", "gripper_start_width_mm", "mu", "mass_kg", "sensor_noise_n"}
+    {
+        "object",
+        "catalogue",
+        "seed",
+        "frame_hz",
+        "gui",
+        "gripper_start_width_mm",
+        "mu",
+        "mass_kg",
+        "sensor_noise_n",
+    }
 )
 _SIDES = ("left", "right")
 

@@ -251,7 +251,7 @@ def decode_tac3d_frame(
         raise Tac3DDecodeError("bad_header", f"header SN must be a non-empty string, got {brief(sn)}")
     if expected_sns is not None and sn not in expected_sns:
         raise Tac3DDecodeError("unknown_sn", f"SN {brief(sn)} is not one of "
-                               f"{', '.join(sorted(expected_sns))}")
+                               f"{', '.join(sorted(expected_sns))}", sn=sn)
     if isinstance(index, bool) or not isinstance(index, int):
         raise Tac3DDecodeError("bad_header", f"header index must be an int, got {brief(index)}")
     if isinstance(stamp, bool) or not isinstance(stamp, int | float):
@@ -402,6 +402,9 @@ class Tac3DCounters:
         return Tac3DCounters(**{f.name: getattr(self, f.name) for f in fields(self)})
 
 
+#: the most distinct unexpected SNs a reassembler names (the first ones seen)
+MAX_REJECTED_SNS = 8
+
 #: The :class:`Tac3DCounters` fields that count rejections.
 REJECTION_REASONS = tuple(f.name for f in fields(Tac3DCounters))[3:]
 
@@ -460,6 +463,9 @@ class Tac3DReassembler:
         self.required_fields = tuple(required_fields)
         self.start_time_s = time.monotonic() if start_time_s is None else float(start_time_s)
         self.counters = Tac3DCounters()
+        #: frames rejected per unexpected SN (at most MAX_REJECTED_SNS of them, each name bounded), so
+        #: that "no frame from AD2-0065L" can say which sensors did send
+        self.rejected_sns: dict[str, int] = {}
         self._pending: OrderedDict[int, _Partial] = OrderedDict()
         self._finished: OrderedDict[int, float] = OrderedDict()  # serial -> time it was finished
         self._last_index: OrderedDict[str, int] = OrderedDict()  # SN -> newest index delivered
@@ -545,6 +551,10 @@ class Tac3DReassembler:
                                        required_fields=self.required_fields, expected_sns=self.expected_sns)
         except Tac3DDecodeError as e:
             self._reject(e.reason, f"serial {serial}: {e}", addr)
+            if e.sn is not None:
+                name = brief(e.sn, limit=40, quote=False)
+                if name in self.rejected_sns or len(self.rejected_sns) < MAX_REJECTED_SNS:
+                    self.rejected_sns[name] = self.rejected_sns.get(name, 0) + 1
             return None
         except Exception as e:  # never let bad network input escape
             self._reject("bad_fields", f"serial {serial}: {type(e).__name__}: {e}", addr)

@@ -215,6 +215,11 @@ class Tac3DReceiver:
         with self._lock:
             return self._reassembler.counters.copy()
 
+    def rejected_sns(self) -> dict[str, int]:
+        """Frames rejected per unexpected SN (the first few SNs seen)."""
+        with self._lock:
+            return dict(self._reassembler.rejected_sns)
+
     def close(self) -> None:
         if self._stop.is_set():
             return

@@ -88,9 +88,17 @@ class TactileChannel(DeviceChannel):
             try:
                 self.frames[i] = self.source(i).wait_for_frame(s.sn, timeout_s=timeout)
             except SensorTimeoutError as e:
+                others: dict[str, int] = getattr(self.source(i), "rejected_sns", dict)()
+                hint = (
+                    "; it rejected frames of other SNs on that port: "
+                    + ", ".join(f"{sn} ({n})" for sn, n in others.items())
+                    + ": is tactile.sensors' SN the sensor's?"
+                    if others
+                    else ""
+                )
                 raise SensorTimeoutError(
                     f"{self.name}: no Tac3D frame from {s.side} sensor SN {brief(s.sn)} on UDP port {s.port} "
-                    f"within {timeout} s: is its core running with -i <this host> -p {s.port}? ({e})"
+                    f"within {timeout} s: is its core running with -i <this host> -p {s.port}? ({e}){hint}"
                 ) from None
         if not zero:
             return

@@ -18,6 +18,7 @@ import pytest
 
 from twin.backend import Command, GripperRequest, LifecycleState, make_backend
 from twin.errors import BackendStateError, TwinConfigError, TwinError
+from twin.estimators import RECOMMENDED_STACK
 from twin.recording import (
     SCHEMAS,
     Recorder,
@@ -50,8 +51,10 @@ def _sim(scenario, seed):
 
 
 def _meta(scenario, seed):
-    return {"scenario": scenario.name, "scenario_arg": SCENARIO, "seed": seed, "estimator": "paper",
-            "controller": "paper", "duration_s": DURATION_S, "control_hz": scenario.control_hz}  # fmt: skip
+    # the stack the Runner runs by default: the recommended one
+    est, ctl = RECOMMENDED_STACK
+    return {"scenario": scenario.name, "scenario_arg": SCENARIO, "seed": seed, "estimator": est,
+            "controller": ctl, "duration_s": DURATION_S, "control_hz": scenario.control_hz}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -395,7 +398,7 @@ def test_cli_run_record_writes_metadata_and_summary(tmp_path, capsys):
 
     path = tmp_path / "cli.mcap"
     assert main(["run", "--scenario", SCENARIO, "--duration", "1", "--seed", "4", "--record", str(path)]) == 0
-    assert f"to {path}" in capsys.readouterr().out
+    assert f"to {path}" in capsys.readouterr().err  # the note goes to stderr, stdout is the summary
     rec = read_recording(path)
     assert rec.complete and rec.n_ticks == 30
     assert rec.run["scenario_arg"] == SCENARIO and rec.run["seed"] == 4 and rec.run["duration_s"] == 1.0

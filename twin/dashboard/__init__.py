@@ -41,6 +41,7 @@ object and its lock; the redraw thread and the loop meet only in the ring buffer
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import hmac
 import http
@@ -251,7 +252,8 @@ class Dashboard:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
-        self.server.stop()
+        with contextlib.redirect_stdout(sys.stderr):  # viser says "Server stopped" with print
+            self.server.stop()
 
     # -- GUI -------------------------------------------------------------------------------------
     def _build_gui(self) -> None:
@@ -766,15 +768,18 @@ def _start_viser(viser: Any, host: str, port: int, gate: _Gate) -> Any:
 
     def build() -> None:
         try:
-            _banner_to_stderr()
-            server = viser.ViserServer(host=host, port=port, verbose=False)
+            # viser prints its address panel with rich.print whatever verbose says: on stderr, so that
+            # stdout carries the command's summary alone (rich resolves sys.stdout when it prints)
+            with contextlib.redirect_stdout(sys.stderr):
+                server = viser.ViserServer(host=host, port=port, verbose=False)
         except BaseException as e:  # handed to the constructing thread
             with box_lock:
                 box["error"] = e
             return
         with box_lock:
             if box.get("abandoned"):
-                server.stop()
+                with contextlib.redirect_stdout(sys.stderr):
+                    server.stop()
                 return
             box["server"] = server
 
@@ -801,25 +806,13 @@ def _start_viser(viser: Any, host: str, port: int, gate: _Gate) -> Any:
         raise box["error"]
     server = box["server"]
     if not gate.hooked:
-        server.stop()
+        with contextlib.redirect_stdout(sys.stderr):
+            server.stop()
         raise DashboardStartError(
             f"the dashboard cannot put its connection checks in front of viser's server ({where}): "
             "viser no longer passes its request handler to websockets.asyncio.server.serve"
         )
     return server
-
-
-def _banner_to_stderr() -> None:
-    """viser prints its address panel with ``rich.print`` whatever ``verbose`` says; rich's console then
-    writes to stderr, so that stdout carries the command's summary alone."""
-    try:
-        import rich
-
-        console = rich.get_console()
-        if console.file is sys.stdout:
-            console.file = sys.stderr
-    except Exception:  # rich is viser's dependency; without it there is no banner either
-        pass
 
 
 def _websockets_version() -> str:

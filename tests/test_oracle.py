@@ -145,3 +145,29 @@ def test_a_small_suite_runs_the_oracle_and_the_recommended_stack_against_it(tmp_
     by = {m["method"]: m for m in summary["methods"]}
     assert by[f"{est}/{ctl}"]["grip_ratio_vs_oracle_median"] is not None
     assert "grip / oracle" in (tmp_path / "summary.md").read_text()
+
+
+def test_the_recommended_stack_against_the_oracle_on_held_out_trials(tmp_path) -> None:
+    """A small run of the held-out wetting suite with the recommended stack and the oracle, on a process
+    pool: the per-trial grip over the oracle's comes with its tail, and the trials lost where the oracle
+    held are counted (the README's columns)."""
+    from msgspec.structs import replace
+
+    from twin.api import evaluate
+    from twin.estimators import RECOMMENDED_STACK
+    from twin.evaluation.suite import Method, load_suite
+
+    suite = replace(
+        load_suite("wet_stick"), trials=2, methods=(Method(*RECOMMENDED_STACK), Method("paper", "oracle"))
+    )
+    res = evaluate(suite, workers=2, out=tmp_path)
+    stack, oracle = res.summaries
+    assert stack["trials"] == oracle["trials"] == 2 and res.meta["held_out"] is True
+    assert oracle["grip_ratio_vs_oracle_geomean"] == 1.0 and oracle["drops_beyond_oracle"] == 0
+    assert isinstance(stack["drops_beyond_oracle"], int)
+    held = [
+        r for r in res.rows if r["method"] == "field/catch" and r["held"] and r["oracle_dropped"] is False
+    ]
+    if held:
+        assert stack["grip_ratio_vs_oracle_max"] >= stack["grip_ratio_vs_oracle_geomean"] > 0
+    assert "lost where the oracle held" in (tmp_path / "summary.md").read_text()

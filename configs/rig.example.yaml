@@ -10,7 +10,7 @@ rtde:
 gripper:                      # Robotiq 2F-85 through the URCap socket server on the controller
   host: null                  # null = robot_ip
   port: 63352
-  timeout_s: 1.0              # connect and every reply
+  timeout_s: 0.2              # connect and every reply; a gripper silent this long is lost (the arm stops)
   activate_timeout_s: 10.0    # reset + activate at start when STA != 3 (the fingers open and close once)
 
 tactile:                      # two Tac3D sensors; each core runs `Tac3D -c <cfg> -i <this PC> -p <port>`

@@ -245,8 +245,9 @@ class Runner:
         n_ticks = math.ceil(self.duration_s / self.period_s)
         # a failed reach's release runs past the scenario's duration, bounded, until it is commanded open
         n_abort = n_ticks + math.ceil(RELEASE_GRACE_S / self.period_s)
+        take_events = getattr(b, "take_events", None)  # a backend's own events (the rig's interlock)
         while (tick < n_ticks or (seq.aborting and tick < n_abort)) and not self.stop_requested:
-            events: list[str] = []
+            events: list[str] = [f"backend:{e}" for e in take_events()] if take_events is not None else []
             self._drain_commands(stack, events)
             c0 = time.perf_counter()
             t = obs.time_s - t0_sim

@@ -12,10 +12,15 @@ from controllers import ControllerOutput, GraspController, Phase, PhaseError
 from twin.backend import ArmMotion, ArmState
 from twin.scenario import ArmMove, Scenario, Step
 
-__all__ = ["ARM_DONE_POS_TOL_M", "ARM_DONE_SPEED_TOL_M_S", "Sequencer", "SequencerTick"]
+__all__ = ["ARM_DONE_POS_TOL_M", "ARM_DONE_SPEED_TOL_M_S", "RESUME_TICKS", "RESUME_TRIES", "Sequencer",
+           "SequencerTick"]  # fmt: skip
 
 ARM_DONE_POS_TOL_M = 0.001
 ARM_DONE_SPEED_TOL_M_S = 0.002
+#: a move found at rest short of its target this many ticks in a row (a safety stop of the rig's
+#: interlock interrupted it) is sent again, at most RESUME_TRIES times a move
+RESUME_TICKS = 15
+RESUME_TRIES = 3
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,6 +43,9 @@ class Sequencer:
         self.start_pose: tuple[float, ...] | None = None
         self._moves: list[ArmMove] = []
         self._target: np.ndarray | None = None
+        self._move: ArmMotion | None = None  # the move under way (sent again if a stop cut it short)
+        self._rest_ticks = 0
+        self._tries = 0
         self.release_started_s: float | None = None
         self._timed_out = False
         #: a reach that failed: the grasp is released, and the scenario ends once the release is commanded
@@ -84,7 +92,24 @@ class Sequencer:
         pose = np.array(self.start_pose, dtype=float)
         pose[:3] += mv.offset_m
         self._target = pose
-        return ArmMotion("moveL", tuple(pose.tolist()), speed=mv.speed, acceleration=mv.acceleration)
+        self._move = ArmMotion("moveL", tuple(pose.tolist()), speed=mv.speed, acceleration=mv.acceleration)
+        self._rest_ticks = self._tries = 0
+        return self._move
+
+    def _resume(self, arm: ArmState, events: list[str]) -> ArmMotion | None:
+        """The move under way again, when the arm has rested short of its target for RESUME_TICKS ticks
+        (the rig's interlock stopped it and has let it go since; on the twin a move never stops short)."""
+        if self._target is None or self._move is None or self._arm_at_target(arm):
+            self._rest_ticks = 0
+            return None
+        at_rest = float(np.linalg.norm(np.asarray(arm.tcp_speed[:3]))) < ARM_DONE_SPEED_TOL_M_S
+        self._rest_ticks = self._rest_ticks + 1 if at_rest else 0
+        if self._rest_ticks < RESUME_TICKS or self._tries >= RESUME_TRIES:
+            return None
+        self._rest_ticks = 0
+        self._tries += 1
+        events.append(f"move_resumed:{self._tries}")
+        return self._move
 
     def _arm_at_target(self, arm: ArmState) -> bool:
         if self._target is None:
@@ -106,6 +131,8 @@ class Sequencer:
         cmd: ArmMotion | None = None
         if self._target is None or self._arm_at_target(arm):
             cmd = self._next_move()
+        else:
+            cmd = self._resume(arm, events)
         elapsed = t_s - self.step_started_s
         done = {
             "contact": out.phase is not Phase.REACH,

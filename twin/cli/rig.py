@@ -25,10 +25,10 @@ from typing import Any
 
 from twin.cli.flags import add_run_flags, scenario_overrides
 from twin.cli.session import open_recorder, run_session
-from twin.cliargs import output_file, seed
+from twin.cliargs import duration_s, output_dir, output_file, seed
 from twin.errors import TwinError
 
-__all__ = ["EXAMPLE_SNS", "cmd_emulators", "cmd_hil", "cmd_rig", "register_cli"]
+__all__ = ["EXAMPLE_SNS", "cmd_emulators", "cmd_faults", "cmd_hil", "cmd_rig", "register_cli"]
 
 #: the sensors' SNs in configs/rig.example.yaml, which ``emulators`` sends under by default
 EXAMPLE_SNS = ("AD2-0065L", "AD2-0066R")
@@ -95,7 +95,42 @@ def register_cli(sub: Any) -> None:
         help="loopback address of the emulated UR controller; default the first of 127.0.0.1, 127.0.0.2, "
         "... with its ports free",
     )
+    h.add_argument(
+        "--fault",
+        metavar="KIND@WHEN",
+        action="append",
+        default=[],
+        help="inject a fault on a wire (repeatable): WHEN a run time in s or a phase with an optional "
+        "offset, e.g. gripper_fault_1@hold+0.5, left_silent_1@3.0; `python -m twin faults --list` lists "
+        "the kinds",
+    )
     h.set_defaults(func=cmd_hil)
+
+    f = sub.add_parser(
+        "faults",
+        help="the fault campaign: every fault kind at every phase of a grasp, on hardware in the loop",
+    )
+    f.add_argument("--out", metavar="DIR", type=output_dir, default=None, help="default out/faults")
+    f.add_argument("--kinds", nargs="+", metavar="KIND", default=None, help="these kinds only (default all)")
+    f.add_argument(
+        "--phases",
+        nargs="+",
+        metavar="PHASE",
+        default=None,
+        help="these phases only (load lift hold replace)",
+    )
+    f.add_argument("--seed", type=seed, default=0, help="the twin's seed; default 0")
+    f.add_argument("--list", action="store_true", help="list the fault kinds and exit")
+    f.add_argument(
+        "--soak",
+        metavar="SECONDS",
+        type=duration_s,
+        default=None,
+        help="instead of the grid: repeated grasps with a fault each at a random time, this long; memory, "
+        "CPU, threads and sockets over time (soak.json, soak.md)",
+    )
+    f.add_argument("-q", "--quiet", action="store_true", help="no progress lines, no table")
+    f.set_defaults(func=cmd_faults)
 
     r = sub.add_parser("rig", help="run a scenario on the real rig a rig YAML points at")
     r.add_argument(
@@ -173,9 +208,16 @@ def cmd_hil(args: argparse.Namespace) -> int:
 
         _require_ur_rtde()
         ur_host = args.ur_host or pick_loopback_host()
+    from twin.emulators.faults import FaultInjector, parse_fault
+
+    faults = [parse_fault(x) for x in args.fault]  # before anything starts
     ems = start_emulators(sc, seed=seed, serve_tactile=False, arm_wire=args.arm_wire, ur_host=ur_host)
     backend = HilRealBackend(emulators=ems)
+    injector = None
     try:
+        if faults:
+            injector = FaultInjector(ems, faults)
+            backend.fault_injector = injector
         backend.configure(ems.rig_config(source=args.tactile_source))  # binds the receivers, connects
         ems.serve_tactile()
 
@@ -184,6 +226,12 @@ def cmd_hil(args: argparse.Namespace) -> int:
             tac3d, robotiq = h["tac3d"] or {}, h["robotiq"] or {}
             return {
                 "hil": {
+                    "faults": [
+                        f"{t - (injector.onsets.get(lab) or t):.3f} {lab}: {what}"
+                        for t, lab, what in injector.log
+                    ]
+                    if injector is not None
+                    else [],
                     "tactile_source": args.tactile_source,
                     "wires": h["wires"],
                     "frames_served": h["frames_served"],
@@ -193,8 +241,11 @@ def cmd_hil(args: argparse.Namespace) -> int:
                 }
             }
 
-        run_session(backend, sc, args, seed, recorder=recorder, extra=emulator_stats)
+        run_session(backend, sc, args, seed, recorder=recorder, extra=emulator_stats,
+                    sinks=[injector] if injector is not None else [])  # fmt: skip
     finally:
+        if injector is not None:
+            injector.close()
         backend.close()  # ur_rtde's interfaces disconnect before their controller goes away
         ems.close()
         if recorder is not None and not recorder.closed:
@@ -243,3 +294,55 @@ def cmd_rig(args: argparse.Namespace) -> int:
         if recorder is not None and not recorder.closed:
             recorder.close()
     return 0
+
+
+def cmd_faults(args: argparse.Namespace) -> int:
+    """The campaign (:mod:`twin.emulators.campaign`): progress on stderr, the table on stdout."""
+    from twin.emulators.campaign import CAMPAIGN_PHASES, run_campaign
+    from twin.emulators.faults import FAULTS, PROCESS_FAULTS
+
+    if args.list:
+        for k in FAULTS.values():
+            print(f"{k.name:28s} {k.wire:9s} {k.description}")
+        for name, what in PROCESS_FAULTS.items():
+            print(f"{name:28s} {'process':9s} {what}")
+        return 0
+    _require_ur_rtde()
+    known = {*FAULTS, *PROCESS_FAULTS}
+    bad = [k for k in args.kinds or () if k not in known]
+    if bad:
+        raise TwinError(f"faults --kinds: unknown {', '.join(bad)}; --list names them")
+    phases = args.phases or CAMPAIGN_PHASES
+    if any(p not in CAMPAIGN_PHASES for p in phases):
+        raise TwinError(f"faults --phases: each one of {', '.join(CAMPAIGN_PHASES)}")
+    out = Path(args.out) if args.out else Path(output_dir(str(Path("out") / "faults")))
+    t0 = time.monotonic()
+    if args.soak is not None:
+        from twin.emulators.campaign import run_soak
+
+        def soak_progress(i: int, g: dict[str, Any]) -> None:
+            if not args.quiet:
+                print(f"[soak] grasp {i} {g['fault']}: held {g['held']}, RSS {g['rss_mib']:.0f} MiB, threads "
+                      f"{g['threads']:.0f}, sockets {g['sockets']:.0f}  {time.monotonic() - t0:5.0f} s",
+                      file=sys.stderr, flush=True)  # fmt: skip
+
+        soak = run_soak(args.soak, out=out, seed=args.seed, progress=soak_progress)
+        if not args.quiet:
+            print((out / "soak.md").read_text(), end="")
+        return 1 if soak["dropped"] else 0
+
+    def progress(i: int, n: int, case: Any) -> None:
+        if not args.quiet:
+            state = (
+                "error"
+                if case.error
+                else ("held" if case.held else "DROPPED" if case.dropped else "not held")
+            )
+            print(f"[faults] {i}/{n} {case.kind}@{case.phase}: {state}  {time.monotonic() - t0:4.0f} s",
+                  file=sys.stderr, flush=True)  # fmt: skip
+
+    report = run_campaign(out=out, kinds=args.kinds, phases=phases, seed=args.seed, progress=progress)
+    if not args.quiet:
+        print((out / "faults.md").read_text(), end="")
+        print(f"wrote {out / 'faults.json'} and {out / 'faults.md'}")
+    return 1 if any(c["error"] for c in report["cases"]) else 0

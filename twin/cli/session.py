@@ -7,7 +7,7 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -144,6 +144,7 @@ def run_session(
     rerun_config: Mapping[str, Any] | None = None,
     mirror: Any = None,
     extra: Callable[[], dict[str, Any]] | None = None,
+    sinks: Sequence[Callable[[Any], None]] = (),
 ) -> dict[str, Any]:
     """Run ``scenario`` on the configured ``backend`` with the run flags in ``args``; the summary.
 
@@ -152,12 +153,14 @@ def run_session(
     (``--linger`` keeps the page up after a run); without, the session is one run. ``mirror``
     (:class:`~twin.dashboard.mirror.TwinMirror`) sees every snapshot and shows the rig on the dashboard.
     A backend with ``health()`` (the real rig) adds it to the summary as ``real``; ``extra()``
-    adds more once the run is over. The summary is written (``--summary``), the rows
-    (``--trace``), and a brief form printed unless ``--quiet``.
+    adds more once the run is over; ``sinks`` see every tick too (the HIL's fault injector). The summary
+    is written (``--summary``), the rows (``--trace``), and printed unless ``--quiet``.
     """
     from twin.runner import Runner
 
-    sinks: list[Any] = [mirror] if mirror is not None else []
+    extra_sinks = list(sinks)
+    sinks = [mirror] if mirror is not None else []
+    sinks += extra_sinks
     if recorder is not None:
         sinks.append(recorder)
     live = None

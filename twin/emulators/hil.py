@@ -200,6 +200,7 @@ class Emulators:
         cfg["read_advances"] = "none"
         cfg["gui"] = False
         self.sim: Any = make_backend("sim")
+        self._sim_config = dict(cfg)
         self.sim.configure(cfg)
         self.sim.activate()
         self.frame_period_s = 1.0 / float(getattr(self.sim, "frame_hz", 30.0))
@@ -341,19 +342,30 @@ class Emulators:
         assert control is not None
         return control, receive
 
-    def fault(self, name: str) -> Any:
-        """Inject a fault of the arm's controller: ``protective_stop``, ``drop_rtde`` or ``stop_program``."""
+    def fault(self, name: str, *args: Any) -> Any:
+        """Inject a fault of the arm's controller: ``protective_stop``, ``drop_rtde``, ``stop_program``
+        or ``late_cycles`` (``duration_s``, ``late_by_s``). :mod:`twin.emulators.faults` has the faults of
+        every wire, on a schedule."""
         if self.ur is None:
             raise TwinError("arm faults need the arm on its wire (arm_wire='rtde')")
-        if name not in ("protective_stop", "drop_rtde", "stop_program"):
-            raise TwinError(f"unknown fault {brief(name)} (protective_stop, drop_rtde, stop_program)")
-        return self.ur.call(name)
+        if name not in (
+            "protective_stop",
+            "drop_rtde",
+            "stop_program",
+            "late_cycles",
+            "unlock_protective_stop",
+        ):
+            raise TwinError(
+                f"unknown fault {brief(name)} (protective_stop, drop_rtde, stop_program, late_cycles; "
+                "unlock_protective_stop clears one)"
+            )
+        return self.ur.call(name, *args)
 
     def rig_config(self, *, source: str = "builtin", **overrides: Any) -> dict[str, Any]:
         """A rig config for the real backend pointing at these emulators (merge ``overrides`` over it)."""
         cfg: dict[str, Any] = {
             "robot_ip": self.ur_host,
-            "gripper": {"host": self.host, "port": self.robotiq_port, "timeout_s": 1.0},
+            "gripper": {"host": self.host, "port": self.robotiq_port, "timeout_s": 0.2},
             "tactile": {
                 "source": source,
                 "bind_ip": self.host,
@@ -372,6 +384,17 @@ class Emulators:
             else:
                 cfg[k] = v
         return cfg
+
+    def reset_world(self) -> None:
+        """The twin's object back on the table where the scenario puts it, the fingers open and the arm at
+        its start (a soak's next grasp): the wires and their servers stay as they are."""
+        with self.lock:
+            self.sim.deactivate()
+            self.sim.configure(dict(self._sim_config))
+            self.sim.activate()
+            self._obs = self.sim.read()
+            if self.arm_drive is not None:
+                self.arm_drive.refresh(self._obs)
 
     def close(self) -> None:
         if self._closed:

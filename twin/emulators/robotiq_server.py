@@ -65,6 +65,7 @@ def check_listen_port(port: object, what: str = "Robotiq server port") -> int:
     :class:`~twin.errors.TwinConfigError` naming ``what`` and the value."""
     return network_port(port, what, listen=True)
 
+
 _MAX_LINE_BYTES = 1024
 _POLL_S = 0.05  # how often the threads look at the stop flag and the idle clocks
 
@@ -97,8 +98,9 @@ class KinematicGripperModel:
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if not 0 <= open_counts < closed_counts <= 255:
-            raise ValueError(f"need 0 <= open_counts < closed_counts <= 255, got {open_counts}, "
-                             f"{closed_counts}")
+            raise ValueError(
+                f"need 0 <= open_counts < closed_counts <= 255, got {open_counts}, {closed_counts}"
+            )
         self.open_counts = open_counts
         self.closed_counts = closed_counts
         self.object_counts = object_counts
@@ -183,6 +185,7 @@ class RobotiqSocketServer:
         self.evict_idle_s = None if evict_idle_s is None else float(evict_idle_s)
         self._lock = threading.RLock()
         self._regs = {"ACT": 0, "GTO": 0, "ATR": 0, "ARD": 0, "POS": 0, "SPE": 255, "FOR": 150, "FLT": 0}
+        self._obj_override: int | None = None
         self._activation_started: float | None = None
         self._sta = 0
         self._stalled = threading.Event()
@@ -211,8 +214,9 @@ class RobotiqSocketServer:
             raise TwinError(f"Robotiq server: cannot listen on {host}:{port}: {reason}") from None
         self._listener.settimeout(_POLL_S)
         self._address: tuple[str, int] = self._listener.getsockname()[:2]
-        self._accept_thread = threading.Thread(target=self._accept_loop, name=f"robotiq-srv-{self.port}",
-                                               daemon=True)
+        self._accept_thread = threading.Thread(
+            target=self._accept_loop, name=f"robotiq-srv-{self.port}", daemon=True
+        )
         self._accept_thread.start()
 
     @property
@@ -229,6 +233,12 @@ class RobotiqSocketServer:
         """Set FLT to ``code`` (0 clears)."""
         with self._lock:
             self._regs["FLT"] = int(code)
+
+    def set_object_flag(self, obj: int | None) -> None:
+        """Report ``obj`` (0-3) as OBJ whatever the fingers do (None: the model's own again): an object
+        detection flag that contradicts the fingers."""
+        with self._lock:
+            self._obj_override = None if obj is None else int(obj)
 
     def set_stalled(self, stalled: bool) -> None:
         """While stalled, requests are read but never answered (to test client timeouts)."""
@@ -307,6 +317,8 @@ class RobotiqSocketServer:
             pos, obj, _moving = self.model.state()
             if name == "POS":
                 return int(pos)
+            if self._obj_override is not None:
+                return self._obj_override
             return int(obj) if self._status() == 3 else 0
         if name == "ADR":
             return self._regs["ARD"]
@@ -418,8 +430,11 @@ class RobotiqSocketServer:
         with self._lock:
             if len(self._conns) >= self.max_connections:
                 oldest = min(self._conns, key=self._conns.__getitem__, default=None)
-                if (oldest is not None and self.evict_idle_s is not None
-                        and now - self._conns[oldest] >= self.evict_idle_s):
+                if (
+                    oldest is not None
+                    and self.evict_idle_s is not None
+                    and now - self._conns[oldest] >= self.evict_idle_s
+                ):
                     victim = oldest
                     del self._conns[victim]
                     self.evicted += 1
@@ -431,8 +446,11 @@ class RobotiqSocketServer:
             self._conns[conn] = now
             self.accepted += 1
         if victim is not None:
-            logger.info("Robotiq emulator: idle connection closed to serve %s (%d connections)", addr,
-                        self.max_connections)
+            logger.info(
+                "Robotiq emulator: idle connection closed to serve %s (%d connections)",
+                addr,
+                self.max_connections,
+            )
             self._hang_up(victim)
         try:
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -442,8 +460,9 @@ class RobotiqSocketServer:
                 self._conns.pop(conn, None)
             conn.close()
             return
-        t = threading.Thread(target=self._serve, args=(conn, addr), name=f"robotiq-conn-{addr[1]}",
-                             daemon=True)
+        t = threading.Thread(
+            target=self._serve, args=(conn, addr), name=f"robotiq-conn-{addr[1]}", daemon=True
+        )
         self._threads = [th for th in self._threads if th.is_alive()]
         self._threads.append(t)
         t.start()
@@ -477,7 +496,7 @@ class RobotiqSocketServer:
                 lines = 0
                 while (nl := buf.find(b"\n")) >= 0:
                     line = bytes(buf[:nl])
-                    del buf[:nl + 1]
+                    del buf[: nl + 1]
                     lines += 1
                     reply = self.handle_request(line)
                     if reply is not None and not self._stalled.is_set():

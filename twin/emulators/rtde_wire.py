@@ -59,8 +59,18 @@ SETUP_OUTPUTS = ord("O")
 SETUP_INPUTS = ord("I")
 START = ord("S")
 PAUSE = ord("P")
-MESSAGE_TYPES = frozenset({REQUEST_PROTOCOL_VERSION, GET_URCONTROL_VERSION, TEXT_MESSAGE, DATA_PACKAGE,
-                           SETUP_OUTPUTS, SETUP_INPUTS, START, PAUSE})
+MESSAGE_TYPES = frozenset(
+    {
+        REQUEST_PROTOCOL_VERSION,
+        GET_URCONTROL_VERSION,
+        TEXT_MESSAGE,
+        DATA_PACKAGE,
+        SETUP_OUTPUTS,
+        SETUP_INPUTS,
+        START,
+        PAUSE,
+    }
+)
 
 #: struct format of each RTDE type
 TYPE_FORMATS: Mapping[str, str] = {

@@ -52,6 +52,7 @@ def check_target_port(port: object, what: str = "Tac3D receiver port") -> int:
     :class:`~twin.errors.TwinConfigError` naming ``what`` and the value."""
     return network_port(port, what, listen=False)
 
+
 FrameSource = Callable[[str], Mapping[str, Any]]
 #: The fields a ``$C`` re-zeroes (positions and normals stay as they are).
 ZEROED_FIELDS = ("3D_Displacements", "3D_Forces", "3D_ResultantForce", "3D_ResultantMoment")
@@ -138,6 +139,12 @@ class _Sensor:
         self.unknown_commands = 0
         self.offsets: dict[str, NDArray[np.float64]] = {}
         self.last_raw: dict[str, Any] = {}
+        # faults (Tac3DEmulator.set_fault): silent, a lossy link of its own, numbering restarted from,
+        # and a timestamp jump on the next frame
+        self.muted = False
+        self.impairment: LinkImpairment | None = None
+        self.index_base = 0
+        self.time_jump_s = 0.0
 
 
 class Tac3DEmulator:
@@ -173,8 +180,10 @@ class Tac3DEmulator:
             raise ValueError(f"rate_hz must be a positive number, got {brief(rate_hz)}")
         if init_frames < 0:
             raise ValueError(f"init_frames must be >= 0, got {brief(init_frames)}")
-        checked = {sn: (ip, check_target_port(port, f"Tac3D receiver port of {sn}"))
-                   for sn, (ip, port) in targets.items()}
+        checked = {
+            sn: (ip, check_target_port(port, f"Tac3D receiver port of {sn}"))
+            for sn, (ip, port) in targets.items()
+        }
         self._source = frame_source
         self.rate_hz = float(rate_hz)
         self.init_frames = int(init_frames)
@@ -264,8 +273,12 @@ class Tac3DEmulator:
         with self._lock:
             per = {
                 key: {sn: getattr(s, attr) for sn, s in self._sensors.items()}
-                for key, attr in (("frames_sent", "sent"), ("send_errors", "send_errors"),
-                                  ("source_errors", "source_errors"), ("calibrations", "calibrations"))
+                for key, attr in (
+                    ("frames_sent", "sent"),
+                    ("send_errors", "send_errors"),
+                    ("source_errors", "source_errors"),
+                    ("calibrations", "calibrations"),
+                )
             }
         return {"running": self.running, "failure": self.failure, **per}
 
@@ -322,8 +335,11 @@ class Tac3DEmulator:
                 if data == TAC3D_CALIBRATE_COMMAND:
                     sensor.calibrations += 1
                     if self._zero:
-                        sensor.offsets = {k: np.array(sensor.last_raw[k], dtype=np.float64)
-                                          for k in ZEROED_FIELDS if k in sensor.last_raw}
+                        sensor.offsets = {
+                            k: np.array(sensor.last_raw[k], dtype=np.float64)
+                            for k in ZEROED_FIELDS
+                            if k in sensor.last_raw
+                        }
                 elif data == TAC3D_QUIT_COMMAND:
                     sensor.quits += 1
                 else:
@@ -349,15 +365,20 @@ class Tac3DEmulator:
             return
         with self._lock:
             k = sensor.sent
+            if sensor.muted:  # a silent core: the frame is made (the twin steps) but never sent
+                sensor.sent += 1
+                sensor.last_raw = raw
+                return
             frame = dict(raw)
             for name, offset in sensor.offsets.items():
                 if name in frame:
                     frame[name] = np.asarray(frame[name], dtype=np.float64) - offset
             sensor.last_raw = raw
             frame["SN"] = sensor.sn
-            frame.setdefault("index", self._first_index + k)
+            frame.setdefault("index", self._first_index + sensor.index_base + k)
             if "timestamp" not in frame and "sendTimestamp" not in frame:
-                frame["timestamp"] = now_s - self._t0
+                frame["timestamp"] = now_s - self._t0 + sensor.time_jump_s
+                sensor.time_jump_s = 0.0
             frame[INITIALIZE_PROGRESS] = 100.0 * k / self.init_frames if k < self.init_frames else 100.0
             serial = self._serial
             self._serial = (self._serial + 1) & 0xFFFFFFFF
@@ -367,8 +388,9 @@ class Tac3DEmulator:
         except Exception:
             logger.exception("Tac3D emulator %s: frame cannot be encoded; skipped", sensor.sn)
             return
-        if self._impairment is not None:
-            datagrams = self._impair(datagrams, self._impairment)
+        impairment = sensor.impairment or self._impairment
+        if impairment is not None:
+            datagrams = self._impair(datagrams, impairment)
         for d in datagrams:
             try:
                 sensor.sock.sendto(d, sensor.target)
@@ -391,6 +413,33 @@ class Tac3DEmulator:
         if imp.shuffle:
             out = [out[i] for i in self._rng.permutation(len(out))]
         return out
+
+    def set_fault(
+        self,
+        sn: str,
+        *,
+        muted: bool | None = None,
+        impairment: LinkImpairment | bool | None = False,
+        restart: bool = False,
+        time_jump_s: float = 0.0,
+    ) -> None:
+        """Fault injection for sensor ``sn``: ``muted`` stops (True) or resumes (False) its frames;
+        ``impairment`` gives its link a :class:`LinkImpairment` of its own (None: the emulator's again;
+        False leaves it); ``restart`` is a core that restarts: its frame numbering starts again at 0
+        and it zeroes itself on the pads as they are now (a new zero); ``time_jump_s`` shifts the next
+        frame's timestamp by that much (once)."""
+        sensor = self._sensor(sn)
+        with self._lock:
+            if muted is not None:
+                sensor.muted = bool(muted)
+            if impairment is not False:
+                sensor.impairment = impairment if isinstance(impairment, LinkImpairment) else None
+            if restart:
+                sensor.index_base = -sensor.sent - self._first_index
+                sensor.offsets = {k: np.array(sensor.last_raw[k], dtype=np.float64)
+                                  for k in ZEROED_FIELDS if k in sensor.last_raw}  # fmt: skip
+            if time_jump_s:
+                sensor.time_jump_s = float(time_jump_s)
 
     def send_raw(self, sn: str, datagram: bytes) -> None:
         """Send any bytes from sensor ``sn``'s socket to its receiver (to test receivers with bad input)."""

@@ -250,6 +250,8 @@ class URControllerEmulator:
             0,
         )
         self.max_lateness_s = 0.0
+        self._late_until = 0.0  # late_cycles: until when, and by how much
+        self._late_by_s = 0.0
         self.lateness_s: deque[float] = deque(maxlen=20_000)  #: the latest cycles' lateness
         self.text_log: list[str] = []
         self._stop = threading.Event()
@@ -292,6 +294,9 @@ class URControllerEmulator:
                 now = self._clock()
                 if now < deadline:
                     time.sleep(deadline - now)
+                    now = self._clock()
+                if now < self._late_until:  # an injected fault: this cycle runs late
+                    time.sleep(self._late_by_s)
                     now = self._clock()
                 late = now - deadline
                 if late > 5 * period:  # far behind (the machine stalled): skip, do not burst
@@ -464,6 +469,11 @@ class URControllerEmulator:
         self.counters["programs_stopped"] += 1
         if decelerate and self.arm.moving():
             self.arm.stop(PROGRAM_STOP_DECEL)
+
+    def late_cycles(self, duration_s: float, late_by_s: float) -> None:
+        """A fault: for ``duration_s`` every cycle starts ``late_by_s`` late (a controller under load)."""
+        self._late_by_s = max(0.0, min(float(late_by_s), 0.1))
+        self._late_until = self._clock() + max(0.0, min(float(duration_s), 10.0))
 
     def stop_program(self) -> bool:
         """Stop the running program (the dashboard's ``stop``); False if none ran."""

@@ -111,6 +111,8 @@ def _child_main() -> None:
         "protective_stop": ur.protective_stop,
         "drop_rtde": ur.drop_rtde,
         "stop_program": ur.stop_program,
+        "late_cycles": ur.late_cycles,
+        "unlock_protective_stop": ur.unlock_protective_stop,
         "reset_lateness": ur.reset_lateness,
     }
     try:

@@ -119,6 +119,7 @@ class RealBackend(BackendBase):
             0,
         )
         self.events: list[tuple[float, str]] = []
+        self._untaken: list[str] = []  # the events take_events has not handed out yet (bounded)
         self._t0 = self._clock()
         self._last_fresh_s: list[float] = [self._t0, self._t0]
         watchdog = self.rig.watchdog if self.rig is not None else None
@@ -131,7 +132,15 @@ class RealBackend(BackendBase):
         t = self._clock() - self._t0
         self.events.append((t, what))
         del self.events[:-500]
+        self._untaken.append(what)
+        del self._untaken[:-200]
         logger.log(level, "%s: %s", self.name, what)
+
+    def take_events(self) -> list[str]:
+        """The events logged since the last call: the runner records them with its tick (the interlock's
+        reasons raised and cleared, a lost link, a refused command), so that a recording shows them."""
+        out, self._untaken = self._untaken, []
+        return out
 
     @property
     def _cfg(self) -> RigConfig:
@@ -382,6 +391,14 @@ class HilRealBackend(RealBackend):
 
     def ground_truth(self) -> Any:
         return self.emulators.ground_truth()
+
+    #: a :class:`~twin.emulators.faults.FaultInjector` playing faults on the emulators, if any: its actions
+    #: are recorded with the backend's own events
+    fault_injector: Any = None
+
+    def take_events(self) -> list[str]:
+        faults = self.fault_injector.take_events() if self.fault_injector is not None else []
+        return faults + super().take_events()
 
 
 register_backend("hil")(HilRealBackend)

@@ -4,7 +4,7 @@ Config (a rig YAML, see ``configs/rig.example.yaml``; unknown keys raise :class:
 
     robot_ip: 192.168.1.10          # UR controller (RTDE 30004; the URCap gripper server runs there too)
     rtde: {frequency_hz: 500}       # RTDE rate; -1 = the controller's default
-    gripper: {host: null, port: 63352, timeout_s: 1.0, activate_timeout_s: 10.0}   # host null = robot_ip
+    gripper: {host: null, port: 63352, timeout_s: 0.2, activate_timeout_s: 10.0}   # host null = robot_ip
     tactile:
       source: builtin               # builtin | vendor (PyTac3D, the hardware extra)
       bind_ip: 0.0.0.0              # where the sensor cores send (Tac3D -i <this host> -p <port>)
@@ -113,8 +113,14 @@ class Gripper(Section, frozen=True):
         ROBOTIQ_PORT
     )
     timeout_s: Annotated[
-        float, _seconds(30.0, "a reply's timeout", "a reply of the URCap server takes milliseconds")
-    ] = 1.0
+        float,
+        _seconds(
+            30.0,
+            "a reply's timeout: a gripper silent this long counts as lost (the arm stops); the loop waits "
+            "for it meanwhile",
+            "a reply of the URCap server takes milliseconds",
+        ),
+    ] = 0.2
     activate_timeout_s: Annotated[
         float, _seconds(60.0, "activation's timeout", "activation takes a few seconds")
     ] = 10.0

@@ -1,7 +1,8 @@
 """The recording's Foxglove channels against Foxglove's published JSON Schemas (the @foxglove/schemas
-package from the npm registry, validated with jsonschema), the frames chaining from base to each pad,
-the point clouds decoding to the frame's own forces, and the shipped layout naming only what a
-recording has. Skipped where node and npm are missing (CI has both)."""
+package from the npm registry, validated with jsonschema; a protobuf channel is decoded with the
+FileDescriptorSet the file holds, in a pool of its own, and then validated as its JSON form), the frames
+chaining from base to each pad, the point clouds decoding to the frame's own forces, and the shipped
+layout naming only what a recording has. Skipped where node and npm are missing (CI has both)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ import numpy as np
 import pytest
 
 from twin.cli import main
-from twin.recording.foxglove import FIELD_TOPICS, FOXGLOVE_SCHEMAS, TOPIC_SCHEMAS
+from twin.recording.foxglove import CLOUD_GRID_MM, FIELD_TOPICS, FOXGLOVE_SCHEMAS, TOPIC_SCHEMAS
 
 SCHEMAS_VERSION = "2.1.0"
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,13 +49,43 @@ def recording(tmp_path_factory) -> Path:
     return path
 
 
+def _protobuf_class(schema):
+    """The message class of an MCAP protobuf schema, from its FileDescriptorSet alone."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    for fd in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+        pool.Add(fd)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+
+
+def _json_form(msg) -> dict:
+    """A decoded Foxglove protobuf message as the JSON encoding writes it (time as {sec, nsec}, enums as
+    integers, bytes as base64)."""
+    from google.protobuf.json_format import MessageToDict
+
+    body = MessageToDict(msg, preserving_proto_field_name=True, use_integers_for_enums=True,
+                         always_print_fields_with_no_presence=True)  # fmt: skip
+    if msg.HasField("timestamp"):
+        body["timestamp"] = {"sec": msg.timestamp.seconds, "nsec": msg.timestamp.nanos}
+    return body
+
+
 def _messages(path: Path) -> dict[str, list[tuple[str, dict]]]:
     from mcap.reader import make_reader
 
     out: dict[str, list[tuple[str, dict]]] = {}
+    classes: dict[int, type] = {}
     with path.open("rb") as f:
         for schema, channel, message in make_reader(f).iter_messages():
-            out.setdefault(channel.topic, []).append((schema.name, json.loads(message.data)))
+            if channel.message_encoding == "protobuf":
+                if schema.name.startswith("gentle_grasp."):
+                    continue  # the project's own binary channels (test_record_replay.py)
+                cls = classes.get(schema.id) or classes.setdefault(schema.id, _protobuf_class(schema))
+                body = _json_form(cls.FromString(message.data))
+            else:
+                body = json.loads(message.data)
+            out.setdefault(channel.topic, []).append((schema.name, body))
     return out
 
 
@@ -88,24 +119,19 @@ def test_frames_chain_from_base_to_each_pad_and_the_object(recording) -> None:
 
 
 def test_the_point_clouds_carry_each_taxels_forces(recording) -> None:
-    from twin.recording import read_recording
+    from twin.recording import decode_frame, read_recording
 
     msgs = _messages(recording)
     rec = read_recording(recording)
-    frame = rec.topic("/tactile/left")[-1]
+    frame = decode_frame(rec.topic("/tactile/left")[-1])
     cloud = msgs[FIELD_TOPICS[0]][-1][1]
     pts = np.frombuffer(base64.b64decode(cloud["data"]), dtype="<f4").reshape(-1, 5)
-    arrays = frame["arrays"]
-
-    def arr(key: str) -> np.ndarray:
-        a = arrays[key]
-        return np.frombuffer(base64.b64decode(a["data"]), dtype=a["dtype"]).reshape(a["shape"])
-
-    f, n = arr("3D_Forces"), arr("3D_Normals")
+    f, n = frame["3D_Forces"], frame["3D_Normals"]
     n = n / np.linalg.norm(n, axis=1, keepdims=True)
     fn = np.abs(np.sum(f * n, axis=1))
     assert pts.shape == (400, 5) and cloud["frame_id"] == "pad_left"
-    assert np.allclose(pts[:, :3], arr("3D_Positions") * 1e-3, atol=1e-6)
+    # the positions to the display's grid (half of it at most, and float32's rounding)
+    assert np.abs(pts[:, :3] - frame["3D_Positions"] * 1e-3).max() <= CLOUD_GRID_MM * 0.5e-3 + 1e-7
     assert np.allclose(pts[:, 3], fn, atol=1e-6) and pts[:, 3].max() > 0.0
 
 

@@ -27,7 +27,7 @@ from twin.recording import (
     encode_array,
     read_recording,
 )
-from twin.recording.foxglove import ROBOT_DESCRIPTIONS
+from twin.recording.foxglove import FIELD_TOPICS, ROBOT_DESCRIPTIONS
 from twin.recording.foxglove import TOPIC_SCHEMAS as FOXGLOVE_TOPICS
 from twin.replay import ReplayBackend, compare_replay, recorded_ticks
 from twin.runner import Runner
@@ -88,13 +88,17 @@ def test_file_opens_with_the_mcap_reader_and_lists_channels_and_schemas(recorded
         # and Foxglove's views: its types and the URDFs (also attached to the file)
         assert set(topics) == EXPECTED_TOPICS | set(FOXGLOVE_TOPICS) | set(ROBOT_DESCRIPTIONS)
         assert {a.name for a in reader.iter_attachments()} == set(ROBOT_DESCRIPTIONS.values())
+        binary = {"/tactile/left", "/tactile/right", *FIELD_TOPICS}
         for topic, ch in topics.items():
-            assert ch.message_encoding == "json"
             schema = summary.schemas[ch.schema_id]
-            assert schema.encoding == "jsonschema"
             title = (FOXGLOVE_TOPICS[topic] if topic in FOXGLOVE_TOPICS
                      else "std_msgs/String" if topic in ROBOT_DESCRIPTIONS else SCHEMAS[topic]["title"])
-            assert json.loads(schema.data)["title"] == schema.name == title
+            assert schema.name == title
+            if topic in binary:  # protobuf, with the schema a viewer decodes it by
+                assert ch.message_encoding == schema.encoding == "protobuf"
+            else:
+                assert ch.message_encoding == "json" and schema.encoding == "jsonschema"
+                assert json.loads(schema.data)["title"] == title
         n = len(result.rows)
         counts = summary.statistics.channel_message_counts
         assert counts[topics["/controller"].id] == n
@@ -300,7 +304,7 @@ def test_disk_full_mid_run_stops_recording_and_not_the_loop(tmp_path, monkeypatc
     import twin.recording.writer as recorder_mod
 
     path = tmp_path / "full.mcap"
-    monkeypatch.setattr(recorder_mod, "_open_output", lambda p: _FillsUp(p, 2 << 20))
+    monkeypatch.setattr(recorder_mod, "_open_output", lambda p: _FillsUp(p, 256 << 10))
     scenario = load_scenario(SCENARIO)
     b = _sim(scenario, 0)
     rec = Recorder(path, metadata=_meta(scenario, 0), chunk_size=256 << 10)
@@ -411,6 +415,8 @@ def test_every_message_validates_against_its_declared_schema(recorded):
     for topic, msgs in rec.messages.items():
         validator = jsonschema.Draft202012Validator(SCHEMAS[topic])
         for m in msgs[:: max(1, len(msgs) // 20)]:
+            if topic.startswith("/tactile/"):  # protobuf in the file: as the JSON encoding holds it
+                m = {**m, "arrays": {k: encode_array(v) for k, v in m["arrays"].items()}}
             validator.validate(m)
 
 

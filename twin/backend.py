@@ -30,6 +30,7 @@ from twin.errors import BackendStateError, UnknownBackendError, brief
 __all__ = [
     "BACKENDS",
     "TACTILE_ARRAY_KEYS",
+    "TACTILE_RESOLUTION",
     "TACTILE_RESULTANT_KEYS",
     "ArmMotion",
     "ArmState",
@@ -43,6 +44,7 @@ __all__ = [
     "LifecycleState",
     "Observation",
     "TactileFrame",
+    "at_sensor_precision",
     "frame_forces_normals",
     "make_backend",
     "register_backend",
@@ -57,6 +59,26 @@ TACTILE_RESULTANT_KEYS = ("3D_ResultantForce", "3D_ResultantMoment")
 #: sendTimestamp (float s since the sensor core started), recvTimestamp (float s), message (str),
 #: and the float64 arrays named above.
 TactileFrame = dict[str, Any]
+
+
+#: The grid the backends hand the loop a Tac3D frame's per-point arrays on (N; mm; mm; unit vectors): far
+#: finer than the sensor resolves (its point forces' noise is about half a millinewton, its markers' about a
+#: micrometre), and what lets a recording store each array as small integers, bit for bit
+#: (:mod:`twin.recording.proto`).
+TACTILE_RESOLUTION = {"3D_Forces": 1e-4, "3D_Displacements": 1e-4, "3D_Positions": 1e-4, "3D_Normals": 1e-5}
+
+
+def at_sensor_precision(frame: Mapping[str, Any]) -> TactileFrame:
+    """The frame with its per-point arrays on :data:`TACTILE_RESOLUTION`'s grid (``rint(x / q) * q``, still
+    float64) and its other float arrays (the resultants) at float32 precision."""
+    out: TactileFrame = {}
+    for k, v in frame.items():
+        if isinstance(v, np.ndarray) and v.dtype.kind == "f":
+            q = TACTILE_RESOLUTION.get(k)
+            # (+ 0.0: a zero is +0.0, as the grid's integers give it back)
+            v = np.rint(v / q) * q + 0.0 if q is not None else v.astype(np.float32).astype(np.float64)
+        out[k] = v
+    return out
 
 
 def frame_forces_normals(frame: Mapping[str, Any]) -> tuple[NDArray[np.float64], ...]:

@@ -506,9 +506,11 @@ def run_soak(
         start = _process_stats()
         kinds = sorted(FAULTS)
         while time.monotonic() - t0 < duration_s:
+            # every tenth grasp, from the first, without a fault: the reference tick rate
+            reference = len(grasps) % 10 == 0
             kind = rng.choice(kinds)
             at = round(rng.uniform(1.0, 5.5), 2)
-            injector = FaultInjector(ems, [Fault(FAULTS[kind], at_s=at)])
+            injector = FaultInjector(ems, [] if reference else [Fault(FAULTS[kind], at_s=at)])
             backend.fault_injector = injector
             collector = _Collector(backend)
             try:
@@ -523,7 +525,7 @@ def run_soak(
                     if onset is None or min(abs(a - onset), abs(b - onset)) > 2.0]  # fmt: skip
             span = sum(gaps)
             t_s = time.monotonic() - t0
-            g: dict[str, Any] = {"grasp": len(grasps) + 1, "fault": f"{kind}@{at:g}",
+            g: dict[str, Any] = {"grasp": len(grasps) + 1, "fault": "none" if reference else f"{kind}@{at:g}",
                  "held": result.summary.get("held"), "dropped": result.summary.get("dropped"),
                  "ticks": len(collector.ticks),
                  "calm_tick_rate_hz": len(gaps) / span if span > 0 else None,
@@ -543,23 +545,29 @@ def run_soak(
     # the slope over the second half (the first grasps warm caches and compile), MiB per 10 minutes
     half = t >= t[len(t) // 2] if len(t) > 3 else np.ones(len(t), bool)
     slope = float(np.polyfit(t[half], rss[half], 1)[0] * 600.0) if half.sum() >= 2 else None
-    rates = [g["calm_tick_rate_hz"] for g in grasps if g["calm_tick_rate_hz"]]
+    rates = [g["calm_tick_rate_hz"] for g in grasps if g["calm_tick_rate_hz"] and g["fault"] != "none"]
+    ref_rates = [g["calm_tick_rate_hz"] for g in grasps if g["calm_tick_rate_hz"] and g["fault"] == "none"]
     wall = time.monotonic() - t0
     calm_rate = float(np.median(rates)) if rates else None
+    ref_rate = float(np.median(ref_rates)) if ref_rates else None
+    ratio = calm_rate / ref_rate if calm_rate and ref_rate else None
     dropped = sum(bool(g["dropped"]) for g in grasps)
     report = {
         "scenario": scenario, "seed": seed, "duration_s": wall, "grasps": grasps, "samples": samples,
         "start": start, "end": end, "rss_slope_mib_per_10min": slope, "calm_tick_rate_hz_median": calm_rate,
+        "fault_free_tick_rate_hz_median": ref_rate, "tick_rate_ratio": ratio,
         "dropped": dropped, "machine": f"{os.cpu_count()} cores, {sys.platform}",
     }  # fmt: skip
     (out / "soak.json").write_text(json.dumps(report, indent=2) + "\n")
     lines = [
-        f"# Soak: {len(grasps)} grasps with a fault each, {wall / 60:.0f} min on hardware in the loop",
+        f"# Soak: {len(grasps)} grasps, {sum(g['fault'] != 'none' for g in grasps)} with a fault, "
+        f"{wall / 60:.1f} min on hardware in the loop",
         "",
         f"RSS {start['rss_mib']:.0f} -> {end['rss_mib']:.0f} MiB (slope over the second half "
         f"{_fmt(slope)} MiB per 10 min); threads {start['threads']:.0f} -> {end['threads']:.0f}; sockets "
         f"{start['sockets']:.0f} -> {end['sockets']:.0f}; CPU {end['cpu_s'] - start['cpu_s']:.0f} s; "
-        f"tick rate away from the faults {_fmt(calm_rate)} Hz (median over grasps); {dropped} dropped.",
+        f"tick rate away from the faults {_fmt(calm_rate)} Hz (median over grasps with a fault), "
+        f"{_fmt(ref_rate)} Hz without one (ratio {_fmt(ratio)}); {dropped} dropped.",
         "",
         "| grasp | fault | held | dropped | tick rate away from it [Hz] | RSS [MiB] | threads | sockets |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",

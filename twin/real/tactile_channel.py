@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from twin.backend import TactileFrame
+from twin.backend import TactileFrame, at_sensor_precision
 from twin.errors import SensorTimeoutError, brief
 from twin.real.channel import ChannelContext, DeviceChannel
 from twin.real.errors import RigConnectionError
@@ -86,7 +86,8 @@ class TactileChannel(DeviceChannel):
         timeout = rig.tactile.first_frame_timeout_s
         for i, s in enumerate(rig.sensors):
             try:
-                self.frames[i] = self.source(i).wait_for_frame(s.sn, timeout_s=timeout)
+                first_frame = self.source(i).wait_for_frame(s.sn, timeout_s=timeout)
+                self.frames[i] = at_sensor_precision(first_frame)
             except SensorTimeoutError as e:
                 others: dict[str, int] = getattr(self.source(i), "rejected_sns", dict)()
                 hint = (
@@ -117,7 +118,7 @@ class TactileChannel(DeviceChannel):
                         f"{self.name}: sensor {brief(s.sn)} (port {s.port}) stopped sending after $C: {e}"
                     ) from None
                 idx = f.get("index")
-                self.frames[i] = f
+                self.frames[i] = at_sensor_precision(f)
 
     def read(self, *, until: float = math.inf) -> list[bool]:
         """The newest frame per sensor (in :attr:`frames`); which of them are fresh. Waits at most
@@ -145,7 +146,7 @@ class TactileChannel(DeviceChannel):
                 self.last_index[i] = frame.get("index")
                 self._event(f"tactile_invalid_frame:{s.sn}:index {frame.get('index')}")
                 continue
-            self.frames[i] = frame
+            self.frames[i] = at_sensor_precision(frame)
             self.last_index[i] = frame.get("index")
             self.counters["tactile_frames"] += 1
             fresh[i] = True

@@ -37,7 +37,8 @@ def decode_array(d: Mapping[str, Any]) -> np.ndarray:
 
 
 def clean(x: Any) -> Any:
-    """JSON-ready: numpy scalars to Python, tuples to lists, NaN and inf to None (JSON has neither)."""
+    """JSON-ready: numpy scalars to Python, tuples to lists, NaN and inf to None (JSON has neither), bytes
+    to base64."""
     if isinstance(x, bool) or x is None or isinstance(x, str | int):
         return x
     if isinstance(x, float):
@@ -45,8 +46,15 @@ def clean(x: Any) -> Any:
     if isinstance(x, Mapping):
         return {str(k): clean(v) for k, v in x.items()}
     if isinstance(x, list | tuple):
+        if all(type(v) is float for v in x):  # the common case, without a call per element
+            return [v if math.isfinite(v) else None for v in x]
         return [clean(v) for v in x]
+    if isinstance(x, bytes | bytearray):
+        return base64.b64encode(x).decode("ascii")  # as JSON schemas' contentEncoding base64
     if isinstance(x, np.ndarray):
+        if x.dtype.kind == "f":
+            a = x.astype(np.float64, copy=False)
+            return a.tolist() if np.isfinite(a).all() else clean(a.tolist())
         return clean(x.tolist())
     if isinstance(x, np.generic):
         return clean(x.item())
@@ -97,7 +105,7 @@ def decode_frame(msg: Mapping[str, Any]) -> dict[str, Any]:
     }
     values.update(msg.get("extra", {}))
     for k, v in msg.get("arrays", {}).items():
-        values[k] = decode_array(v)
+        values[k] = v.copy() if isinstance(v, np.ndarray) else decode_array(v)
     keys = msg.get("keys") or list(values)
     return {k: values[k] for k in keys if k in values}
 

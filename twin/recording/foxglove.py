@@ -7,8 +7,8 @@ schemas by name; the replay reads the project's channels only, so it stays bit-e
   half the opening either side along the tool's y axis; each pad's z points at the object, x along
   the approach), and on the twin ``base`` -> ``object`` (its centre of mass);
 * ``/tactile/left/field``, ``/tactile/right/field``: ``foxglove.PointCloud`` in the pad's frame, a point
-  per taxel at its position (m), with float32 fields ``x``, ``y``, ``z``, ``fn`` and ``ft``: the normal
-  and tangential force at the point (N), from the frame's forces and normals;
+  per taxel at its position (m, to 0.05 mm), with float32 fields ``x``, ``y``, ``z``, ``fn`` and ``ft``:
+  the normal and tangential force at the point (N), from the frame's forces and normals;
 * ``/log``: ``foxglove.Log``, one per controller event (level WARNING for a catch, a slip or a
   drop, INFO otherwise);
 * ``/robot_description/arm`` and ``/robot_description/gripper``: the URDFs as ``std_msgs/String``, once
@@ -20,7 +20,6 @@ Timestamps are ``{sec, nsec}`` of the message's log time.
 
 from __future__ import annotations
 
-import base64
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -38,6 +37,8 @@ FRAMES = ("base", "tool", "pad_left", "pad_right", "base_link", "gripper_base", 
 #: the gripper URDF's base to the TCP (the pads' centre), along the tool's z [m]
 GRIPPER_BASE_TO_TCP_M = 0.15
 FIELD_TOPICS = ("/tactile/left/field", "/tactile/right/field")
+#: the point clouds' positions are rounded to this [mm]
+CLOUD_GRID_MM = 0.05
 _FLOAT32 = 7  # foxglove.NumericType
 _LOG_INFO, _LOG_WARNING = 2, 3
 _WARN_WORDS = ("catch", "slip", "drop", "short_hold", "halt", "watchdog", "interlock")
@@ -166,7 +167,9 @@ def _field_cloud(stamp: dict[str, int], frame: dict[str, Any], pad: str) -> dict
     forces = frame.get("3D_Forces")
     if pos is None or forces is None:
         return None
-    p = np.asarray(pos, dtype=np.float64).reshape(-1, 3) * 1e-3  # mm -> m
+    # mm -> m, to the display's 0.05 mm: the deformation a viewer can see; between messages the points
+    # then repeat where the pad is at rest, which the recording's compression keeps small
+    p = np.rint(np.asarray(pos, dtype=np.float64).reshape(-1, 3) / CLOUD_GRID_MM) * (CLOUD_GRID_MM * 1e-3)
     split = point_forces(frame)
     if split is None:
         return None
@@ -181,7 +184,7 @@ def _field_cloud(stamp: dict[str, int], frame: dict[str, Any], pad: str) -> dict
         "fields": [
             {"name": k, "offset": 4 * i, "type": _FLOAT32} for i, k in enumerate(("x", "y", "z", "fn", "ft"))
         ],
-        "data": base64.b64encode(data.tobytes()).decode("ascii"),
+        "data": data.tobytes(),  # base64 in JSON (twin.recording.codec.clean)
     }
 
 

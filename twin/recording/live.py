@@ -12,7 +12,8 @@ import logging
 from typing import Any
 
 from twin.errors import TwinError, brief
-from twin.recording.writer import encode_tick, schema_for
+from twin.offthread import OffThread
+from twin.recording.writer import TickEncoder, channel_spec
 from twin.validate import is_loopback_host
 
 __all__ = ["FoxgloveLive"]
@@ -39,7 +40,11 @@ class FoxgloveLive:
         except Exception as e:  # the SDK raises its own error types (address in use, ...)
             raise TwinError(f"--foxglove: cannot serve on {host}:{port}: {e}") from None
         self._channels: dict[str, Any] = {}
+        # every message whole (a client may join at any tick), encoded and sent off the control thread
+        self._encoder = TickEncoder("protobuf", dedup=False)
+        self._thread = OffThread("foxglove live", max_pending=30)
         self.messages_sent = 0
+        self.ticks_dropped = 0
         self.errors = 0
 
     @property
@@ -49,13 +54,22 @@ class FoxgloveLive:
     def _channel(self, topic: str) -> Any:
         ch = self._channels.get(topic)
         if ch is None:
-            ch = self._channels[topic] = self._foxglove.Channel(topic, schema=schema_for(topic))
+            spec = channel_spec(topic, self._encoder.encoding)
+            schema = self._foxglove.Schema(name=spec.schema_name, encoding=spec.schema_encoding,
+                                           data=spec.schema_data)  # fmt: skip
+            ch = self._channels[topic] = self._foxglove.Channel(
+                topic, message_encoding=spec.message_encoding, schema=schema
+            )
         return ch
 
     def __call__(self, snap: Any) -> None:
+        if not self._thread.submit(self._send, snap):  # a client slower than the loop: skip a tick
+            self.ticks_dropped += 1
+
+    def _send(self, snap: Any) -> None:
         t_ns = max(0, round(float(snap.time_s) * 1e9))
         try:
-            for topic, data in encode_tick(snap, t_ns):  # the bytes a recording holds
+            for topic, data in self._encoder.encode(snap, t_ns):  # the messages a recording holds
                 self._channel(topic).log(data, log_time=t_ns)
                 self.messages_sent += 1
         except Exception:  # the live view must never stop the loop
@@ -64,4 +78,5 @@ class FoxgloveLive:
                 log.exception("foxglove: a tick could not be sent (further failures are only counted)")
 
     def close(self) -> None:
+        self._thread.close(timeout_s=5.0)
         self._server.stop()

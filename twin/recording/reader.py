@@ -53,7 +53,10 @@ _MCAP_MAGIC = b"\x89MCAP0\r\n"
 def iter_messages(
     path: str | os.PathLike[str], *, state: Recording | None = None
 ) -> Iterator[tuple[str, int, dict[str, Any]]]:
-    """(topic, log_time_ns, decoded JSON) for every message, in file order.
+    """(topic, log_time_ns, message) for every message of the project's channels, in file order: a dict
+    as the channel's JSON schema describes it (a tactile frame's arrays as numpy arrays when the file holds
+    them in protobuf, as ``{shape, dtype, data}`` when in JSON; :func:`twin.recording.decode_frame` reads
+    both).
 
     Reads sequentially and validates chunk CRCs, so it also reads a file whose writer was killed:
     it stops quietly at the first incomplete or corrupt record (``state.error`` says why), after
@@ -62,7 +65,10 @@ def iter_messages(
     from mcap.records import Channel, Footer, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
 
+    from twin.recording.proto import TACTILE_SCHEMA, TactileDecoder
+
     st = state if state is not None else Recording(Path(path))
+    tactile = TactileDecoder()
     p = Path(path)
     try:
         fh = open(p, "rb")
@@ -70,7 +76,7 @@ def iter_messages(
         raise RecordingError(f"cannot read recording {p}: {e.strerror or e}") from None
     with fh:
         schemas: dict[int, str] = {}
-        channels: dict[int, tuple[str, str]] = {}
+        channels: dict[int, tuple[str, str, str]] = {}  # id -> topic, schema name, message encoding
         reader = StreamReader(fh, validate_crcs=True)
         records = reader.records
         n = 0
@@ -93,19 +99,24 @@ def iter_messages(
             if isinstance(rec, Schema):
                 schemas[rec.id] = rec.name
             elif isinstance(rec, Channel):
-                channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
+                channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""), rec.message_encoding)
                 if channels[rec.id][1].startswith(OWN_SCHEMA_PREFIX):  # the project's channels only
                     st.schemas[rec.topic] = schemas.get(rec.schema_id, "")
             elif isinstance(rec, Metadata):
                 st.metadata[rec.name] = dict(rec.metadata)
             elif isinstance(rec, Message):
-                topic, schema_name = channels.get(rec.channel_id, (f"#{rec.channel_id}", ""))
+                topic, schema_name, encoding = channels.get(rec.channel_id, (f"#{rec.channel_id}", "", ""))
                 if not schema_name.startswith(OWN_SCHEMA_PREFIX):
                     continue  # Foxglove's views of the ticks and the URDFs (twin.recording.foxglove)
                 try:
-                    body = json.loads(rec.data)
-                except ValueError as e:
-                    st.error = f"undecodable message on {topic}: {e}"
+                    if encoding == "protobuf" and schema_name == TACTILE_SCHEMA:
+                        body = tactile.decode(rec.data)
+                    elif encoding == "json":
+                        body = json.loads(rec.data)
+                    else:
+                        raise ValueError(f"message encoding {encoding[:40]!r} unknown")
+                except Exception as e:  # bad JSON, bad protobuf (DecodeError), bad arrays: stop here
+                    st.error = f"undecodable message on {topic[:80]}: {type(e).__name__}: {str(e)[:200]}"
                     break
                 yield topic, rec.log_time, body
             elif isinstance(rec, Footer):

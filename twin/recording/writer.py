@@ -9,18 +9,37 @@ import os
 import sys
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
 from twin.errors import brief
+from twin.offthread import OffThread
 from twin.recording.codec import RecordingError, clean, frame_message
-from twin.recording.foxglove import FOXGLOVE_SCHEMAS, ROBOT_DESCRIPTIONS, STRING_SCHEMA, foxglove_messages
+from twin.recording.foxglove import (
+    FIELD_TOPICS,
+    FOXGLOVE_SCHEMAS,
+    ROBOT_DESCRIPTIONS,
+    STRING_SCHEMA,
+    foxglove_messages,
+)
 from twin.recording.foxglove import TOPIC_SCHEMAS as FOXGLOVE_TOPICS
+from twin.recording.proto import PROTO_SCHEMAS, TACTILE_SCHEMA, TactileEncoder, point_cloud_message
 from twin.recording.schema import DATACLASS_TOPICS as DC
 from twin.recording.schema import SCHEMAS, TACTILE_TOPICS, dataclass_message, tactile_topic
 from twin.resources import urdf_path
 
-__all__ = ["Recorder", "encode_tick", "replay_metadata", "schema_for", "tick_messages"]
+__all__ = [
+    "ENCODINGS",
+    "ChannelSpec",
+    "Recorder",
+    "TickEncoder",
+    "channel_spec",
+    "encode_tick",
+    "replay_metadata",
+    "schema_for",
+    "tick_messages",
+]
 
 log = logging.getLogger(__name__)
 
@@ -71,20 +90,94 @@ def schema_for(topic: str) -> dict[str, Any]:
     return SCHEMAS[topic if topic in SCHEMAS else TACTILE_TOPICS[0]]
 
 
+#: how the tactile channels and the fields' point clouds are encoded: ``protobuf`` (compact; the default)
+#: or ``json`` (base64 float64 arrays, what older recordings hold); every other channel is JSON
+ENCODINGS = ("protobuf", "json")
+
+
+@dataclass(frozen=True)
+class ChannelSpec:
+    """How a topic is written: its message encoding and its schema (name, encoding, bytes)."""
+
+    message_encoding: str  # "protobuf" or "json"
+    schema_name: str
+    schema_encoding: str  # "protobuf" (a FileDescriptorSet) or "jsonschema"
+    schema_data: bytes
+
+
+def _is_tactile_topic(topic: str) -> bool:
+    return topic in TACTILE_TOPICS or (topic.startswith("/tactile/") and topic[9:].isdigit())
+
+
+def channel_spec(topic: str, encoding: str = "protobuf") -> ChannelSpec:
+    """The channel of ``topic`` in a recording (or the live view) of ``encoding`` (:data:`ENCODINGS`)."""
+    if encoding == "protobuf":
+        name = TACTILE_SCHEMA if _is_tactile_topic(topic) else ("foxglove.PointCloud" if topic in FIELD_TOPICS
+                                                               else None)  # fmt: skip
+        if name is not None:
+            return ChannelSpec("protobuf", name, "protobuf", PROTO_SCHEMAS[name][1])
+    schema = schema_for(topic)
+    return ChannelSpec("json", str(schema["title"]), "jsonschema", json.dumps(schema).encode())
+
+
+def _json(body: Any) -> bytes:
+    return json.dumps(clean(body), allow_nan=False, separators=(",", ":")).encode()
+
+
+class TickEncoder:
+    """A Snapshot's messages as (topic, bytes): the project's channels with the common fields (tick, time_s,
+    wall_s), then Foxglove's types with their own fields only; NaN and inf as null in JSON.
+
+    With ``encoding="protobuf"`` the tactile frames and the point clouds are protobuf (see
+    :mod:`twin.recording.proto`); ``dedup`` writes an array that did not change since the same sensor's
+    previous message without its data (a recording, whose chunks start afresh at :meth:`restart`; not a live
+    view, whose clients join at any time)."""
+
+    def __init__(self, encoding: str = "protobuf", *, dedup: bool = True) -> None:
+        if encoding not in ENCODINGS:
+            raise RecordingError(f"encoding {brief(encoding)} unknown; known: {', '.join(ENCODINGS)}")
+        self.encoding = encoding
+        self._tactile = TactileEncoder(dedup=dedup) if encoding == "protobuf" else None
+
+    def restart(self) -> None:
+        """Forget the previous messages (a new chunk starts: it must decode on its own)."""
+        if self._tactile is not None:
+            self._tactile.restart()
+
+    def encode(self, snap: Any, log_time_ns: int) -> list[tuple[str, bytes]]:
+        common = {"tick": int(snap.tick), "time_s": float(snap.time_s), "wall_s": float(snap.wall_s)}
+        out: list[tuple[str, bytes]] = []
+        obs = snap.observation
+        fresh = tuple(obs.tactile_fresh) if obs.tactile_fresh else ()
+        for i, frame in enumerate(obs.tactile):
+            f = bool(fresh[i]) if i < len(fresh) else None
+            if self._tactile is not None:
+                data = self._tactile.encode(
+                    frame, sensor=i, fresh=f, common=common, obs_time_s=float(obs.time_s)
+                )
+            else:
+                data = _json({**common, **frame_message(frame, i, f), "obs_time_s": float(obs.time_s)})
+            out.append((tactile_topic(i), data))
+        out += [(t, _json({**common, **b})) for t, b in tick_messages(snap, tactile=False)]
+        for t, b in foxglove_messages(snap, log_time_ns):
+            out.append(
+                (t, point_cloud_message(b) if self._tactile is not None and t in FIELD_TOPICS else _json(b))
+            )
+        return out
+
+
 def encode_tick(snap: Any, log_time_ns: int) -> list[tuple[str, bytes]]:
-    """Every message of one Snapshot as (topic, JSON bytes): the project's channels with the common
-    fields (tick, time_s, wall_s), then Foxglove's types with their own fields only; NaN and inf as null."""
-    common = {"tick": int(snap.tick), "time_s": float(snap.time_s), "wall_s": float(snap.wall_s)}
-    messages = [(t, {**common, **b}) for t, b in tick_messages(snap)] + foxglove_messages(snap, log_time_ns)
-    return [(t, json.dumps(clean(b), allow_nan=False, separators=(",", ":")).encode()) for t, b in messages]
+    """Every message of one Snapshot in the JSON encoding (see :class:`TickEncoder`)."""
+    return TickEncoder("json").encode(snap, log_time_ns)
 
 
-def tick_messages(snap: Any) -> list[tuple[str, dict[str, Any]]]:
-    """The messages of one Snapshot, (topic, body) without the common fields."""
+def tick_messages(snap: Any, *, tactile: bool = True) -> list[tuple[str, dict[str, Any]]]:
+    """The messages of one Snapshot, (topic, body) without the common fields (``tactile``: with the
+    tactile frames, in the JSON encoding)."""
     obs = snap.observation
     out: list[tuple[str, dict[str, Any]]] = []
     fresh = tuple(obs.tactile_fresh) if obs.tactile_fresh else ()
-    for i, frame in enumerate(obs.tactile):
+    for i, frame in enumerate(obs.tactile if tactile else ()):
         f = bool(fresh[i]) if i < len(fresh) else None
         out.append((tactile_topic(i), {**frame_message(frame, i, f), "obs_time_s": float(obs.time_s)}))
     for topic, state in (("/gripper/state", obs.gripper), ("/arm/state", obs.arm)):
@@ -178,6 +271,12 @@ class Recorder:
         fsync: also fsync at every chunk (survives power loss, not just a killed process).
         epoch_log_time: log times in epoch time (the rig: aligns with other logs of the lab),
             instead of run time; the metadata's ``log_time`` says which.
+        encoding: the tactile channels' and point clouds' encoding (:data:`ENCODINGS`).
+        background: encode and write on a thread of the recorder's own, so the caller (the control
+            loop) only hands the Snapshot over; ``False`` does it all in the call.
+        max_pending_ticks: with ``background``, the ticks that may wait for the disk; a tick beyond
+            them is not recorded (counted in :attr:`ticks_dropped`, logged once) rather than stall the
+            caller.
     """
 
     def __init__(
@@ -191,11 +290,15 @@ class Recorder:
         min_free_bytes: int = 64 << 20,
         fsync: bool = False,
         epoch_log_time: bool = False,
+        encoding: str = "protobuf",
+        background: bool = True,
+        max_pending_ticks: int = 300,
     ) -> None:
         from mcap.writer import CompressionType, Writer
 
         self.epoch_log_time = bool(epoch_log_time)
-
+        self.encoding = encoding
+        self._encoder = TickEncoder(encoding)
         self.path = Path(path)
         self.chunk_size = int(chunk_size)
         self.flush_interval_s = float(flush_interval_s)
@@ -205,6 +308,8 @@ class Recorder:
             raise RecordingError(f"compression {brief(compression)} unknown; known: {', '.join(kinds)}")
         if chunk_size <= 0:
             raise RecordingError(f"chunk_size must be > 0 bytes, got {chunk_size}")
+        if max_pending_ticks < 1:
+            raise RecordingError(f"max_pending_ticks must be >= 1, got {max_pending_ticks}")
         self._check_path(min_free_bytes)
         try:
             self._fh = _open_output(self.path)
@@ -214,8 +319,7 @@ class Recorder:
             self._writer = Writer(self._fh, chunk_size=_NEVER, compression=kinds[compression])
             self._writer.start(profile=PROFILE, library=LIBRARY)
             meta = {
-                str(k): v if isinstance(v, str) else json.dumps(clean(v))
-                for k, v in (metadata or {}).items()
+                str(k): v if isinstance(v, str) else json.dumps(clean(v)) for k, v in (metadata or {}).items()
             }
             self._started_unix_s = time.time()
             meta.setdefault("recorder_started_unix_s", repr(self._started_unix_s))
@@ -235,6 +339,7 @@ class Recorder:
                 self._fh.close()
             raise RecordingError(f"cannot record to {self.path}: {e.strerror or e}") from None
         self.ticks_written = 0
+        self.ticks_dropped = 0
         self._calibration_written = False
         self._descriptions_written = False
         self.messages_written = 0
@@ -245,6 +350,9 @@ class Recorder:
         self.closed = False
         self._pending = 0
         self._last_cut = time.monotonic()
+        self._thread = (
+            OffThread(f"recorder {self.path.name}", max_pending=max_pending_ticks) if background else None
+        )
 
     def _check_path(self, min_free_bytes: int) -> None:
         p = self.path
@@ -267,13 +375,12 @@ class Recorder:
     def _channel(self, topic: str) -> int:
         cid = self._channels.get(topic)
         if cid is None:
-            schema = schema_for(topic)
-            name = str(schema["title"])
-            sid = self._schema_ids.get(name)
+            spec = channel_spec(topic, self.encoding)
+            sid = self._schema_ids.get(spec.schema_name)
             if sid is None:
-                sid = self._writer.register_schema(name, "jsonschema", json.dumps(schema).encode())
-                self._schema_ids[name] = sid
-            cid = self._writer.register_channel(topic, "json", sid)
+                sid = self._writer.register_schema(spec.schema_name, spec.schema_encoding, spec.schema_data)
+                self._schema_ids[spec.schema_name] = sid
+            cid = self._writer.register_channel(topic, spec.message_encoding, sid)
             self._channels[topic] = cid
         return cid
 
@@ -281,18 +388,29 @@ class Recorder:
     def __call__(self, snap: Any) -> None:
         if self.stopped or self.closed:
             return
+        if self._thread is None:
+            self._write_tick(snap)
+        elif not self._thread.submit(self._write_tick, snap):
+            self.ticks_dropped += 1
+            if self.ticks_dropped == 1:
+                log.error("recorder %s: the disk falls behind (%d ticks wait); tick %s not recorded, further "
+                          "ones only counted", self.path, self._thread.max_pending, snap.tick)  # fmt: skip
+
+    def _write_tick(self, snap: Any) -> None:
+        if self.stopped:
+            return
         cal = getattr(snap, "calibration", None)
         if cal and not self._calibration_written:
             # the tactile noise floor measured before the first tick: a replay needs the same
             # contact-area mask to compute the same metrics
             self._calibration_written = True
-            self.add_metadata("calibration", {k: str(v) for k, v in cal.items()})
+            self._add_metadata("calibration", {k: str(v) for k, v in cal.items()})
         try:
             # the log time: run time, or on hardware the epoch time of the tick (the wall clock
             # since the recorder started; run time stays in every message's time_s)
             t_s = self._started_unix_s + float(snap.wall_s) if self.epoch_log_time else float(snap.time_s)
             t_ns = max(0, round(t_s * 1e9))
-            encoded = encode_tick(snap, t_ns)
+            encoded = self._encoder.encode(snap, t_ns)
         except Exception as e:  # a bug in encoding: count it, keep the loop and the file going
             self._fail(e, stop=False)
             return
@@ -329,6 +447,7 @@ class Recorder:
         self.chunks_written += 1
         self._pending = 0
         self._last_cut = time.monotonic() if now is None else now
+        self._encoder.restart()  # the next chunk decodes on its own
 
     def _fail(self, e: BaseException, *, stop: bool) -> None:
         self.errors += 1
@@ -340,21 +459,34 @@ class Recorder:
             self.stopped = True
 
     def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
-        """Add an MCAP metadata record (e.g. the run's summary), values as strings or JSON."""
+        """Add an MCAP metadata record (e.g. the run's summary), values as strings or JSON; after the ticks
+        handed over before it."""
         if self.stopped or self.closed:
             return
+        record = {str(k): v if isinstance(v, str) else json.dumps(clean(v)) for k, v in data.items()}
+        if self._thread is None:
+            self._add_metadata(name, record)
+        else:
+            self._thread.submit(self._add_metadata, name, record, block=True)
+
+    def _add_metadata(self, name: str, record: dict[str, str]) -> None:
+        if self.stopped:
+            return
         try:
-            self._writer.add_metadata(
-                name, {str(k): v if isinstance(v, str) else json.dumps(clean(v)) for k, v in data.items()}
-            )
+            self._writer.add_metadata(name, record)
         except OSError as e:
             self._fail(e, stop=True)
 
     def close(self) -> None:
-        """Write the summary section (channels, schemas, statistics, indexes) and close the file."""
+        """Write what is pending, then the summary section (channels, schemas, statistics, indexes), and
+        close the file."""
         if self.closed:
             return
         self.closed = True
+        if self._thread is not None:
+            self._thread.close()  # everything handed over is written first
+            if self._thread.errors:
+                self.errors += self._thread.errors
         try:
             if not self.stopped:
                 self._writer.finish()

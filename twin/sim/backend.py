@@ -40,6 +40,7 @@ from twin.backend import (
     LifecycleState,
     Observation,
     TactileFrame,
+    at_sensor_precision,
     register_backend,
 )
 from twin.config import Section, meta, parse
@@ -594,7 +595,7 @@ class SimBackend(BackendBase):
         pads, self._slip_sums = self.patch.measured_arrays(z, sf, sd)
         frames = []
         for k, (force, disp, normals, positions, resultant_force, resultant_moment) in enumerate(pads):
-            frames.append(
+            frames.append(at_sensor_precision(
                 {
                     "SN": SENSOR_SERIALS[k],
                     "index": self._frame_index,
@@ -608,7 +609,7 @@ class SimBackend(BackendBase):
                     "3D_ResultantForce": resultant_force,
                     "3D_ResultantMoment": resultant_moment,
                 }
-            )
+            ))  # fmt: skip
         self._frames = tuple(frames)
 
     # -- arm and gripper ------------------------------------------------------------------------------

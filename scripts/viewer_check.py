@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import fnmatch
 import http.server
 import json
 import os
@@ -29,7 +30,6 @@ import shutil
 import socket
 import subprocess
 import sys
-import tarfile
 import tempfile
 import threading
 import time
@@ -64,9 +64,45 @@ def _git(source: Path, *args: str) -> str:
     ).stdout
 
 
-def build(source: Path, cache: Path) -> Path:
-    """The built web app (a directory with index.html) of ``source``'s HEAD, built once into ``cache``."""
-    commit = _git(source, "rev-parse", "HEAD").strip()
+def export(source: Path, rev: str, dest: Path, exclude: list[str]) -> None:
+    """The files of ``source``'s ``rev`` (a clone, bare or not) into ``dest``, but those matching
+    ``exclude``."""
+    listing = subprocess.run(["git", "-C", str(source), "ls-tree", "-r", "-z", rev], check=True,
+                             capture_output=True).stdout.split(b"\0")  # fmt: skip
+    entries = []
+    for line in filter(None, listing):
+        meta, name = line.split(b"\t", 1)
+        mode, kind, sha = meta.split()
+        path = name.decode()
+        if kind == b"blob" and not any(fnmatch.fnmatch(path, p) for p in exclude):
+            entries.append((mode, sha, path))
+    cat = subprocess.Popen(["git", "-C", str(source), "cat-file", "--batch"], stdin=subprocess.PIPE,
+                           stdout=subprocess.PIPE)  # fmt: skip
+    assert cat.stdin is not None and cat.stdout is not None
+    for mode, sha, path in entries:
+        cat.stdin.write(sha + b"\n")
+        cat.stdin.flush()
+        header = cat.stdout.readline().split()
+        if header[-1] == b"missing":
+            raise SystemExit(f"viewer_check: {path} is missing from {source} (leave it out with --exclude)")
+        data = cat.stdout.read(int(header[2]))
+        cat.stdout.read(1)  # the newline after each object
+        out = dest / path
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if mode == b"120000":
+            out.symlink_to(data.decode())
+        else:
+            out.write_bytes(data)
+            if mode == b"100755":
+                out.chmod(0o755)
+    cat.stdin.close()
+    cat.wait()
+
+
+def build(source: Path, rev: str, cache: Path, exclude: list[str], resolutions: list[str]) -> Path:
+    """The built web app (a directory with index.html) of ``source`` at ``rev``, built once into ``cache``;
+    ``resolutions`` (NAME@VERSION) pin packages whose locked version the registry lacks."""
+    commit = _git(source, "rev-parse", rev).strip()
     work = cache / f"lichtblick-{commit[:12]}"
     app = work / "web" / ".webpack"
     if (app / "index.html").is_file():
@@ -75,15 +111,16 @@ def build(source: Path, cache: Path) -> Path:
     if not (work / "package.json").is_file():
         work.mkdir(parents=True, exist_ok=True)
         log(f"exporting {source} at {commit[:12]} to {work}")
-        with tempfile.TemporaryFile() as tar:
-            subprocess.run(
-                ["git", "-C", str(source), "archive", "--format=tar", "HEAD"], stdout=tar, check=True
-            )
-            tar.seek(0)
-            with tarfile.open(fileobj=tar) as t:
-                t.extractall(work, filter="data")
-    env = {**os.environ, **BUILD_ENV}
-    for step in (["corepack", "yarn", "install", "--immutable"], ["corepack", "yarn", "web:build:prod"]):
+        export(source, commit, work, exclude)
+        if resolutions:
+            pkg = json.loads((work / "package.json").read_text())
+            for r in resolutions:
+                name, _, version = r.rpartition("@")
+                pkg.setdefault("resolutions", {})[name] = version
+            (work / "package.json").write_text(json.dumps(pkg, indent=2) + "\n")
+    env = {**os.environ, **BUILD_ENV, "YARN_ENABLE_IMMUTABLE_INSTALLS": "0" if resolutions else "1"}
+    install = ["corepack", "yarn", "install"] + ([] if resolutions else ["--immutable"])
+    for step in (install, ["corepack", "yarn", "web:build:prod"]):
         log(f"{' '.join(step)} in {work} (this takes a while)")
         t0 = time.monotonic()
         with open(work / "build.log", "ab") as out:
@@ -169,15 +206,30 @@ _PAGE_STATE = """() => {
 }"""
 
 
-def _canvas_varies(page: Any, panel: str, out: Path) -> float:
-    """The standard deviation of a 3D panel's screenshot pixels (0: blank)."""
+def _canvas_drawn(page: Any, panel: str, out: Path) -> float:
+    """The share of a 3D panel's pixels that differ from its background (its most common grey) by more
+    than 40 levels: 0 for an empty scene, whose grid alone stays within that."""
     import numpy as np
     from PIL import Image
 
     el = page.locator(f'[data-testid="panel-mouseenter-container {panel}"] canvas').first
     el.screenshot(path=str(out))
-    px = np.asarray(Image.open(out).convert("L"), dtype=np.float64)
-    return float(px.std())
+    px = np.asarray(Image.open(out).convert("L"), dtype=np.int16)
+    background = int(np.bincount(px.ravel()).argmax())
+    return float(np.mean(np.abs(px - background) > 40))
+
+
+def _settings_text(page: Any, panel: str) -> str:
+    """The panel's settings tree as the left sidebar shows it (where a 3D panel reports its layers' and
+    topics' errors)."""
+    with contextlib.suppress(Exception):
+        page.get_by_test_id("panel-left").click(timeout=3000)
+    with contextlib.suppress(Exception):
+        page.locator(f'[data-testid="panel-mouseenter-container {panel}"]').click(position={"x": 60, "y": 8},
+                                                                                 timeout=5000)  # fmt: skip
+        time.sleep(1.0)
+        return str(page.locator('[data-testid="sidebar-left"]').inner_text(timeout=5000))
+    return ""
 
 
 def check_page(page: Any, url: str, name: str, out_dir: Path, wait_s: float) -> dict[str, Any]:
@@ -208,8 +260,9 @@ def check_page(page: Any, url: str, name: str, out_dir: Path, wait_s: float) -> 
     with contextlib.suppress(Exception):
         alerts_text = page.locator('[data-testid="sidebar-left"]').inner_text(timeout=5000)
     page.screenshot(path=str(out_dir / f"lichtblick_{name}_alerts.png"))
-    variation = {p: _canvas_varies(page, p, out_dir / f"lichtblick_{name}_{p.replace('!', '_')}.png")
-                 for p in want_panels if p.startswith("3D")}  # fmt: skip
+    drawn = {p: _canvas_drawn(page, p, out_dir / f"lichtblick_{name}_{p.replace('!', '_')}.png")
+             for p in want_panels if p.startswith("3D")}  # fmt: skip
+    settings = {p: _settings_text(page, p) for p in drawn}
     needed = ["/tactile/left/field", "/tactile/right/field", "/tf", "/estimate", "/controller"]
     result = {
         "url": url,
@@ -218,15 +271,21 @@ def check_page(page: Any, url: str, name: str, out_dir: Path, wait_s: float) -> 
         "panel_errors": state["panelErrors"],
         "topics_seen": [t for t in needed if t in topics_text],
         "alerts_text": alerts_text[:2000],
-        "canvas_std": variation,
+        "alert_errors": [line for line in alerts_text.splitlines()
+                         if any(w in line for w in ("Error", "Unsupported", "failed", "Failed"))][:20],
+        "canvas_drawn": drawn,
+        "settings_errors": {p: [line for line in t.splitlines() if "rror" in line or "issing" in line][:10]
+                            for p, t in settings.items()},
         "screenshot": str(shot),
     }
-    result["ok"] = (result["panels_ok"] and result["panel_errors"] == 0
+    result["ok"] = (result["panels_ok"] and result["panel_errors"] == 0 and not result["alert_errors"]
                     and len(result["topics_seen"]) == len(needed)
-                    and all(v > 2.0 for v in variation.values()))  # fmt: skip
+                    and all(v > 0.002 for v in drawn.values())
+                    and not any(result["settings_errors"].values()))  # fmt: skip
     log(f"{name}: panels {'ok' if result['panels_ok'] else state['panels']}, "
-        f"panel errors {result['panel_errors']}, "
-        f"topics {len(result['topics_seen'])}/{len(needed)}, 3D canvas std {variation}: "
+        f"panel errors {result['panel_errors']}, alert errors {len(result['alert_errors'])}, "
+        f"topics {len(result['topics_seen'])}/{len(needed)}, 3D panels drawn {drawn}, "
+        f"settings errors {result['settings_errors']}: "
         f"{'ok' if result['ok'] else 'FAILED'}")  # fmt: skip
     return result
 
@@ -237,14 +296,21 @@ def main() -> int:
     cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "gentle-grasp"
     ap.add_argument("--cache", type=Path, default=cache)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "img")
+    ap.add_argument("--commit", default="HEAD", help="the source's commit to build (default HEAD)")
+    ap.add_argument("--resolution", action="append", default=[], metavar="NAME@VERSION",
+                    help="pin a package whose locked version the registry lacks (the lock file then changes)")
+    ap.add_argument("--exclude", action="append", default=[], metavar="PATTERN",
+                    help="leave these paths of the source out (e.g. test fixtures a partial clone lacks)")
     ap.add_argument("--json", type=Path, default=None, help="also write the result here")
     ap.add_argument("--chromium", default=shutil.which("chromium") or "/usr/bin/chromium")
     args = ap.parse_args()
-    app = build(args.source.expanduser(), args.cache.expanduser())
+    source = args.source.expanduser()
+    app = build(source, args.commit, args.cache.expanduser(), args.exclude, args.resolution)
     args.out.mkdir(parents=True, exist_ok=True)
     from playwright.sync_api import sync_playwright
 
-    results: dict[str, Any] = {"lichtblick_commit": _git(args.source, "rev-parse", "HEAD").strip(),
+    results: dict[str, Any] = {"lichtblick_commit": _git(source, "rev-parse", args.commit).strip(),
+                               "lichtblick_resolutions": args.resolution,
                                "project_commit": _git(ROOT, "rev-parse", "HEAD").strip()}  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="viewer_check_") as tmp:
         site = Path(tmp) / "site"
@@ -267,7 +333,7 @@ def main() -> int:
                 ws = _free_port()
                 log(f"a shake run at real time, served live on ws://127.0.0.1:{ws}")
                 cmd = [sys.executable, "-m", "twin", "run", "--scenario", "shake", "--realtime", "--foxglove",
-                       str(ws), "--linger", "-q"]  # fmt: skip
+                       str(ws), "--duration", "120", "-q"]  # fmt: skip
                 live = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL)
                 try:
                     time.sleep(6.0)
@@ -277,7 +343,9 @@ def main() -> int:
                     ctx.close()
                 finally:
                     live.terminate()
-                    live.wait(timeout=20)
+                    with contextlib.suppress(subprocess.TimeoutExpired):
+                        live.wait(timeout=20)
+                    live.kill()
             finally:
                 browser.close()
     results["ok"] = all(results[k]["ok"] for k in ("recording", "live"))

@@ -105,13 +105,13 @@ def test_every_foxglove_channel_validates_against_the_published_schema(published
 
 def test_frames_chain_from_base_to_each_pad_and_the_object(recording) -> None:
     msgs = _messages(recording)
-    parents = {b["child_frame_id"]: b["parent_frame_id"] for _, b in msgs["/tf"]}
+    parents = {b["child_frame_id"]: b["parent_frame_id"] for _, m in msgs["/tf"] for b in m["transforms"]}
     for frame in ("pad_left", "pad_right", "object"):
         chain = [frame]
         while chain[-1] in parents and len(chain) < 10:
             chain.append(parents[chain[-1]])
         assert chain[-1] == "base", chain
-    tick = [b for _, b in msgs["/tf"][:4]]
+    tick = msgs["/tf"][0][1]["transforms"]
     left = next(b for b in tick if b["child_frame_id"] == "pad_left")["translation"]
     right = next(b for b in tick if b["child_frame_id"] == "pad_right")["translation"]
     width = msgs["/gripper/state"][0][1]["width_mm"] * 1e-3
@@ -145,3 +145,47 @@ def test_the_shipped_layout_names_only_what_a_recording_has(recording) -> None:
         assert path in msgs, path
     panels = {k.split("!")[0] for k in layout["configById"]}
     assert {"3D", "Plot", "RosOut", "StateTransitions"} <= panels  # RosOut: the Log panel
+
+
+def _viewer_accepts(schema: dict, path: str) -> list[str]:
+    """What Foxglove-compatible viewers' JSON-schema reader refuses in ``schema`` (the rules of Lichtblick's
+    packages/mcap-support/src/parseJsonSchema.ts: one type per field, objects recursively, arrays of one item
+    type, strings plain or base64; scripts/viewer_check.py runs the real reader in a browser)."""
+    if schema.get("type") != "object":
+        return [f"{path}: not an object"]
+    errors = []
+    for name, field in (schema.get("properties") or {}).items():
+        where = f"{path}.{name}"
+        if "oneOf" in field:
+            if not all(isinstance(a.get("const"), int | float) for a in field["oneOf"]):
+                errors.append(f"{where}: oneOf of non-numbers")
+            continue
+        t = field.get("type")
+        if t == "object":
+            errors += _viewer_accepts(field, where)
+        elif t == "array":
+            item = field.get("items", {})
+            it = item.get("type")
+            if it == "object":
+                errors += _viewer_accepts(item, where + "[]")
+            elif it not in ("boolean", "number", "integer", "string") or "contentEncoding" in item:
+                errors.append(f"{where}[]: item type {it!r}")
+        elif t == "string":
+            if field.get("contentEncoding") not in (None, "base64"):
+                errors.append(f"{where}: contentEncoding {field['contentEncoding']!r}")
+        elif t not in ("boolean", "number", "integer"):
+            errors.append(f"{where}: type {t!r}")
+    return errors
+
+
+def test_every_json_schema_in_a_recording_is_one_the_viewers_read(recording) -> None:
+    from mcap.reader import make_reader
+
+    with recording.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    checked = 0
+    for schema in summary.schemas.values():
+        if schema.encoding == "jsonschema":
+            assert _viewer_accepts(json.loads(schema.data), schema.name) == []
+            checked += 1
+    assert checked >= 10

@@ -60,7 +60,7 @@ def test_the_live_view_advertises_a_recordings_channels_and_streams_ticks() -> N
         done.wait(10)
         live.close()
         backend.close()
-    assert channels["/tf"]["schemaName"] == "foxglove.FrameTransform"
+    assert channels["/tf"]["schemaName"] == "foxglove.FrameTransforms"
     assert channels["/tactile/left/field"]["schemaName"] == "foxglove.PointCloud"
     assert channels["/controller"]["schemaName"] == "gentle_grasp.Controller"
     assert controller["phase"] in ("reach", "load", "lift", "hold") and "cf_target" in controller

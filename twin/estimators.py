@@ -30,6 +30,7 @@ from controllers import (
     make_observation_model,
 )
 from controllers.baseline import FixedForceController
+from twin.policy import is_policy_name, policy_factory
 from twin.scenario import Scenario
 
 __all__ = [
@@ -132,7 +133,11 @@ def make_stack(
     contact_threshold_n: float,
     rng: np.random.Generator,
 ) -> GraspStack:
-    if controller not in CONTROLLERS:
+    if controller in CONTROLLERS:
+        factory = CONTROLLERS[controller]
+    elif is_policy_name(controller):
+        factory = policy_factory(controller)
+    else:
         raise UnknownNameError("controller", controller, list(CONTROLLERS))
     cfg = scenario.grasp_config(contact_threshold_n)
     params: dict[str, Any] = scenario.model_params(estimator)
@@ -140,6 +145,6 @@ def make_stack(
         params.setdefault("cf_target", cfg.cf_target)
     model = make_observation_model(estimator, **params)
     pf = ParticleFilter(model, scenario.filter_config(), rng=rng)
-    ctl = CONTROLLERS[controller](scenario, cfg)
+    ctl = factory(scenario, cfg)
     q = scenario.risk_quantile() if controller in RISK_AWARE else None
     return GraspStack(pf, ctl, mu_quantile=q)

@@ -42,7 +42,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         except argparse.ArgumentTypeError as e:
             raise TwinError(f"the default output folder: {e}; pass --out") from None
     common: dict[str, Any] = {
-        "out": out, "workers": args.workers, "ray_address": args.ray, "figures": not args.no_figures,
+        "out": out, "workers": args.workers, "ray_address": args.ray, "ray_pip": args.ray_pip,
+        "figures": not args.no_figures,
         "progress": not args.quiet, "plugins": list(args.plugin),
     }  # fmt: skip
     if args.seeds:
@@ -76,7 +77,12 @@ def register_cli(subparsers: Any) -> None:
     )
     e.add_argument(
         "--ray", metavar="ADDRESS", default=None,
-        help="run the trials as Ray tasks on this cluster address, or 'local' to start a local instance",
+        help="run the trials as Ray tasks on this cluster address, or 'local' to start a local instance; "
+             "the project's code goes to the workers, and each node is checked to run it first",
+    )  # fmt: skip
+    e.add_argument(
+        "--ray-pip", action="store_true",
+        help="with --ray: have Ray install the driver's versions of the dependencies on each node",
     )  # fmt: skip
     e.add_argument(
         "--trials", type=int_in(1, MAX_TRIALS), default=None, help="override the suite's trial count"

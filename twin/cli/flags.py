@@ -34,13 +34,21 @@ def stack_name(kind: str, *, truth: bool = True) -> Callable[[str], str]:
     reads ground truth: the real rig has none), checked when the command line is parsed."""
 
     def check(text: str) -> str:
+        from twin.errors import TwinError
         from twin.estimators import CONTROLLERS, ESTIMATORS, TRUTH_CONTROLLERS
+        from twin.policy import is_policy_name, load_policy
 
         known = ESTIMATORS if kind == "estimator" else CONTROLLERS
+        if kind == "controller" and is_policy_name(text):
+            try:
+                load_policy(text)
+            except TwinError as e:
+                raise argparse.ArgumentTypeError(str(e)) from None
+            return text
         if text not in known:
             raise argparse.ArgumentTypeError(
                 f"unknown {kind} {brief(text)}; known: {_names(kind, truth=truth)} "
-                "(your own: --plugin MODULE, docs/api.md)"
+                "(your own: --plugin MODULE, or a policy as policy:MODULE:NAME; docs/api.md)"
             )
         if not truth and text in TRUTH_CONTROLLERS:
             raise argparse.ArgumentTypeError(

@@ -86,9 +86,12 @@ def registered_names(plugins: Sequence[str] = ()) -> dict[str, list[str]]:
 def check_methods(methods: Sequence[dict[str, Any]], known: dict[str, list[str]], where: str) -> None:
     """A one-line :class:`TwinError` for the first method whose estimator or controller ``known`` lacks."""
     from twin.errors import TwinError
+    from twin.policy import is_policy_name
 
     for m in methods:
         for kind in ("estimator", "controller"):
+            if kind == "controller" and is_policy_name(m[kind]):
+                continue  # imported by name where it runs; the suite checked it loads
             if m[kind] not in known[kind]:
                 raise TwinError(
                     f"the {kind} {brief(m[kind])} is not registered in {where}: register it at the top level "
@@ -215,13 +218,23 @@ def run_ray(
     address: str,
     workers: int | None = None,
     on_result: Callable[[dict[str, Any]], None] = lambda r: None,
+    pip: bool = False,
+    checks: list[dict[str, Any]] | None = None,
 ) -> list[dict[str, Any]]:
     """Run the tasks as Ray tasks: on the cluster at ``address``, or ``"local"`` to start a local
-    instance (``workers`` CPUs) for the duration of the call."""
+    instance (``workers`` CPUs) for the duration of the call. The project's code goes to the workers
+    with the tasks, and every node with CPUs is checked first to import it and the driver's versions of
+    the dependencies (:mod:`twin.evaluation.ray_env`; ``pip``: have Ray install them on each node).
+    ``checks`` collects each node's report."""
+    import tempfile
+    from pathlib import Path
+
     from twin.errors import TwinError
+    from twin.evaluation import ray_env
 
     try:
         import ray
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
     except ModuleNotFoundError:
         raise TwinError(
             "--ray needs Ray, an optional extra: pip install 'gentle-grasp[ray]' "
@@ -238,24 +251,51 @@ def run_ray(
             ray.init(**kw)
         except Exception as e:  # connection refused, bad address, cannot start a local instance
             raise TwinError(
-                f"--ray {address}: could not start/connect to Ray: {type(e).__name__}: {e}"
+                f"--ray {brief(address, quote=False)}: could not start/connect to Ray: {type(e).__name__}: "
+                f"{brief(str(e), limit=300, quote=False)}"
             ) from None
         started = True
     try:
-        if tasks:
-            plugins = tasks[0].get("plugins", ())
-            known = ray.get(ray.remote(num_cpus=1)(registered_names).remote(plugins))  # type: ignore[call-arg]
-            check_methods([t["method"] for t in tasks], known, "the Ray workers")
-        remote = ray.remote(num_cpus=1, max_retries=1)(run_task)
-        pending = [remote.remote(t) for t in tasks]
-        results = []
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            for ref in done:
-                r = ray.get(ref)
-                on_result(r)
-                results.append(r)
-        return results
+        with tempfile.TemporaryDirectory(prefix="gentle_grasp_ray_") as stage:
+            dirs = ray_env.stage_code(Path(stage))
+            fingerprint = ray_env.code_fingerprint(dirs)
+            pins = ray_env.dependency_pins()
+            env = ray_env.runtime_env(dirs, pins, pip=pip)
+            ray.cloudpickle.register_pickle_by_value(ray_env)  # a worker need not import twin to report
+            try:
+                report = ray.remote(num_cpus=1, max_retries=0)(ray_env.worker_report)
+                nodes = [n for n in ray.nodes() if n.get("Alive") and n.get("Resources", {}).get("CPU", 0)]
+                refs = [report.options(runtime_env=env, scheduling_strategy=NodeAffinitySchedulingStrategy(
+                    n["NodeID"], soft=False)).remote(pins) for n in nodes]  # fmt: skip
+                reports = ray.get(refs)
+            finally:
+                ray.cloudpickle.unregister_pickle_by_value(ray_env)
+            bad = []
+            for node, r in zip(nodes, reports, strict=True):
+                r["problems"] = ray_env.mismatches(r, fingerprint, pins)
+                if checks is not None:
+                    checks.append(r)
+                if r["problems"]:
+                    bad.append(f"node {node.get('NodeManagerAddress', '?')} ({r['python']}): "
+                               + "; ".join(r["problems"][:4]))  # fmt: skip
+            if bad:
+                hint = "" if pip else " (--ray-pip asks Ray to install the driver's versions)"
+                why = " | ".join(bad[:4])
+                raise TwinError(f"the Ray workers cannot run the driver's evaluation: {why}{hint}")
+            if tasks:
+                plugins = tasks[0].get("plugins", ())
+                names: Any = ray.remote(num_cpus=1)(registered_names).options(runtime_env=env)
+                check_methods([t["method"] for t in tasks], ray.get(names.remote(plugins)), "the Ray workers")
+            remote = ray.remote(num_cpus=1, max_retries=1)(run_task).options(runtime_env=env)
+            pending = [remote.remote(t) for t in tasks]
+            results = []
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                for ref in done:
+                    r = ray.get(ref)
+                    on_result(r)
+                    results.append(r)
+            return results
     finally:
         if started:
             ray.shutdown()

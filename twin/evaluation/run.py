@@ -135,6 +135,7 @@ def run_suite(
     tuning_seed: int | None = None,
     label: str | None = None,
     plugins: Sequence[str] = (),
+    ray_pip: bool = False,
 ) -> EvaluationResult:
     """Run the suite; write its outputs to ``out`` (nothing is written when out is None).
 
@@ -142,7 +143,9 @@ def run_suite(
     overridden) lets the table say whether this run's seed is held out (a suite marked
     ``held_out`` is, at any seed); ``label`` names the run on the progress line; ``plugins`` are the
     modules every worker imports first (:mod:`twin.plugins`). Every method's estimator and controller
-    must be known, here and in the workers, before any trial starts.
+    must be known, here and in the workers, before any trial starts. On Ray the code is shipped to the
+    workers and each node is checked first (:func:`~twin.evaluation.execute.run_ray`; ``ray_pip``: Ray
+    installs the driver's dependency versions on each node); the nodes' reports go to the metadata.
     """
     from twin.evaluation.execute import check_methods, registered_names
     from twin.evaluation.suite import Trial
@@ -152,9 +155,11 @@ def run_suite(
     check_methods([t["method"] for t in tasks], registered_names(plugins), "this process")
     bar = Progress(label or suite.name, len(tasks), enabled=progress)
     t0 = time.perf_counter()
+    ray_nodes: list[dict[str, Any]] = []
     try:
         if ray_address:
-            results = run_ray(tasks, address=ray_address, workers=workers, on_result=bar.update)
+            results = run_ray(tasks, address=ray_address, workers=workers, on_result=bar.update, pip=ray_pip,
+                              checks=ray_nodes)  # fmt: skip
         else:
             results = run_local(tasks, workers=workers, on_result=bar.update)
     finally:
@@ -185,6 +190,7 @@ def run_suite(
         "methods": labels,
         "runs": len(tasks),
         "executor": f"ray:{ray_address}" if ray_address else ("inline" if workers <= 1 else "process_pool"),
+        "ray_nodes": [{k: r.get(k) for k in ("node", "python", "twin_file", "problems")} for r in ray_nodes],
         "workers": workers,
         "wall_time_s": wall,
         "task_time_s": busy,
@@ -242,6 +248,7 @@ def run_seeds(
     figures: bool = True,
     progress: bool = True,
     plugins: Sequence[str] = (),
+    ray_pip: bool = False,
 ) -> EvaluationResult:
     """Run the suite once per master seed and pool the trials of all of them.
 
@@ -268,6 +275,7 @@ def run_seeds(
             tuning_seed=tuning,
             label=f"{suite.name} seed {k}",
             plugins=plugins,
+            ray_pip=ray_pip,
         )
         runs.append((k, res))
     wall = time.perf_counter() - t0

@@ -334,6 +334,7 @@ def parse_suite(raw: Any, *, source: str = "") -> Suite:
     methods, the base scenarios, the objects, the figures) against the registries."""
     from twin.estimators import CONTROLLERS, ESTIMATORS
     from twin.objects import load_catalogue
+    from twin.policy import is_policy_name, load_policy
 
     suite = parse(Suite, raw, "suite")
     if source:
@@ -344,7 +345,9 @@ def parse_suite(raw: Any, *, source: str = "") -> Suite:
                 f"suite methods[{i}].estimator: must be one of {', '.join(sorted(ESTIMATORS))}; "
                 f"got {brief(m.estimator)}"
             )
-        if m.controller not in CONTROLLERS:
+        if is_policy_name(m.controller):
+            load_policy(m.controller)  # importable, and a callable
+        elif m.controller not in CONTROLLERS:
             raise TwinConfigError(
                 f"suite methods[{i}].controller: must be one of {', '.join(sorted(CONTROLLERS))}; "
                 f"got {brief(m.controller)}"

@@ -2,7 +2,7 @@
 rig, its frames and both tactile fields, and its Log panel the events (JSON encoding, Foxglove's
 schemas by name; the replay reads the project's channels only, so it stays bit-exact):
 
-* ``/tf``: ``foxglove.FrameTransform``, one message per frame and tick: ``base`` -> ``tool`` (the TCP:
+* ``/tf``: ``foxglove.FrameTransforms``, the tick's tree in one message: ``base`` -> ``tool`` (the TCP:
   the pads' centre, from the arm's pose), ``tool`` -> ``pad_left`` and ``pad_right`` (the fingers at
   half the opening either side along the tool's y axis; each pad's z points at the object, x along
   the approach), and on the twin ``base`` -> ``object`` (its centre of mass);
@@ -52,20 +52,21 @@ _TIME = _obj({"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "intege
 _VEC3 = _obj({k: {"type": "number"} for k in "xyz"})
 _QUAT = _obj({k: {"type": "number"} for k in "xyzw"})
 
+_FRAME_TRANSFORM = _obj(
+    {
+        "timestamp": _TIME,
+        "parent_frame_id": {"type": "string"},
+        "child_frame_id": {"type": "string"},
+        "translation": _VEC3,
+        "rotation": _QUAT,
+    }
+)
 #: the JSON schemas written for the well-known types (Foxglove recognises them by name)
 FOXGLOVE_SCHEMAS: dict[str, dict[str, Any]] = {
-    "foxglove.FrameTransform": {
-        "title": "foxglove.FrameTransform",
-        "description": "A transform between two reference frames in 3D space",
-        **_obj(
-            {
-                "timestamp": _TIME,
-                "parent_frame_id": {"type": "string"},
-                "child_frame_id": {"type": "string"},
-                "translation": _VEC3,
-                "rotation": _QUAT,
-            }
-        ),
+    "foxglove.FrameTransforms": {
+        "title": "foxglove.FrameTransforms",
+        "description": "An array of FrameTransform messages",
+        **_obj({"transforms": {"type": "array", "items": _FRAME_TRANSFORM}}),
     },
     "foxglove.PointCloud": {
         "title": "foxglove.PointCloud",
@@ -114,7 +115,7 @@ ROBOT_DESCRIPTIONS = {
 STRING_SCHEMA = {"title": "std_msgs/String", "type": "object", "properties": {"data": {"type": "string"}},
                  "required": ["data"]}  # fmt: skip
 #: topic -> schema name of every Foxglove channel
-TOPIC_SCHEMAS = {"/tf": "foxglove.FrameTransform", "/log": "foxglove.Log",
+TOPIC_SCHEMAS = {"/tf": "foxglove.FrameTransforms", "/log": "foxglove.Log",
                  **dict.fromkeys(FIELD_TOPICS, "foxglove.PointCloud")}  # fmt: skip
 
 
@@ -194,20 +195,22 @@ def foxglove_messages(snap: Any, log_time_ns: int) -> list[tuple[str, dict[str, 
     obs = snap.observation
     out: list[tuple[str, dict[str, Any]]] = []
     pose = tuple(obs.arm.tcp_pose)
+    tfs: list[dict[str, Any]] = []
     if len(pose) == 6 and all(map(math.isfinite, pose)):
-        out.append(("/tf", _tf(stamp, "base", "tool", pose[:3], _quat_from_rotvec(pose[3:]))))
+        tfs.append(_tf(stamp, "base", "tool", pose[:3], _quat_from_rotvec(pose[3:])))
     width_mm = float(getattr(obs.gripper, "width_mm", 0.0) or 0.0)
     for side, pad in enumerate(PAD_FRAMES):
         t, r = pad_in_tool(side, width_mm)
-        out.append(("/tf", _tf(stamp, "tool", pad, t.tolist(), _quat_from_matrix(r))))
+        tfs.append(_tf(stamp, "tool", pad, t.tolist(), _quat_from_matrix(r)))
     # the URDFs' root links on the tree: the arm's base at the base, the gripper's 0.15 m behind the TCP
     ident = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
-    out.append(("/tf", _tf(stamp, "base", "base_link", (0.0, 0.0, 0.0), ident)))
-    out.append(("/tf", _tf(stamp, "tool", "gripper_base", (0.0, 0.0, -GRIPPER_BASE_TO_TCP_M), ident)))
+    tfs.append(_tf(stamp, "base", "base_link", (0.0, 0.0, 0.0), ident))
+    tfs.append(_tf(stamp, "tool", "gripper_base", (0.0, 0.0, -GRIPPER_BASE_TO_TCP_M), ident))
     truth = getattr(snap, "truth", None)
     obj = getattr(truth, "object_pos_m", None)
     if obj is not None and all(map(math.isfinite, obj)):
-        out.append(("/tf", _tf(stamp, "base", "object", obj, {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0})))
+        tfs.append(_tf(stamp, "base", "object", obj, {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}))
+    out.append(("/tf", {"transforms": tfs}))  # the tick's tree in one message
     for i, frame in enumerate(obs.tactile[:2]):
         cloud = _field_cloud(stamp, frame, PAD_FRAMES[i])
         if cloud is not None:

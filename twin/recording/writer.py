@@ -39,6 +39,7 @@ __all__ = [
     "replay_metadata",
     "schema_for",
     "tick_messages",
+    "viewer_schema",
 ]
 
 log = logging.getLogger(__name__)
@@ -109,6 +110,34 @@ def _is_tactile_topic(topic: str) -> bool:
     return topic in TACTILE_TOPICS or (topic.startswith("/tactile/") and topic[9:].isdigit())
 
 
+def _nested_array(schema: Any) -> bool:
+    return (isinstance(schema, dict) and schema.get("type") == "array"
+            and isinstance(schema.get("items"), dict) and schema["items"].get("type") == "array")  # fmt: skip
+
+
+def viewer_schema(schema: Any) -> Any:
+    """``schema`` as Foxglove-compatible viewers read JSON schemas: their reader derives one field type
+    from each ``type``, so a nullable field (``"type": [T, "null"]``) is declared by ``T`` alone (a null in
+    a message is then a missing value, which is what it stands for: NaN, or not reported), and a field that
+    is an array of arrays, which it cannot type, is left undeclared (the viewer still shows it as it
+    comes). The project's own schemas (:data:`SCHEMAS`) stay exact, for validation."""
+    if isinstance(schema, dict):
+        out = {k: viewer_schema(v) for k, v in schema.items()}
+        t = schema.get("type")
+        if isinstance(t, list):
+            kinds = [k for k in t if k != "null"]
+            out["type"] = kinds[0] if len(kinds) == 1 else t
+        props = out.get("properties")
+        if isinstance(props, dict):
+            out["properties"] = {k: v for k, v in props.items() if not _nested_array(v)}
+            if "required" in out:
+                out["required"] = [k for k in out["required"] if k in out["properties"]]
+        return out
+    if isinstance(schema, list):
+        return [viewer_schema(v) for v in schema]
+    return schema
+
+
 def channel_spec(topic: str, encoding: str = "protobuf") -> ChannelSpec:
     """The channel of ``topic`` in a recording (or the live view) of ``encoding`` (:data:`ENCODINGS`)."""
     if encoding == "protobuf":
@@ -116,7 +145,7 @@ def channel_spec(topic: str, encoding: str = "protobuf") -> ChannelSpec:
                                                                else None)  # fmt: skip
         if name is not None:
             return ChannelSpec("protobuf", name, "protobuf", PROTO_SCHEMAS[name][1])
-    schema = schema_for(topic)
+    schema = viewer_schema(schema_for(topic))
     return ChannelSpec("json", str(schema["title"]), "jsonschema", json.dumps(schema).encode())
 
 

@@ -128,13 +128,16 @@ class PolicyController(GraspController):
 
 
 class CfPolicy:
-    """A policy that holds cf at ``cf_target`` proportionally, outside a dead band (the paper's law
-    without the controller's memory and reflexes), closing by ``reach_mm`` a tick while out of contact: a
-    baseline a learned policy is measured against, and the policy the example tunes."""
+    """A policy that holds cf at ``cf_target`` proportionally, outside a dead band, closing by ``reach_mm`` a
+    tick while out of contact: the paper's law without the controller's memory and reflexes, a baseline a
+    learned policy is measured against. On the 2F-85 one register count (0.37 mm) can take a soft grasp
+    from firm to lost, and without the controller's memory of loose counts the law then cycles between the
+    two; ``opens=False`` only ever closes (it grips until cf reaches the band, and keeps that grip)."""
 
     def __init__(self, cf_target: float = 0.25, kp_mm: float = 2.0, dead_band: float = 0.05,
-                 reach_mm: float = 0.5) -> None:  # fmt: skip
+                 reach_mm: float = 0.5, opens: bool = True) -> None:  # fmt: skip
         self.cf_target, self.kp_mm, self.dead_band, self.reach_mm = cf_target, kp_mm, dead_band, reach_mm
+        self.opens = opens
         self._cf = OBSERVATION_FIELDS.index("cf")
         self._in_contact = OBSERVATION_FIELDS.index("in_contact")
         self._fresh = OBSERVATION_FIELDS.index("fresh")
@@ -145,8 +148,10 @@ class CfPolicy:
         if obs[self._in_contact] < 0.5:
             return self.reach_mm
         e = self.cf_target - float(obs[self._cf])
-        return self.kp_mm * e if abs(e) > self.dead_band else 0.0
+        if abs(e) <= self.dead_band or (e < 0.0 and not self.opens):
+            return 0.0
+        return self.kp_mm * e
 
 
-#: the baseline policy, by name: ``--controller policy:controllers.policy:cf_policy``
-cf_policy = CfPolicy()
+#: the baseline policy, by name: ``--controller policy:controllers.policy:cf_policy`` (it only closes)
+cf_policy = CfPolicy(opens=False)

@@ -1,6 +1,6 @@
-"""A policy on the Gymnasium environment GentleGrasp-v0: tune the gain of a proportional cf policy by
-its return on a few training trials, report the best gain's return on trials it was not tuned on, and
-show how the same policy runs as a controller on any backend.
+"""A policy on the Gymnasium environment GentleGrasp-v0: choose among proportional cf policies by their
+return on a few training trials, report the chosen one's return on trials it was not chosen on, and show
+how the same policy runs as a controller on any backend.
 
     python examples/gym_policy.py
 
@@ -17,7 +17,7 @@ import numpy as np
 import twin.gym_env  # noqa: F401  (registers GentleGrasp-v0)
 from controllers.policy import CfPolicy
 
-TRAIN, TEST = (0, 1), (100, 101)
+TRAIN, TEST = (0, 1, 2), (100, 101, 102)
 
 
 def episode(env: gym.Env, policy: CfPolicy, seed: int) -> tuple[float, bool]:
@@ -30,17 +30,25 @@ def episode(env: gym.Env, policy: CfPolicy, seed: int) -> tuple[float, bool]:
     return total, bool(info["dropped"])
 
 
+CANDIDATES = {
+    "opens and closes, kp 2 mm": CfPolicy(kp_mm=2.0),
+    "closes only, cf target 0.25": CfPolicy(opens=False),
+    "closes only, cf target 0.5": CfPolicy(cf_target=0.5, opens=False),
+}
+
+
 def main() -> None:
     env = gym.make("GentleGrasp-v0", suite="smoke")
     scores = {}
-    for kp in (0.5, 2.0, 6.0):
-        returns = [episode(env, CfPolicy(kp_mm=kp), s)[0] for s in TRAIN]
-        scores[kp] = float(np.mean(returns))
-        print(f"kp {kp:4.1f} mm: mean return {scores[kp]:7.3f} on the training trials {TRAIN}")
+    for name, policy in CANDIDATES.items():
+        runs = [episode(env, policy, s) for s in TRAIN]
+        scores[name] = float(np.mean([r for r, _ in runs]))
+        print(f"{name:28s}: mean return {scores[name]:7.3f} on the training trials {TRAIN}, "
+              f"{sum(d for _, d in runs)} dropped")  # fmt: skip
     best = max(scores, key=scores.__getitem__)
-    held_out = [episode(env, CfPolicy(kp_mm=best), s) for s in TEST]
+    held_out = [episode(env, CANDIDATES[best], s) for s in TEST]
     ret = np.mean([r for r, _ in held_out])
-    print(f"best kp {best} mm: mean return {ret:.3f} on held-out trials {TEST}, "
+    print(f"chosen: {best}: mean return {ret:.3f} on held-out trials {TEST}, "
           f"{sum(d for _, d in held_out)} dropped")  # fmt: skip
     env.close()
     print("as a controller: python -m twin run --controller policy:controllers.policy:cf_policy")

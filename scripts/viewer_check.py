@@ -10,7 +10,8 @@ demand, not in CI; later runs reuse the build. Then, with the app served on loop
 
 1. a 6 s ``cup_watering`` recording on the twin, served over HTTP with Range requests, opened with
    ``?ds=remote-file&ds.url=...``;
-2. a ``shake`` run at real time with ``--foxglove PORT``, opened with ``?ds=foxglove-websocket&ds.url=...``.
+2. a ``shake`` run at real time with ``--foxglove PORT`` (its first hold a minute long), opened with
+   ``?ds=foxglove-websocket&ds.url=...``.
 
 For each: the layout's panels are on the page, the data source's topics include the layout's, no panel shows
 its error boundary and no error alert is raised, both 3D panels' canvases are not blank (their pixels vary),
@@ -274,6 +275,7 @@ def check_page(page: Any, url: str, name: str, out_dir: Path, wait_s: float) -> 
         "alert_errors": [line for line in alerts_text.splitlines()
                          if any(w in line for w in ("Error", "Unsupported", "failed", "Failed"))][:20],
         "canvas_drawn": drawn,
+        "settings_text": {p: t[:1500] for p, t in settings.items()},
         "settings_errors": {p: [line for line in t.splitlines() if "rror" in line or "issing" in line][:10]
                             for p, t in settings.items()},
         "screenshot": str(shot),
@@ -332,8 +334,9 @@ def main() -> int:
                 ctx.close()
                 ws = _free_port()
                 log(f"a shake run at real time, served live on ws://127.0.0.1:{ws}")
+                # the hold before the shakes lasts a minute: the stream is on while the page loads and draws
                 cmd = [sys.executable, "-m", "twin", "run", "--scenario", "shake", "--realtime", "--foxglove",
-                       str(ws), "--duration", "120", "-q"]  # fmt: skip
+                       str(ws), "--set", "steps.3.duration_s=60", "--duration", "120", "-q"]  # fmt: skip
                 live = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL)
                 try:
                     time.sleep(6.0)

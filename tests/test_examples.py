@@ -18,6 +18,8 @@ EXPECT = {
         "wide_noise/cautious    2 trials",  # evaluated by the worker processes too
     ],
     "sweep.py": ["| grasp.cf_target | seed | held |", "| 0.4 | 0 | True |"],
+    "gym_policy.py": ["chosen: closes only, cf target 0.25", "on held-out trials (100, 101, 102), 0 dropped",
+                      "policy:controllers.policy:cf_policy"],
 }
 
 

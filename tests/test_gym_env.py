@@ -25,10 +25,12 @@ methods:
   - {estimator: field, controller: oracle}
 base: [pick_cup]
 objects: [cup]
+wet: {probability: 0.0}
 mass_step: {probability: 0.0}
 shake: {probability: 0.0}
+event_time_s: [3.0, 3.5]
 hold_s: 2.0
-duration_s: 8
+duration_s: 10
 figures: []
 """
 
@@ -64,15 +66,21 @@ def test_gymnasiums_checker_passes(suite: str) -> None:
 def test_a_seed_reproduces_its_trial_and_the_reward_tells_gentle_from_dropped(suite: str) -> None:
     env = gym.make("GentleGrasp-v0", suite=suite)
     try:
-        a_obs, a_rew, a_info, a_term = _episode(env, CfPolicy(), 4)
-        b_obs, b_rew, _, _ = _episode(env, CfPolicy(), 4)
-        assert len(a_obs) == len(b_obs) and all(np.array_equal(x, y) for x, y in zip(a_obs, b_obs, strict=True))
+        a_obs, a_rew, a_info, a_term = _episode(env, CfPolicy(opens=False), 4)
+        b_obs, b_rew, _, _ = _episode(env, CfPolicy(opens=False), 4)
+        assert len(a_obs) == len(b_obs)
+        assert all(np.array_equal(x, y) for x, y in zip(a_obs, b_obs, strict=True))
         assert a_rew == b_rew
-        assert not a_term and a_info["held"] and a_info["oracle_grip_ratio"] > 0
-        assert a_info["trial"]["seed"] == env.unwrapped._trial.seed
+        # put down and let go at the end, never dropped
+        assert not a_term and a_info["dropped"] is False and a_info["oracle_grip_ratio"] > 0
+        assert a_info["trial"]["trial_seed"] == env.unwrapped._trial.seed
+        # a policy that squeezes to 2 N holds too, and scores lower
+        fn, gentle = OBSERVATION_FIELDS.index("normal_force_n"), CfPolicy(opens=False)
+        _, f_rew, _, f_term = _episode(env, lambda o: 0.5 if 0.0 < o[fn] < 2.0 else gentle(o), 4)
+        assert not f_term and sum(f_rew) < sum(a_rew) - 0.5
         # open as soon as the object is up: it drops, the episode ends, and the return says so
-        lift = OBSERVATION_FIELDS.index("phase_hold")
-        d_obs, d_rew, d_info, d_term = _episode(env, lambda o: -1e3 if o[lift] > 0.5 else CfPolicy()(o), 4)
+        hold, keep = OBSERVATION_FIELDS.index("phase_hold"), CfPolicy(opens=False)
+        d_obs, d_rew, d_info, d_term = _episode(env, lambda o: -1e3 if o[hold] > 0.5 else keep(o), 4)
         assert d_term and d_info["dropped"] and sum(d_rew) < sum(a_rew) - 5.0
         assert len(d_obs) < len(a_obs)
     finally:
@@ -94,8 +102,6 @@ def test_the_policy_runs_as_a_controller_on_the_twin_and_on_the_rig(tmp_path: Pa
 
 def test_a_policy_that_is_not_one_is_refused_when_the_command_is_parsed(capsys) -> None:
     for spec in ("policy:no_such_module_xyz:act", "policy:controllers.policy:OBSERVATION_FIELDS", "policy:x"):
-        with pytest.raises(SystemExit) as e:
-            main(["run", "--scenario", "pick_cup", "--controller", spec, "-q"])
-        assert e.value.code == 2
+        assert main(["run", "--scenario", "pick_cup", "--controller", spec, "-q"]) == 2
         err = capsys.readouterr().err.strip().splitlines()[-1]
         assert "controller" in err and len(err) < 300

@@ -29,10 +29,12 @@ methods:
   - {estimator: paper, controller: paper}
 base: [pick_cup]
 objects: [cup, kiwifruit]
+wet: {probability: 0.0}
 mass_step: {probability: 0.0}
 shake: {probability: 0.0}
+event_time_s: [3.0, 3.5]
 hold_s: 2.0
-duration_s: 8
+duration_s: 10
 figures: []
 """
 

@@ -17,10 +17,12 @@ the ordinary closed loop: the sequencer's phases, the estimator (``estimator``),
   limit; the controller's safety limits apply (force cap, opening range). It acts in the regulated phases
   (load, lift, hold, replace); elsewhere the sequencer's phase logic runs and the action is ignored.
 * **Reward** (scored with the twin's truth, as the evaluation scores): in the holding phases (lift, hold,
-  replace), ``+hold_reward`` per tick the object is held, minus ``force_penalty`` times how far the grip's
+  replace), per tick the object is held ``+hold_reward`` minus ``force_penalty`` times how far the grip's
   ratio to the least force that holds exceeds the oracle's on the same trial
-  (``max(0, ratio / oracle_ratio - 1)``; the oracle runs once per trial at reset, its result cached); and
-  ``-drop_penalty`` when the object drops, which ends the episode.
+  (``max(0, ratio / oracle_ratio - 1)``; the oracle runs once per trial at reset, its result cached), so
+  that with the defaults a tick held at twice the oracle's grip scores 0 and a gentler one more; per tick
+  it is not held (slid out of the fingers, or never lifted) ``-drop_penalty / 30``; and ``-drop_penalty``
+  when it drops, which ends the episode.
 * **End**: ``terminated`` on a drop; ``truncated`` when the trial's time is up.
 
 The same policy runs as a controller on any backend, the rig included: ``--controller
@@ -32,12 +34,12 @@ from __future__ import annotations
 import math
 import queue
 import threading
-from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from msgspec.structs import replace
 
 from controllers.policy import OBSERVATION_FIELDS, PolicyController
 from twin.errors import TwinError
@@ -212,12 +214,14 @@ class GentleGraspEnv(gym.Env[np.ndarray, np.ndarray]):
         obs = value if kind == "obs" else self._obs  # what the tick after the action shows
         reward = 0.0
         if self._phase(obs) in _HOLDING:
-            if truth.held:
+            if not truth.held:  # lost (slid out, or never lifted): as bad as a drop within a second
+                reward -= self.drop_penalty / 30.0
+            else:
                 reward += self.hold_reward
-            need = truth.min_normal_force_n
-            fn = float(obs[OBSERVATION_FIELDS.index("normal_force_n")])
-            if self._oracle_now and need and need > 0 and fn > 0:
-                reward -= self.force_penalty * max(0.0, (fn / need) / self._oracle_now - 1.0)
+                need = truth.min_normal_force_n
+                fn = float(obs[OBSERVATION_FIELDS.index("normal_force_n")])
+                if self._oracle_now and need and need > 0 and fn > 0:
+                    reward -= self.force_penalty * max(0.0, (fn / need) / self._oracle_now - 1.0)
         terminated = bool(truth.dropped)
         if terminated:
             reward -= self.drop_penalty

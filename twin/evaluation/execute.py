@@ -240,62 +240,65 @@ def run_ray(
             "--ray needs Ray, an optional extra: pip install 'gentle-grasp[ray]' "
             "(or pip install 'ray[default]')"
         ) from None
+    stage = tempfile.TemporaryDirectory(prefix="gentle_grasp_ray_")
     started = False
-    if not ray.is_initialized():
-        kw: dict[str, Any] = {"ignore_reinit_error": True, "log_to_driver": False}
-        if address == "local":
-            kw.update(num_cpus=workers or os.cpu_count(), include_dashboard=False)
-        else:
-            kw["address"] = address
-        try:
-            ray.init(**kw)
-        except Exception as e:  # connection refused, bad address, cannot start a local instance
-            raise TwinError(
-                f"--ray {brief(address, quote=False)}: could not start/connect to Ray: {type(e).__name__}: "
-                f"{brief(str(e), limit=300, quote=False)}"
-            ) from None
-        started = True
     try:
-        with tempfile.TemporaryDirectory(prefix="gentle_grasp_ray_") as stage:
-            dirs = ray_env.stage_code(Path(stage))
-            fingerprint = ray_env.code_fingerprint(dirs)
-            pins = ray_env.dependency_pins()
-            env = ray_env.runtime_env(dirs, pins, pip=pip)
-            ray.cloudpickle.register_pickle_by_value(ray_env)  # a worker need not import twin to report
+        dirs = ray_env.stage_code(Path(stage.name))
+        fingerprint = ray_env.code_fingerprint(dirs)
+        pins = ray_env.dependency_pins()
+        if not ray.is_initialized():  # the job's runtime environment ships the staged code to every worker
+            kw: dict[str, Any] = {"ignore_reinit_error": True, "log_to_driver": False,
+                                  "runtime_env": ray_env.runtime_env(dirs, pins, pip=pip)}  # fmt: skip
+            if address == "local":
+                kw.update(num_cpus=workers or os.cpu_count(), include_dashboard=False)
+            else:
+                kw["address"] = address
             try:
-                report = ray.remote(num_cpus=1, max_retries=0)(ray_env.worker_report)
-                nodes = [n for n in ray.nodes() if n.get("Alive") and n.get("Resources", {}).get("CPU", 0)]
-                refs = [report.options(runtime_env=env, scheduling_strategy=NodeAffinitySchedulingStrategy(
-                    n["NodeID"], soft=False)).remote(pins) for n in nodes]  # fmt: skip
-                reports = ray.get(refs)
-            finally:
-                ray.cloudpickle.unregister_pickle_by_value(ray_env)
-            bad = []
-            for node, r in zip(nodes, reports, strict=True):
-                r["problems"] = ray_env.mismatches(r, fingerprint, pins)
-                if checks is not None:
-                    checks.append(r)
-                if r["problems"]:
-                    bad.append(f"node {node.get('NodeManagerAddress', '?')} ({r['python']}): "
-                               + "; ".join(r["problems"][:4]))  # fmt: skip
-            if bad:
-                hint = "" if pip else " (--ray-pip asks Ray to install the driver's versions)"
-                why = " | ".join(bad[:4])
-                raise TwinError(f"the Ray workers cannot run the driver's evaluation: {why}{hint}")
-            if tasks:
-                plugins = tasks[0].get("plugins", ())
-                names: Any = ray.remote(num_cpus=1)(registered_names).options(runtime_env=env)
-                check_methods([t["method"] for t in tasks], ray.get(names.remote(plugins)), "the Ray workers")
-            remote = ray.remote(num_cpus=1, max_retries=1)(run_task).options(runtime_env=env)
-            pending = [remote.remote(t) for t in tasks]
-            results = []
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
-                for ref in done:
-                    r = ray.get(ref)
-                    on_result(r)
-                    results.append(r)
-            return results
+                ray.init(**kw)
+            except Exception as e:  # connection refused, bad address, cannot start a local instance
+                raise TwinError(
+                    f"--ray {brief(address, quote=False)}: could not start/connect to Ray: "
+                    f"{type(e).__name__}: {brief(str(e), limit=300, quote=False)}"
+                ) from None
+            started = True
+        ray.cloudpickle.register_pickle_by_value(ray_env)  # a worker need not import twin to report
+        try:
+            report = ray.remote(num_cpus=1, max_retries=0)(ray_env.worker_report)
+            nodes = [n for n in ray.nodes() if n.get("Alive") and n.get("Resources", {}).get("CPU", 0)]
+            on = [NodeAffinitySchedulingStrategy(n["NodeID"], soft=False) for n in nodes]
+            refs = [report.options(scheduling_strategy=strategy).remote(pins) for strategy in on]
+            reports = ray.get(refs)
+        finally:
+            ray.cloudpickle.unregister_pickle_by_value(ray_env)
+        bad = []
+        for node, r in zip(nodes, reports, strict=True):
+            r["problems"] = ray_env.mismatches(r, fingerprint, pins)
+            if checks is not None:
+                checks.append(r)
+            if r["problems"]:
+                bad.append(f"node {node.get('NodeManagerAddress', '?')} ({r['python']}): "
+                           + "; ".join(r["problems"][:4]))  # fmt: skip
+        if bad:
+            hint = "" if pip else " (--ray-pip asks Ray to install the driver's versions)"
+            if not started:
+                hint += "; Ray was initialized before the evaluation, without its runtime environment"
+            why = " | ".join(bad[:4])
+            raise TwinError(f"the Ray workers cannot run the driver's evaluation: {why}{hint}")
+        if tasks:
+            plugins = tasks[0].get("plugins", ())
+            names: Any = ray.remote(num_cpus=1)(registered_names)
+            check_methods([t["method"] for t in tasks], ray.get(names.remote(plugins)), "the Ray workers")
+        remote = ray.remote(num_cpus=1, max_retries=1)(run_task)
+        pending = [remote.remote(t) for t in tasks]
+        results = []
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                r = ray.get(ref)
+                on_result(r)
+                results.append(r)
+        return results
     finally:
         if started:
             ray.shutdown()
+        stage.cleanup()

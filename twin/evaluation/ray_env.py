@@ -35,13 +35,23 @@ def _files(root: Path) -> Iterable[Path]:
 
 
 def code_fingerprint(dirs: Iterable[Path]) -> str:
-    """sha256 over every file of the package directories (relative path and bytes), caches left out."""
+    """sha256 over every file of the package directories (relative path and bytes; caches, and the URDF
+    copy a wheel keeps in ``twin/urdf/``, left out), then over the URDFs this interpreter loads (from the
+    checkout or from the package): the same code and robot description give the same fingerprint,
+    wherever they were imported from."""
+    from twin.resources import URDF_NAMES, urdf_path
+
     h = hashlib.sha256()
     for d in dirs:
         for p in _files(d):
-            h.update(f"{d.name}/{p.relative_to(d).as_posix()}\0".encode())
+            rel = p.relative_to(d).as_posix()
+            if d.name == "twin" and rel.startswith("urdf/"):
+                continue
+            h.update(f"{d.name}/{rel}\0".encode())
             h.update(p.read_bytes())
             h.update(b"\0")
+    for name in URDF_NAMES:
+        h.update(f"urdf/{name}\0".encode() + urdf_path(name).read_bytes() + b"\0")
     return h.hexdigest()
 
 

@@ -12,7 +12,9 @@ encoding and writing on its own thread). For each recorder: the file's bytes; th
 costs the control thread (mean, p99); the loop's wall time against the run without a recorder, per tick
 (the whole cost the loop sees, the writer thread's share of the interpreter included; the loop runs flat
 out here, so this is an upper bound of what a 30 Hz loop that sleeps between ticks sees); the time the
-recorder takes to finish after the run. Then each file is read back: with Python's ``mcap`` (every tick
+recorder takes to finish after the run. Then ``--realtime-s`` of the scenario at its own 30 Hz pace, with
+and without the recorder: the tick's compute time (frames to command, p50 and p99), where the recorder's
+thread does its work between the ticks. Then each file is read back: with Python's ``mcap`` (every tick
 present, every tactile array equal bit for bit to what the loop consumed) and with the TypeScript
 reference reader ``@mcap/core`` from npm, which decodes the protobuf channels with protobufjs from the
 schemas in the file (benchmarks/mcap_js; installed once with npm into ~/.cache/gentle-grasp).
@@ -44,7 +46,7 @@ JS_DIR = HERE / "mcap_js"
 
 
 def run_once(scenario: str, duration_s: float | None, path: Path | None, *, full_precision: bool = False,
-             **recorder: Any) -> dict[str, Any]:  # fmt: skip
+             pacing: str = "fast", **recorder: Any) -> dict[str, Any]:  # fmt: skip
     import twin.sim.backend as sim_backend
     from twin.backend import make_backend
     from twin.recording import Recorder
@@ -56,7 +58,7 @@ def run_once(scenario: str, duration_s: float | None, path: Path | None, *, full
     backend.configure(backend_config(sc, seed=sc.seed, headless=True))
     precision = sim_backend.at_sensor_precision
     if full_precision:  # the frames as the twin computes them, before they were put on the sensor's grid
-        sim_backend.at_sensor_precision = dict
+        sim_backend.at_sensor_precision = lambda frame: dict(frame)
     seen: list[tuple[dict[str, Any], ...]] = []
     calls: list[float] = []
     rec = Recorder(path, **recorder) if path is not None else None
@@ -72,7 +74,8 @@ def run_once(scenario: str, duration_s: float | None, path: Path | None, *, full
 
     try:
         t0 = time.perf_counter()
-        result = Runner(backend, sc, seed=sc.seed, duration_s=duration_s, sinks=[timed, keep]).run()
+        result = Runner(backend, sc, seed=sc.seed, duration_s=duration_s, sinks=[timed, keep],
+                        pacing=pacing).run()  # type: ignore[arg-type]
         loop_s = time.perf_counter() - t0
     finally:
         backend.close()
@@ -82,7 +85,10 @@ def run_once(scenario: str, duration_s: float | None, path: Path | None, *, full
         rec.close()
     finish_s = time.perf_counter() - t1
     c = np.array(calls) * 1e3
+    compute = np.array([r["compute_ms"] for r in result.rows])
     return {
+        "compute_ms_p50": float(np.percentile(compute, 50)),
+        "compute_ms_p99": float(np.percentile(compute, 99)),
         "ticks": len(result.rows),
         "loop_s": loop_s,
         "finish_s": finish_s,
@@ -152,6 +158,8 @@ def main() -> int:
     ap.add_argument("--scenario", default="cup_watering")
     ap.add_argument("--duration", type=float, default=None, help="run time [s] (default: the scenario's)")
     ap.add_argument("--no-js", action="store_true", help="skip the @mcap/core check")
+    ap.add_argument("--realtime-s", type=float, default=8.0,
+                    help="also run this long at real time, with and without the recorder (0: not)")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench_recording_"))
     try:
@@ -192,6 +200,21 @@ def main() -> int:
         res["bytes_ratio"] = new["bytes"] / full["bytes"]
         res["bytes_ratio_same_frames"] = new["bytes"] / ref["bytes"]
         res["call_ms_ratio"] = new["call_ms_mean"] / full["call_ms_mean"]
+        # at the loop's own pace (30 Hz, sleeping between ticks), where the recorder's thread works in the
+        # gaps: the tick's compute time (frames to command) with and without it
+        rt = args.realtime_s
+        if rt > 0:
+            rt_bare = run_once(args.scenario, rt, None, pacing="realtime")
+            rt_rec = run_once(args.scenario, rt, tmp / "rt.mcap", pacing="realtime")
+            res["realtime"] = {"duration_s": rt, "ticks": rt_rec["ticks"],
+                               "compute_ms_p50": [rt_bare["compute_ms_p50"], rt_rec["compute_ms_p50"]],
+                               "compute_ms_p99": [rt_bare["compute_ms_p99"], rt_rec["compute_ms_p99"]],
+                               "call_ms_mean": rt_rec["call_ms_mean"],
+                               "call_ms_p99": rt_rec["call_ms_p99"]}  # fmt: skip
+            print(f"realtime {rt:g} s: tick compute p50 {rt_bare['compute_ms_p50']:.2f} -> "
+                  f"{rt_rec['compute_ms_p50']:.2f} ms, p99 {rt_bare['compute_ms_p99']:.2f} -> "
+                  f"{rt_rec['compute_ms_p99']:.2f} ms without -> with the recorder; hand-over "
+                  f"{rt_rec['call_ms_mean']:.3f} ms (p99 {rt_rec['call_ms_p99']:.3f})")  # fmt: skip
         res["targets"] = {
             "bytes_at_most_a_fifth": res["bytes_ratio"] <= 0.2,
             "control_thread_at_most_0.5_ms_per_tick": res["compact"]["call_ms_mean"] <= 0.5,

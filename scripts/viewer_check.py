@@ -224,7 +224,7 @@ def _settings_text(page: Any, panel: str) -> str:
     """The panel's settings tree as the left sidebar shows it (where a 3D panel reports its layers' and
     topics' errors)."""
     with contextlib.suppress(Exception):
-        page.get_by_test_id("panel-left").click(timeout=3000)
+        page.get_by_test_id("panel-settings-left").click(timeout=3000)
     with contextlib.suppress(Exception):
         page.locator(f'[data-testid="panel-mouseenter-container {panel}"]').click(position={"x": 60, "y": 8},
                                                                                  timeout=5000)  # fmt: skip

@@ -98,7 +98,8 @@ def test_live_views_wait_for_a_viewer_until_ctrl_c(tmp_path: Path) -> None:
                      "--foxglove", "0", "--linger"])  # fmt: skip
     for cmd in cmds:
         p = subprocess.Popen([sys.executable, "-m", "twin", *cmd], stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)  # fmt: skip
+                             stderr=subprocess.PIPE, text=True,  # Ctrl-C even when the tests ignore it
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
         time.sleep(6.0)  # well past the one-second run or replay: it is still up
         assert p.poll() is None, (cmd, p.communicate())
         p.send_signal(signal.SIGINT)

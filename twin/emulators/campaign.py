@@ -293,6 +293,10 @@ def run_case(kind: str, phase: str, *, out: Path, scenario: str = SCENARIO, seed
     return case
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _process_case(case: Case, kind: str, *, scenario: str, seed: int, record: Path) -> None:
     """The loop in a process of its own (``python -m twin rig``) against emulators served here, signalled
     in the hold; what the twin does after it is gone."""
@@ -308,7 +312,10 @@ def _process_case(case: Case, kind: str, *, scenario: str, seed: int, record: Pa
     rig_yaml.write_text(yaml.safe_dump(ems.rig_config()))
     cmd = [sys.executable, "-m", "twin", "rig", str(rig_yaml), "--scenario", scenario, "--seed", str(seed),
            "--i-understand-the-robot-will-move", "--record", str(record), "-q"]  # fmt: skip
-    child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # Ctrl-C as an operator's terminal delivers it, even when this campaign runs where SIGINT is ignored
+    # (nohup, a background job), which its children would inherit
+    child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                             preexec_fn=_default_sigint)  # fmt: skip
     try:
         # the hold: held by the twin's truth for a second, well into it
         deadline = time.monotonic() + 60.0

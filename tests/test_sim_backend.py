@@ -8,7 +8,7 @@ import pytest
 
 from controllers import grasp_contact
 from controllers.robotiq_units import width_mm_to_position
-from twin.backend import ArmMotion, Command, GripperRequest, Observation, make_backend
+from twin.backend import ArmMotion, Command, GripperRequest, Observation, at_sensor_precision, make_backend
 from twin.errors import TwinConfigError, UnknownBackendError
 from twin.resources import urdf_path
 from twin.sim.backend import _R_PAD_G, SimBackend
@@ -318,7 +318,8 @@ def test_ur5e_urdf_matches_the_official_dh_and_ik_reaches_the_tcp():
 @pytest.mark.parametrize("noise", [(0.002, 0.001), (0.002, 0.0), (0.0, 0.001)])
 def test_a_frame_is_the_noise_free_field_plus_one_normal_draw_per_array(kernel, noise):
     """The twin draws a frame's noise in one call; the frame is what a Generator.normal call per
-    array (each pad's forces, then its displacements) added to the patch's arrays gives, bit for bit."""
+    array (each pad's forces, then its displacements) added to the patch's arrays gives, put on the
+    sensor's grid, bit for bit."""
     sf, sd = noise
     be = _backend(object="cup", tactile_kernel=kernel, sensor_noise_n=sf, displacement_noise_mm=sd,
                   update_arm_ik=False)  # fmt: skip
@@ -333,13 +334,15 @@ def test_a_frame_is_the_noise_free_field_plus_one_normal_draw_per_array(kernel, 
             force = force + ref_rng.normal(0.0, sf, size=force.shape)
         if sd > 0:
             disp = disp + ref_rng.normal(0.0, sd, size=disp.shape)
-        np.testing.assert_array_equal(frame["3D_Forces"], force)
-        np.testing.assert_array_equal(frame["3D_Displacements"], disp)
-        np.testing.assert_array_equal(frame["3D_Normals"], normals)
-        np.testing.assert_array_equal(frame["3D_Positions"], be.patch.ref_mm + disp)
-        np.testing.assert_array_equal(frame["3D_ResultantForce"], force.sum(axis=0, keepdims=True))
-        moment = np.cross(be.patch.ref_mm + disp, force).sum(axis=0)
-        np.testing.assert_allclose(frame["3D_ResultantMoment"][0], moment, atol=1e-12)
+        moment = np.cross(be.patch.ref_mm + disp, force).sum(axis=0, keepdims=True)
+        # what the sensor reports: the field on its grid, the resultants at float32 precision
+        want = at_sensor_precision({
+            "3D_Forces": force, "3D_Displacements": disp, "3D_Normals": normals,
+            "3D_Positions": be.patch.ref_mm + disp, "3D_ResultantForce": force.sum(axis=0, keepdims=True),
+        })  # fmt: skip
+        for key, value in want.items():
+            np.testing.assert_array_equal(frame[key], value, err_msg=key)
+        np.testing.assert_allclose(frame["3D_ResultantMoment"], moment, rtol=1e-6, atol=1e-9)
     # the stream moves on by exactly those draws
     assert be._rng.bit_generator.state == ref_rng.bit_generator.state
     be.close()

@@ -146,3 +146,69 @@ def test_the_evaluation_table_fits_an_80_column_terminal() -> None:
     text = terminal_table(rows)
     assert max(len(line) for line in text.splitlines()) <= 80
     assert "field/catch grasp.contact_~" in text and "2.35  2.31   6.3  28.8" in text
+
+
+def test_the_paper_stack_is_one_flag_away(tmp_path: Path) -> None:
+    out = tmp_path / "s.json"
+    rc = main(["run", "--scenario", "pick_cup", "--fast", "--headless", "--duration", "1", "--stack", "paper",
+               "--summary", str(out), "-q"])  # fmt: skip
+    s = json.loads(out.read_text())
+    assert rc == 0 and (s["estimator"], s["controller"]) == ("paper", "paper")
+    # an explicit name wins over the preset
+    rc = main(["run", "--scenario", "pick_cup", "--fast", "--headless", "--duration", "1", "--stack", "paper",
+               "--controller", "catch", "--summary", str(out), "-q"])  # fmt: skip
+    s = json.loads(out.read_text())
+    assert rc == 0 and (s["estimator"], s["controller"]) == ("paper", "catch")
+
+
+def test_names_are_refused_before_the_simulator_loads_and_the_rig_offers_no_truth_controller() -> None:
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys\nfrom twin.cli import main\n"
+        "try:\n    rc = main(sys.argv[1:])\nexcept SystemExit as e:\n    rc = e.code\n"
+        "print(rc, 'pybullet' in sys.modules)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", probe, "run", "--estimator", "nope"], capture_output=True,
+                       text=True, timeout=60)  # fmt: skip
+    assert r.stdout.split() == ["2", "False"]
+    err = [line for line in r.stderr.splitlines() if line.strip() and not line.startswith("usage")]
+    assert len(err) == 1 and "nope" in err[0], r.stderr
+    r = subprocess.run([sys.executable, "-m", "twin", "rig", "--help"], capture_output=True, text=True,
+                       timeout=60)  # fmt: skip
+    text = " ".join(r.stdout.split())
+    assert r.returncode == 0 and "catch" in text
+    assert "oracle" not in text and "catch_true_mu" not in text
+    r = subprocess.run([sys.executable, "-m", "twin", "rig", "--controller", "oracle"], capture_output=True,
+                       text=True, timeout=60)  # fmt: skip
+    assert r.returncode == 2 and "oracle" in r.stderr
+
+
+def test_setup_installs_only_when_an_extra_is_new(tmp_path: Path) -> None:
+    """scripts/setup.sh against a stand-in interpreter that logs what it is asked: one marker knows the
+    extras installed, so a request for fewer installs nothing and a new one installs the union."""
+    import shutil
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    (tmp_path / "scripts").mkdir()
+    for name in ("scripts/setup.sh", "pyproject.toml", "setup.py"):
+        shutil.copy(root / name, tmp_path / name)
+    log = tmp_path / "calls.log"
+    bin_dir = tmp_path / ".venv" / "bin"
+    bin_dir.mkdir(parents=True)
+    (bin_dir / "python").write_text(f'#!/bin/sh\necho "$*" >> {log}\n')
+    (bin_dir / "python").chmod(0o755)
+
+    def setup(*extras: str) -> list[str]:
+        log.write_text("")
+        subprocess.run(["bash", "scripts/setup.sh", *extras], cwd=tmp_path, check=True, capture_output=True,
+                       timeout=60)  # fmt: skip
+        return [line for line in log.read_text().splitlines() if line.startswith("-m pip install -q -e")]
+
+    assert setup("hardware", "ray") == ["-m pip install -q -e .[dev,hardware,ray]"]
+    assert setup() == [] and setup("ray") == []  # sim.sh after test.sh: nothing to install
+    assert setup("foxglove") == ["-m pip install -q -e .[dev,foxglove,hardware,ray]"]
+    marker = (tmp_path / ".venv" / ".installed").read_text().split()
+    assert marker[1:] == ["dev", "foxglove", "hardware", "ray"]

@@ -503,3 +503,19 @@ def test_hardware_recordings_log_in_epoch_time_and_keep_run_time_in_the_messages
             assert t0 - 1.0 < log_s < _time.time() + 1.0
         else:
             assert log_s == pytest.approx(msgs[-1][1]["time_s"], abs=1e-6)
+
+
+def test_recording_frame_keeps_every_field(recorded):
+    """The DataFrame of a topic has the strings, lists and nested fields the messages carry."""
+    from twin.api import recording_frame
+
+    path, result, _ = recorded
+    ctl = recording_frame(path, "/controller")
+    assert len(ctl) == len(result.rows)
+    assert list(ctl["phase"]) == [r["phase"] for r in result.rows]
+    assert any(len(e) for e in ctl["events"]) and all(isinstance(e, list) for e in ctl["events"])
+    cmd = recording_frame(path, "/command")
+    assert {"gripper_POS", "gripper_SPE", "gripper_FOR"} <= set(cmd.columns)
+    assert cmd["gripper_POS"].dropna().between(0, 255).all() and cmd["gripper_POS"].nunique() > 1
+    contact = recording_frame(path, "/contact")
+    assert {"sensors_0_normal_force_n", "sensors_1_normal_force_n"} <= set(contact.columns)

@@ -14,8 +14,9 @@ demand, not in CI; later runs reuse the build. Then, with the app served on loop
    ``?ds=foxglove-websocket&ds.url=...``.
 
 For each: the layout's panels are on the page, the data source's topics include the layout's, no panel shows
-its error boundary and no error alert is raised, both 3D panels' canvases are not blank (their pixels vary),
-and a screenshot goes to ``--out``. Prints one line per check; the last line is JSON; exit 1 if a check fails.
+its error boundary and no alert is raised (a warning included), both 3D panels' canvases are not blank
+(their pixels vary), and a screenshot goes to ``--out``. Prints one line per check; the last line is JSON;
+exit 1 if a check fails.
 Needs Debian's chromium and Python playwright (the dev extra); node >= 20 with corepack.
 """
 
@@ -207,6 +208,14 @@ _PAGE_STATE = """() => {
 }"""
 
 
+def _alerts(sidebar_text: str) -> list[str]:
+    """The alerts Lichtblick's alerts sidebar lists (its text after the tab names)."""
+    if not sidebar_text:
+        return ["(the alerts sidebar could not be read)"]
+    body = sidebar_text.split("Layouts", 1)[-1].strip()
+    return [] if body == "No alerts found" else [line for line in body.splitlines() if line.strip()][:20]
+
+
 def _canvas_drawn(page: Any, panel: str, out: Path) -> float:
     """The share of a 3D panel's pixels that differ from its background (its most common grey) by more
     than 40 levels: 0 for an empty scene, whose grid alone stays within that."""
@@ -272,20 +281,21 @@ def check_page(page: Any, url: str, name: str, out_dir: Path, wait_s: float) -> 
         "panel_errors": state["panelErrors"],
         "topics_seen": [t for t in needed if t in topics_text],
         "alerts_text": alerts_text[:2000],
-        "alert_errors": [line for line in alerts_text.splitlines()
-                         if any(w in line for w in ("Error", "Unsupported", "failed", "Failed"))][:20],
+        # every alert counts, a warning too ("High frequency topics detected"): the sidebar's text after
+        # its tab names is "No alerts found" or the alerts
+        "alerts": _alerts(alerts_text),
         "canvas_drawn": drawn,
         "settings_text": {p: t[:1500] for p, t in settings.items()},
         "settings_errors": {p: [line for line in t.splitlines() if "rror" in line or "issing" in line][:10]
                             for p, t in settings.items()},
         "screenshot": str(shot),
     }
-    result["ok"] = (result["panels_ok"] and result["panel_errors"] == 0 and not result["alert_errors"]
+    result["ok"] = (result["panels_ok"] and result["panel_errors"] == 0 and not result["alerts"]
                     and len(result["topics_seen"]) == len(needed)
                     and all(v > 0.002 for v in drawn.values())
                     and not any(result["settings_errors"].values()))  # fmt: skip
     log(f"{name}: panels {'ok' if result['panels_ok'] else state['panels']}, "
-        f"panel errors {result['panel_errors']}, alert errors {len(result['alert_errors'])}, "
+        f"panel errors {result['panel_errors']}, alerts {len(result['alerts'])}, "
         f"topics {len(result['topics_seen'])}/{len(needed)}, 3D panels drawn {drawn}, "
         f"settings errors {result['settings_errors']}: "
         f"{'ok' if result['ok'] else 'FAILED'}")  # fmt: skip

@@ -73,3 +73,45 @@ def test_the_live_view_refuses_a_non_loopback_address() -> None:
 
     with pytest.raises(TwinError, match="loopback only"):
         FoxgloveLive(host="0.0.0.0", port=0)
+
+
+def test_a_client_that_joins_late_gets_the_robot_model() -> None:
+    """The URDFs are sent again when a client subscribes to them, so the 3D panels draw the robot for a
+    viewer that connects in the middle of a run."""
+    import time
+
+    import websockets
+
+    live = FoxgloveLive(port=0)
+    sc = load_scenario("pick_cup")
+    backend = make_backend("sim")
+    backend.configure(backend_config(sc, seed=0, headless=True))
+    done = threading.Event()
+    t = threading.Thread(target=lambda: (Runner(backend, sc, seed=0, pacing="realtime", duration_s=3.0,
+                                                sinks=[live]).run(), done.set()), daemon=True)  # fmt: skip
+    t.start()
+
+    async def client() -> dict:
+        url = f"ws://127.0.0.1:{live.port}"
+        async with websockets.connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"]) as ws:
+            channels: dict[str, dict] = {}
+            while "/robot_description/arm" not in channels:
+                m = json.loads(await asyncio.wait_for(ws.recv(), 5))
+                if m.get("op") == "advertise":
+                    channels.update({c["topic"]: c for c in m["channels"]})
+            cid = channels["/robot_description/arm"]["id"]
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 3, "channelId": cid}]}))
+            while True:
+                m = await asyncio.wait_for(ws.recv(), 5)
+                if isinstance(m, bytes) and m[0] == 1 and struct.unpack_from("<I", m, 1)[0] == 3:
+                    return json.loads(m[13:])
+
+    try:
+        time.sleep(1.0)  # the run's first ticks, and its first sending of the URDFs, are past
+        assert live.messages_sent > 0
+        description = asyncio.run(client())
+    finally:
+        done.wait(10)
+        live.close()
+        backend.close()
+    assert "<robot" in description["data"] and "ur5e" in description["data"].lower()

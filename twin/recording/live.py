@@ -2,23 +2,49 @@
 the foxglove-sdk (``pip install 'gentle-grasp[foxglove]'``; imported here, lazily), beside the viser
 dashboard. The channels are a recording's, with the same schemas (the project's and Foxglove's own types:
 :mod:`twin.recording.foxglove`), so the layout in docs/foxglove_layout.json works live as on a file.
+The robot descriptions are sent at the first tick and again whenever a client subscribes to them (a
+client that joins late gets no earlier message), so the 3D panels draw the robot for any viewer.
 Connect Foxglove to ``ws://HOST:PORT``. The server authenticates nobody, so it listens on loopback
 only; reach it from elsewhere through an SSH tunnel.
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import threading
 from typing import Any
 
 from twin.errors import TwinError, brief
 from twin.offthread import OffThread
+from twin.recording.foxglove import ROBOT_DESCRIPTIONS
 from twin.recording.writer import TickEncoder, channel_spec
+from twin.resources import urdf_path
 from twin.validate import is_loopback_host
 
 __all__ = ["FoxgloveLive"]
 
 log = logging.getLogger(__name__)
+
+
+class _Subscriptions:
+    """The server's listener: a client subscribing to a robot description asks for that description to be
+    sent again (the SDK keeps no message for a client that joins late; the next tick's sender does it)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._due = set(ROBOT_DESCRIPTIONS)
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        if channel.topic in ROBOT_DESCRIPTIONS:
+            with self._lock:
+                self._due.add(channel.topic)
+
+    def take_due(self) -> set[str]:
+        """The descriptions to send now (each once, however many subscriptions asked)."""
+        with self._lock:
+            due, self._due = self._due, set()
+        return due
 
 
 class FoxgloveLive:
@@ -35,8 +61,10 @@ class FoxgloveLive:
                 f"--foxglove needs the foxglove-sdk ({e}); pip install 'gentle-grasp[foxglove]'"
             ) from None
         self._foxglove = foxglove
+        self._subscriptions = _Subscriptions()
         try:
-            self._server = foxglove.start_server(name=name, host=host, port=port)
+            self._server = foxglove.start_server(name=name, host=host, port=port,
+                                                 server_listener=self._subscriptions)  # fmt: skip
         except Exception as e:  # the SDK raises its own error types (address in use, ...)
             raise TwinError(f"--foxglove: cannot serve on {host}:{port}: {e}") from None
         self._channels: dict[str, Any] = {}
@@ -46,6 +74,11 @@ class FoxgloveLive:
         self.messages_sent = 0
         self.ticks_dropped = 0
         self.errors = 0
+        # the URDFs, for the 3D panels' robot model: sent at the first tick and whenever a client subscribes
+        self._descriptions = {t: json.dumps({"data": urdf_path(n).read_text(encoding="utf-8")}).encode()
+                              for t, n in ROBOT_DESCRIPTIONS.items()}  # fmt: skip
+        for topic in self._descriptions:
+            self._channel(topic)
 
     @property
     def port(self) -> int:
@@ -69,6 +102,9 @@ class FoxgloveLive:
     def _send(self, snap: Any) -> None:
         t_ns = max(0, round(float(snap.time_s) * 1e9))
         try:
+            for topic in self._subscriptions.take_due():
+                self._channel(topic).log(self._descriptions[topic], log_time=t_ns)
+                self.messages_sent += 1
             for topic, data in self._encoder.encode(snap, t_ns):  # the messages a recording holds
                 self._channel(topic).log(data, log_time=t_ns)
                 self.messages_sent += 1

@@ -131,6 +131,42 @@ def test_the_robotiq_server_can_contradict_the_fingers() -> None:
         server.close()
 
 
+def test_repair_puts_every_wire_right() -> None:
+    """A sensor muted for good on a lossy link, a gripper stalled with a fault and a false OBJ: after
+    repair, frames arrive again and the gripper answers with no fault and its own OBJ."""
+    from twin.emulators.faults import repair
+    from twin.emulators.hil import free_ports
+    from twin.emulators.robotiq_server import KinematicGripperModel, RobotiqSocketServer
+    from twin.emulators.tac3d_emulator import LinkImpairment, Tac3DEmulator, synthetic_tac3d_frame
+    from twin.real.tac3d_receiver import Tac3DReceiver
+
+    port = free_ports(1)[0]
+    server = RobotiqSocketServer(KinematicGripperModel(), port=0, activation_time_s=0.0)
+    with Tac3DReceiver(port=port, bind_ip="127.0.0.1", sensors=["L"]) as rx:
+        em = Tac3DEmulator(lambda sn: synthetic_tac3d_frame(sn, press_n=1.0),
+                           targets={"L": ("127.0.0.1", port)}, init_frames=0)  # fmt: skip
+        try:
+            rx.wait_for_frame("L", timeout_s=2.0)
+            em.set_fault("L", muted=True, impairment=LinkImpairment(drop_probability=1.0))
+            server.inject_fault(0x08)
+            server.set_object_flag(1)  # "an object, the fingers opening": the fingers are at rest
+            server.set_stalled(True)
+            time.sleep(0.2)
+            held = rx.get_frame("L")
+            repair(SimpleNamespace(tac3d=em, sensors=["L"], robotiq=server))
+            f = rx.wait_for_frame("L", timeout_s=2.0, newer_than_index=held["index"])
+            assert f is not None
+            with socket.create_connection(("127.0.0.1", server.port), timeout=2.0) as s:
+                s.sendall(b"SET ACT 1\nGET FLT\nGET OBJ\n")
+                time.sleep(0.2)
+                reply = s.recv(4096)
+            assert b"FLT 00" in reply or b"FLT 0\n" in reply, reply
+            assert b"OBJ 3" in reply, reply  # the model's own again: at rest, no object
+        finally:
+            em.close()
+            server.close()
+
+
 # ---------------------------------------------------------------------------------- every kind, measured
 KINDS = [*FAULTS, *PROCESS_FAULTS]
 
@@ -208,3 +244,22 @@ def test_an_injector_that_cannot_play_a_fault_reports_it() -> None:
         inj.close()
     assert "failed" in inj.log[0][2]
     assert not [t for t in threading.enumerate() if t.name == "fault-injector" and t.is_alive()]
+
+
+@pytest.mark.skipif(not HAVE_UR_RTDE, reason="ur_rtde not installed")
+def test_the_soak_repairs_the_wires_between_grasps(tmp_path: Path) -> None:
+    """A soak of a sensor dead for good: the grasp after each one starts again (its activation needs both
+    sensors), and the process ends with the threads and sockets it began with. (Each such grasp runs its
+    16 s at the loop's rate, paced by the sensor still sending: the third begins well inside the 40 s.)"""
+    from twin.cli import main
+
+    out = tmp_path / "soak"
+    assert main(["faults", "--soak", "40", "--kinds", "left_dead", "--out", str(out), "-q"]) == 0
+    report = json.loads((out / "soak.json").read_text())
+    faults = [g["fault"] for g in report["grasps"]]
+    assert report["error"] is None and len(faults) >= 3, faults
+    assert faults[0] == "none" and all(f.startswith("left_dead@") for f in faults[1:])
+    assert all(g["held"] for g in report["grasps"]) and report["dropped"] == 0
+    assert report["end"]["threads"] == report["start"]["threads"]
+    assert report["end"]["sockets"] == report["start"]["sockets"]
+    assert "| 3 | left_dead@" in (out / "soak.md").read_text()

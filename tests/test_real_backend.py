@@ -777,3 +777,42 @@ def test_the_hold_and_the_stop_come_when_configured_after_the_last_fresh_frame(
     # in control ticks: a tick a period while the reads wait at most a period, else as the timeout allows
     assert held_at[1] - last_tick <= math.ceil(stale_s / min(period, frame_timeout_s)) + 1
     assert stopped_at[1] - held_at[1] <= math.ceil((stop_s - stale_s) / min(period, frame_timeout_s)) + 1
+
+
+class OneDeadStream(FakeStream):
+    """FakeStream whose sensor ``dead`` stops sending at ``dead_at`` while the other goes on."""
+
+    def __init__(self, clock: FakeTime, sns: tuple[str, ...], dead: str, dead_at: float) -> None:
+        super().__init__(clock, sns)
+        self.dead, self.dead_at = dead, dead_at
+
+    def wait_for_frame(
+        self, sn: str, *, timeout_s: float, newer_than_index: int | None = None
+    ) -> dict[str, Any]:
+        self.stop_at = self.dead_at if sn == self.dead else math.inf
+        return super().wait_for_frame(sn, timeout_s=timeout_s, newer_than_index=newer_than_index)
+
+    def frame_age_s(self, sn: str) -> float:
+        last = min(self.clock.now, self.dead_at) if sn == self.dead else self.clock.now
+        return self.clock.now - self.t0 - math.floor((last - self.t0) * 30.0 + 1e-9) / 30.0
+
+
+@pytest.mark.parametrize("dead", [0, 1])
+def test_a_dead_sensor_does_not_slow_the_loop(builtin_rig: Rig, dead: int) -> None:
+    """With one sensor silent for good the reads pace on the other, a frame period each, rather than
+    waiting out frame_timeout_s on the silent one every tick (counted on a fake clock: no wall time)."""
+    rig = builtin_rig
+    clock = FakeTime()
+    stream = OneDeadStream(clock, SNS, SNS[dead], dead_at=clock.now + 0.5)
+    b = rig.backend(source_factory=lambda kind, **opts: stream, clock=clock)
+    b.configure(rig.config(tactile={"frame_timeout_s": 0.1}))
+    b.activate()
+    while clock.now < stream.dead_at + 1.0:  # past the hold and the arm stop
+        b.read()
+    t0, fresh = clock.now, 0
+    for _ in range(60):
+        o = b.read()
+        fresh += o.tactile_fresh[1 - dead]
+        assert not o.tactile_fresh[dead]
+    assert b.health()["holding"] and fresh == 60
+    assert (clock.now - t0) / 60 < 1 / 30 + 0.021  # a frame period, and the 20 ms allowed the silent one

@@ -326,10 +326,10 @@ def cmd_faults(args: argparse.Namespace) -> int:
                       f"{g['threads']:.0f}, sockets {g['sockets']:.0f}  {time.monotonic() - t0:5.0f} s",
                       file=sys.stderr, flush=True)  # fmt: skip
 
-        soak = run_soak(args.soak, out=out, seed=args.seed, progress=soak_progress)
+        soak = run_soak(args.soak, out=out, seed=args.seed, kinds=args.kinds, progress=soak_progress)
         if not args.quiet:
             print((out / "soak.md").read_text(), end="")
-        return 1 if soak["dropped"] else 0
+        return 1 if soak["dropped"] or soak["error"] else 0
 
     def progress(i: int, n: int, case: Any) -> None:
         if not args.quiet:

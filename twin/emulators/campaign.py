@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import logging
 import math
 import os
 import signal
@@ -41,7 +42,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from twin.emulators.faults import FAULTS, PROCESS_FAULTS, Fault, FaultInjector
+from twin.emulators.faults import FAULTS, PROCESS_FAULTS, Fault, FaultInjector, repair
+from twin.errors import TwinError, brief
 
 __all__ = [
     "CAMPAIGN_PHASES", "CASE_PHASE_OFFSETS_S", "Case", "run_campaign", "run_case", "run_soak", "write_report",
@@ -57,6 +59,7 @@ _AT_REST_M_S, _MOVING_M_S = 0.002, 0.005
 #: the fingers opening less than this is sensor resolution, not an opening
 _OPEN_TOL_MM = 0.5
 _HOLDING = ("lift", "hold", "replace")
+logger = logging.getLogger(__name__)
 
 
 @dataclass
@@ -484,11 +487,15 @@ def run_soak(
     out: Path,
     scenario: str = SCENARIO,
     seed: int = 0,
+    kinds: Sequence[str] | None = None,
     progress: Callable[[int, dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """Repeated grasps on one set of emulators and one real backend for ``duration_s``, each with a fault
-    of a random kind (of :data:`FAULTS`) at a random time: every grasp's outcome, and this process's
-    memory, CPU, threads and sockets, sampled after each grasp (``soak.json`` and ``soak.md`` in ``out``)."""
+    of a random kind (of ``kinds``, default all of :data:`FAULTS`) at a random time, every tenth without
+    one; between grasps the wires are repaired (:func:`~twin.emulators.faults.repair`), the object put
+    back and a protective stop unlocked. Every grasp's outcome, and this process's memory, CPU, threads
+    and sockets, sampled after each grasp (``soak.json`` and ``soak.md`` in ``out``; a grasp that cannot
+    run ends the soak, with the reason as ``error``)."""
     import random
 
     import numpy as np
@@ -499,6 +506,9 @@ def run_soak(
     from twin.runner import Runner
     from twin.scenario import load_scenario
 
+    unknown = [k for k in kinds or () if k not in FAULTS]
+    if unknown:
+        raise TwinError(f"soak: not a wire fault kind: {brief(', '.join(unknown))}")
     out.mkdir(parents=True, exist_ok=True)
     rng = random.Random(seed)
     sc = load_scenario(scenario)
@@ -506,16 +516,18 @@ def run_soak(
     backend = HilRealBackend(emulators=ems)
     grasps: list[dict[str, Any]] = []
     samples: list[dict[str, float]] = []
+    error = None
     t0 = time.monotonic()
+    start = _process_stats()
     try:
         backend.configure(ems.rig_config())
         ems.serve_tactile()
         start = _process_stats()
-        kinds = sorted(FAULTS)
+        choices = sorted(kinds or FAULTS)
         while time.monotonic() - t0 < duration_s:
             # every tenth grasp, from the first, without a fault: the reference tick rate
             reference = len(grasps) % 10 == 0
-            kind = rng.choice(kinds)
+            kind = rng.choice(choices)
             at = round(rng.uniform(1.0, 5.5), 2)
             injector = FaultInjector(ems, [] if reference else [Fault(FAULTS[kind], at_s=at)])
             backend.fault_injector = injector
@@ -541,10 +553,16 @@ def run_soak(
             samples.append({"t_s": t_s, **_process_stats()})
             if progress is not None:
                 progress(len(grasps), {**g, **samples[-1]})
-            ems.reset_world()  # the object back on the table for the next grasp
-            _clear_halts(ems)  # as an operator would before the next run
-        end = _process_stats()
+            # as an operator would before the next run: the wires put right, the object back on the
+            # table, a protective stop unlocked
+            repair(ems)
+            ems.reset_world()
+            _clear_halts(ems)
+    except Exception as e:  # a grasp that could not run ends the soak; what was measured is still reported
+        error = f"grasp {len(grasps) + 1}: {type(e).__name__}: {brief(str(e), limit=300, quote=False)}"
+        logger.error("soak: %s", error)
     finally:
+        end = _process_stats()
         backend.close()
         ems.close()
     t = np.array([s["t_s"] for s in samples])
@@ -563,7 +581,7 @@ def run_soak(
         "scenario": scenario, "seed": seed, "duration_s": wall, "grasps": grasps, "samples": samples,
         "start": start, "end": end, "rss_slope_mib_per_10min": slope, "calm_tick_rate_hz_median": calm_rate,
         "fault_free_tick_rate_hz_median": ref_rate, "tick_rate_ratio": ratio,
-        "dropped": dropped, "machine": f"{os.cpu_count()} cores, {sys.platform}",
+        "dropped": dropped, "error": error, "machine": f"{os.cpu_count()} cores, {sys.platform}",
     }  # fmt: skip
     (out / "soak.json").write_text(json.dumps(report, indent=2) + "\n")
     lines = [
@@ -574,7 +592,8 @@ def run_soak(
         f"{_fmt(slope)} MiB per 10 min); threads {start['threads']:.0f} -> {end['threads']:.0f}; sockets "
         f"{start['sockets']:.0f} -> {end['sockets']:.0f}; CPU {end['cpu_s'] - start['cpu_s']:.0f} s; "
         f"tick rate away from the faults {_fmt(calm_rate)} Hz (median over grasps with a fault), "
-        f"{_fmt(ref_rate)} Hz without one (ratio {_fmt(ratio)}); {dropped} dropped.",
+        f"{_fmt(ref_rate)} Hz without one (ratio {_fmt(ratio)}); {dropped} dropped."
+        + (f" Ended early: {error}." if error else ""),
         "",
         "| grasp | fault | held | dropped | tick rate away from it [Hz] | RSS [MiB] | threads | sockets |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",

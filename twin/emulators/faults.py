@@ -47,6 +47,7 @@ __all__ = [
     "FaultInjector",
     "FaultKind",
     "parse_fault",
+    "repair",
 ]
 
 logger = logging.getLogger(__name__)
@@ -201,6 +202,20 @@ def parse_fault(text: str) -> Fault:
     if m["phase"] not in _PHASES:
         raise TwinConfigError(f"--fault {brief(text)}: unknown phase; phases: {', '.join(_PHASES)}")
     return Fault(FAULTS[kind], phase=m["phase"], offset_s=float(m["offset"] or 0.0))
+
+
+def repair(ems: Any) -> None:
+    """Every wire fault of :data:`FAULTS` undone on ``ems``, as an operator puts the rig right between two
+    runs: the sensors sending on clean links, the gripper answering without a fault and with a truthful
+    OBJ. (A fault's own end does this for the kinds that end; a run that ends first, or a sensor dead for
+    good, leaves it to this.) The arm's halts are the controller's to clear."""
+    if ems.tac3d is not None:
+        for sn in ems.sensors:
+            ems.tac3d.set_fault(sn, muted=False, impairment=None)
+    if ems.robotiq is not None:
+        ems.robotiq.inject_fault(0)
+        ems.robotiq.set_stalled(False)
+        ems.robotiq.set_object_flag(None)
 
 
 class FaultInjector:

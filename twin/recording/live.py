@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 from twin.errors import TwinError, brief
 from twin.offthread import OffThread
@@ -21,6 +21,9 @@ from twin.recording.foxglove import ROBOT_DESCRIPTIONS
 from twin.recording.writer import TickEncoder, channel_spec
 from twin.resources import urdf_path
 from twin.validate import is_loopback_host
+
+if TYPE_CHECKING:
+    from foxglove.websocket import ServerListener
 
 __all__ = ["FoxgloveLive"]
 
@@ -63,8 +66,8 @@ class FoxgloveLive:
         self._foxglove = foxglove
         self._subscriptions = _Subscriptions()
         try:
-            self._server = foxglove.start_server(name=name, host=host, port=port,
-                                                 server_listener=self._subscriptions)  # fmt: skip
+            listener = cast("ServerListener", self._subscriptions)  # the protocol's callbacks we use
+            self._server = foxglove.start_server(name=name, host=host, port=port, server_listener=listener)
         except Exception as e:  # the SDK raises its own error types (address in use, ...)
             raise TwinError(f"--foxglove: cannot serve on {host}:{port}: {e}") from None
         self._channels: dict[str, Any] = {}

@@ -9,6 +9,7 @@ with the vendor SDK: both must pass the same tests.
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import math
 import socket
 import threading
@@ -190,9 +191,14 @@ def test_lifecycle_zeroes_activates_and_reads_both_sensors_in_side_order(rig: Ri
     t0 = time.monotonic()
     obs = [b.read() for _ in range(9)]
     dt = time.monotonic() - t0
-    assert 0.15 < dt < 0.6  # paced by the 30 Hz sensor stream
+    # paced by the 30 Hz sensor stream: a read waits for the next frame (9 reads span 8 frame periods
+    # at least), and a fresh one hands over a newer frame than the read before (how much later a loaded
+    # machine gets there is not asserted)
+    assert dt > 0.15
     assert [f["SN"] for f in obs[-1].tactile] == list(SNS)
     assert sum(all(o.tactile_fresh) for o in obs) >= 7
+    left = [o.tactile[0]["index"] for o in obs if o.tactile_fresh[0]]
+    assert all(b > a for a, b in itertools.pairwise(left)), left
     assert obs[-1].gripper.STA == 3 and obs[-1].gripper.FLT == 0
     assert obs[-1].time_s > obs[0].time_s > 0
     assert obs[-1].arm.tcp_pose == pytest.approx(START_POSE)

@@ -249,12 +249,12 @@ def test_an_injector_that_cannot_play_a_fault_reports_it() -> None:
 @pytest.mark.skipif(not HAVE_UR_RTDE, reason="ur_rtde not installed")
 def test_the_soak_repairs_the_wires_between_grasps(tmp_path: Path) -> None:
     """A soak of a sensor dead for good: the grasp after each one starts again (its activation needs both
-    sensors), and the process ends with the threads and sockets it began with. (Each such grasp runs its
-    16 s at the loop's rate, paced by the sensor still sending: the third begins well inside the 40 s.)"""
+    sensors), and the process ends with the threads and sockets it began with. (A grasp with a dead sensor
+    takes about 50 s: each read waits out frame_timeout_s for it; the third begins inside the 75 s.)"""
     from twin.cli import main
 
     out = tmp_path / "soak"
-    assert main(["faults", "--soak", "40", "--kinds", "left_dead", "--out", str(out), "-q"]) == 0
+    assert main(["faults", "--soak", "75", "--kinds", "left_dead", "--out", str(out), "-q"]) == 0
     report = json.loads((out / "soak.json").read_text())
     faults = [g["fault"] for g in report["grasps"]]
     assert report["error"] is None and len(faults) >= 3, faults

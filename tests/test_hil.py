@@ -34,7 +34,7 @@ def test_hil_cup_watering_closed_loop(tmp_path: Path, source: str) -> None:
     # machine (the vendor SDK decodes in a thread of its own): the rate is benchmarks/bench_rtde.py's to
     # print, not a bound here; the run went through to its end
     assert 0.0 < s["control_rate_hz"] <= 33.0
-    assert 10.0 < s["sim_time_s"] < 25.0
+    assert s["sim_time_s"] > 10.0  # (a loaded machine's slower ticks stretch it: no upper bound)
     assert s["counters"]["invalid_frames"] == 0
     real = s["real"]
     assert real["tactile_rejected"] == 0

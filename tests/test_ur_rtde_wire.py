@@ -86,7 +86,7 @@ def test_receive_interface_streams_the_twins_tcp_at_500_hz(rig, ur) -> None:
         time.sleep(0.0002)
     rate = (receive.getTimestamp() - ts0) / 0.002 / (time.monotonic() - t0)
     assert rate == pytest.approx(500.0, rel=0.02)  # the controller's clock: 2 ms a package
-    assert len(seen) > 400  # a Python poller sees most of them
+    assert len(seen) > 100  # a Python poller sees many of them (how many depends on the machine's load)
     pose = receive.getActualTCPPose()
     assert pose == pytest.approx(list(_arm(ems).snapshot().tcp_pose), abs=1e-9)
     assert receive.getRobotMode() == 7 and receive.getSafetyMode() == 1

@@ -127,15 +127,9 @@ class TactileChannel(DeviceChannel):
         rig = self.rig
         fresh = [False, False]
         deadline = min(self._clock() + rig.tactile.frame_timeout_s, until)
-        # the loop paces on the first sensor that is still sending: waiting on a silent one would hold
-        # every tick to frame_timeout_s (a 10 Hz loop with a dead sensor)
-        stale_s = rig.watchdog.stale_frame_s
-        sending = [self.source(i).frame_age_s(s.sn) <= stale_s for i, s in enumerate(rig.sensors)]
-        order = sorted(range(len(rig.sensors)), key=lambda i: not sending[i])
         first = True
-        for i in order:
-            s = rig.sensors[i]
-            # wait (bounded) for the pacing sensor's next frame: the loop paces at the sensor rate; the
+        for i, s in enumerate(rig.sensors):
+            # wait (bounded) for the first sensor's next frame: the loop paces at the sensor rate; the
             # other sensor's frame of the same instant follows within a few ms
             left = deadline - self._clock() if first else min(0.02, max(0.0, deadline - self._clock()))
             try:

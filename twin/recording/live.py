@@ -10,7 +10,6 @@ only; reach it from elsewhere through an SSH tunnel.
 
 from __future__ import annotations
 
-import json
 import logging
 import threading
 from typing import TYPE_CHECKING, Any, cast
@@ -18,7 +17,7 @@ from typing import TYPE_CHECKING, Any, cast
 from twin.errors import TwinError, brief
 from twin.offthread import OffThread
 from twin.recording.foxglove import ROBOT_DESCRIPTIONS
-from twin.recording.writer import TickEncoder, channel_spec
+from twin.recording.writer import TickEncoder, channel_spec, robot_description_message
 from twin.resources import urdf_path
 from twin.validate import is_loopback_host
 
@@ -78,7 +77,7 @@ class FoxgloveLive:
         self.ticks_dropped = 0
         self.errors = 0
         # the URDFs, for the 3D panels' robot model: sent at the first tick and whenever a client subscribes
-        self._descriptions = {t: json.dumps({"data": urdf_path(n).read_text(encoding="utf-8")}).encode()
+        self._descriptions = {t: robot_description_message(urdf_path(n).read_bytes())
                               for t, n in ROBOT_DESCRIPTIONS.items()}  # fmt: skip
         for topic in self._descriptions:
             self._channel(topic)

@@ -82,6 +82,11 @@ def replay_metadata(
     }
 
 
+def robot_description_message(urdf: bytes) -> bytes:
+    """A URDF as the message of a ``/robot_description/*`` channel (a ``std_msgs/String`` in JSON)."""
+    return json.dumps({"data": urdf.decode("utf-8")}).encode()
+
+
 def schema_for(topic: str) -> dict[str, Any]:
     """The JSON schema of a topic: the project's, Foxglove's, or the URDFs' string."""
     if topic in ROBOT_DESCRIPTIONS:
@@ -449,7 +454,7 @@ class Recorder:
                 for topic, name in ROBOT_DESCRIPTIONS.items():
                     text = urdf_path(name).read_bytes()
                     self._writer.add_attachment(t_ns, t_ns, name, "application/xml", text)
-                    body = json.dumps({"data": text.decode("utf-8")}).encode()
+                    body = robot_description_message(text)
                     cid = self._channel(topic)
                     self._writer.add_message(cid, log_time=t_ns, data=body, publish_time=t_ns)
             except OSError as e:

@@ -8,10 +8,15 @@ Measured in one run:
   cycle (1 ms), first with the twin idle (the reference: the controller alone in its process), then with
   the twin stepping in real time;
 * the round trip of a moveL: from the call (asynchronous) to the first TCP motion ur_rtde reads back,
-  against the twin's frame period, which bounds it from below (the twin moves in 33 ms frames).
+  against the twin's frame period, which bounds it from below (the twin moves in 33 ms frames);
+* 500 Hz command streams, servoJ then speedJ, from ur_rtde's control interface (``initPeriod`` /
+  ``waitPeriod``, as its examples): the controller's late cycles while each stream runs, the stream's
+  own rate, and how the joints followed (servoJ: the mean and largest lag behind the target; speedJ:
+  the joint speed reached against the speed commanded).
 
 Usage: ``.venv/bin/python benchmarks/bench_rtde.py [--seconds 10] [--moves 20]``. Prints figures; the last
-line is JSON. Targets: rate 500 Hz with under 1 % late cycles while the twin runs in real time.
+line is JSON. Targets: rate 500 Hz with under 1 % late cycles while the twin runs in real time, the same
+under the servoJ and speedJ streams.
 """
 
 from __future__ import annotations
@@ -67,6 +72,43 @@ def movel_round_trips(control: object, receive: object, n: int) -> list[float]:
     return out
 
 
+def command_stream(ems: Emulators, control: object, receive: object, kind: str, seconds: float) -> dict:
+    """``kind`` (servoJ or speedJ) at 500 Hz for ``seconds`` on joints 0 and 1 (a 0.5 Hz sine of 0.1 rad
+    about the start for servoJ, of 0.1 rad/s for speedJ), then a stop and a moveJ back."""
+    import math
+
+    assert ems.ur is not None
+    q0 = list(receive.getActualQ())  # type: ignore[attr-defined]
+    ems.ur.call("reset_lateness")
+    lags, sent, t0 = [], 0, time.monotonic()
+    while (t := time.monotonic() - t0) < seconds:
+        start = control.initPeriod()  # type: ignore[attr-defined]
+        if kind == "servoJ":
+            offset = 0.1 * math.sin(2 * math.pi * 0.5 * t)
+            target = [q0[0] + offset, q0[1] + offset, *q0[2:]]
+            control.servoJ(target, 0.5, 0.5, 0.002, 0.1, 300)  # type: ignore[attr-defined]
+            lags.append(abs(target[0] - receive.getActualQ()[0]))  # type: ignore[attr-defined]
+        else:
+            qd = 0.1 * math.sin(2 * math.pi * 0.5 * t)
+            control.speedJ([qd, -qd, 0, 0, 0, 0], 0.5, 0.002)  # type: ignore[attr-defined]
+            lags.append(abs(qd - receive.getActualQd()[0]))  # type: ignore[attr-defined]
+        sent += 1
+        control.waitPeriod(start)  # type: ignore[attr-defined]
+    wall = time.monotonic() - t0
+    lat = ems.ur.call("health")["lateness"]
+    (control.servoStop if kind == "servoJ" else control.speedStop)(10.0)  # type: ignore[attr-defined]
+    control.moveJ(q0, 1.0, 1.4)  # type: ignore[attr-defined]
+    steady = lags[len(lags) // 4 :]
+    return {
+        "commands_per_s": sent / wall,
+        "late_fraction": lat["late_fraction"],
+        "lateness_p99_ms": lat["p99_ms"],
+        "cycles": lat["cycles"],
+        "follow_error_mean": statistics.fmean(steady),
+        "follow_error_max": max(steady),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="length of each streaming window")
@@ -88,6 +130,8 @@ def main() -> None:
             live = stream(ems, receive, args.seconds)
             twin_rtf = (ems.frames_served - frames0) / 30.0 / args.seconds
             trips = movel_round_trips(control, receive, args.moves)
+            servoj = command_stream(ems, control, receive, "servoJ", args.seconds)
+            speedj = command_stream(ems, control, receive, "speedJ", args.seconds)
         finally:
             control.disconnect()
             receive.disconnect()
@@ -95,7 +139,12 @@ def main() -> None:
     frame_ms = 1e3 / 30.0
     p50 = statistics.median(trips_ms)
     p90 = trips_ms[min(len(trips_ms) - 1, int(0.9 * len(trips_ms)))]
-    ok = live["late_fraction"] < 0.01 and abs(live["rate_hz"] - 500.0) < 5.0
+    ok = (
+        live["late_fraction"] < 0.01
+        and abs(live["rate_hz"] - 500.0) < 5.0
+        and servoj["late_fraction"] < 0.01
+        and speedj["late_fraction"] < 0.01
+    )
     print(
         f"RTDE rate, twin idle (reference):         {idle['rate_hz']:7.1f} Hz, "
         f"late {100 * idle['late_fraction']:.2f} % (p99 {idle['lateness_p99_ms']:.2f} ms)"
@@ -109,10 +158,18 @@ def main() -> None:
         f"moveL call -> first motion read back:     median {p50:.1f} ms, p90 {p90:.1f} ms "
         f"(twin frame period {frame_ms:.1f} ms; ratio {p50 / frame_ms:.2f})"
     )
+    for name, r, unit in (("servoJ", servoj, "rad behind"), ("speedJ", speedj, "rad/s off")):
+        print(
+            f"{name} stream at {r['commands_per_s']:5.1f} Hz:          late {100 * r['late_fraction']:.2f} % "
+            f"(p99 {r['lateness_p99_ms']:.2f} ms, target < 1 %); joint 0 {r['follow_error_mean']:.4f} {unit} "
+            f"(mean), {r['follow_error_max']:.4f} (max)"
+        )
     print(
         json.dumps(
             {
                 "idle": idle,
+                "servoJ": servoj,
+                "speedJ": speedj,
                 "live": live,
                 "twin_rtf": round(twin_rtf, 3),
                 "movel_first_motion_ms": {

@@ -11,6 +11,7 @@ from controllers.robotiq_units import width_mm_to_position
 from twin.backend import ArmMotion, Command, GripperRequest, Observation, at_sensor_precision, make_backend
 from twin.errors import TwinConfigError, UnknownBackendError
 from twin.resources import urdf_path
+from twin.rig_geometry import flange_transform, inverse_kinematics
 from twin.sim.backend import _R_PAD_G, SimBackend
 
 QUIET = {"sensor_noise_n": 0.0, "displacement_noise_mm": 0.0}
@@ -275,7 +276,10 @@ def test_arm_follows_ur_rtde_motions():
     be.close()
 
 
-def test_ur5e_urdf_matches_the_official_dh_and_ik_reaches_the_tcp():
+def test_ur5e_urdf_and_the_rig_kinematics_match_the_official_dh_and_ik_reaches_the_tcp():
+    """The URDF pybullet loads, the rig's forward kinematics and the DH parameters Universal Robots
+    publishes give the same flange pose; the inverse kinematics returns the angles it was given; the
+    displayed arm puts the pads' centre at the TCP the observation reports."""
     d = [0.1625, 0, 0, 0.1333, 0.0997, 0.0996]
     a = [0, -0.425, -0.3922, 0, 0, 0]
     alpha = [np.pi / 2, 0, 0, np.pi / 2, -np.pi / 2, 0]
@@ -283,7 +287,7 @@ def test_ur5e_urdf_matches_the_official_dh_and_ik_reaches_the_tcp():
     try:
         arm = pb.loadURDF(str(urdf_path("ur5e.urdf")), useFixedBase=True, physicsClientId=cid)
         rng = np.random.default_rng(1)
-        for _ in range(5):
+        for _ in range(20):
             q = rng.uniform(-np.pi, np.pi, 6)
             T = np.eye(4)
             for i in range(6):
@@ -301,16 +305,19 @@ def test_ur5e_urdf_matches_the_official_dh_and_ik_reaches_the_tcp():
             s = pb.getLinkState(arm, 6, computeForwardKinematics=True, physicsClientId=cid)
             R = np.array(pb.getMatrixFromQuaternion(s[5], physicsClientId=cid)).reshape(3, 3)
             assert np.allclose(s[4], T[:3, 3], atol=1e-9) and np.allclose(R, T[:3, :3], atol=1e-9)
+            np.testing.assert_allclose(flange_transform(q), T, atol=1e-12)
+            back = inverse_kinematics(T, q + 0.01)
+            assert back is not None and np.allclose(flange_transform(back), T, atol=1e-9)
+            assert np.max(np.abs(back - q)) < 1e-6 or abs(q[2]) < 0.05  # near the elbow's singularity
         masses = [pb.getDynamicsInfo(arm, j, physicsClientId=cid)[0] for j in range(6)]
         assert masses == pytest.approx([3.761, 8.058, 2.846, 1.37, 1.3, 0.365])
     finally:
         pb.disconnect(physicsClientId=cid)
     be = _backend(object="cup")
     obs = be.read()
-    be.world.arm_ik(*be._flange(), np.array(obs.arm.q))
     pos, R = be.world.tool0_pose()
     tcp = pos + R[:, 2] * 0.15
-    assert np.allclose(tcp, obs.arm.tcp_pose[:3], atol=1e-3)
+    assert np.allclose(tcp, obs.arm.tcp_pose[:3], atol=1e-9)
     be.close()
 
 
@@ -351,8 +358,8 @@ def test_a_frame_is_the_noise_free_field_plus_one_normal_draw_per_array(kernel, 
 def test_the_scene_arm_follows_the_tcp_and_ik_runs_only_when_it_moves(monkeypatch):
     be = _backend(object="cup")
     calls = []
-    ik = be.world.arm_ik
-    monkeypatch.setattr(be.world, "arm_ik", lambda *a: calls.append(1) or ik(*a))
+    ik = be.world.set_arm
+    monkeypatch.setattr(be.world, "set_arm", lambda *a: calls.append(1) or ik(*a))
     obs = be.read()
     q0 = obs.arm.q
     for _ in range(5):  # at rest: the joints keep their angles, no IK

@@ -20,22 +20,59 @@ from twin.emulators import ur_script
 from twin.emulators.tcp_service import TcpService
 from twin.emulators.ur_controller import ArmSnapshot, URControllerEmulator
 from twin.emulators.ur_script import ControlScript, Registers, ScriptError
+from twin.rig_geometry import pose_transform, tcp_transform
 from twin.sim.kinematics import TcpTrajectory
 
 
 class KinematicArm:
-    """The twin's TCP trajectory without the twin: stepped by ``advance`` (tests) or by wall time."""
+    """The twin's arm trajectory without the twin: stepped by ``advance`` (tests) or by wall time. A
+    contact is a plane at ``floor_z`` under the TCP (the clearance is the TCP's height above it)."""
 
-    def __init__(self) -> None:
+    def __init__(self, floor_z: float = -1.0) -> None:
         self.tcp = TcpTrajectory((0.45, 0.0, 0.05, math.pi, 0.0, 0.0))
         self.commands: list[tuple[str, tuple]] = []
+        self.floor_z = floor_z
+        self.watching = False
 
     def advance(self, seconds: float, dt: float = 0.002) -> None:
         for _ in range(round(seconds / dt)):
             self.tcp.update(dt)
 
     def snapshot(self) -> ArmSnapshot:
-        return ArmSnapshot(self.tcp.pose(), self.tcp.twist(), (0.0,) * 6, (0.0,) * 6, self.moving())
+        q = tuple(map(float, self.tcp.joints()))
+        gap = self.tcp.pose()[2] - self.floor_z if self.watching else math.inf
+        return ArmSnapshot(
+            self.tcp.pose(), self.tcp.twist(), q, tuple(map(float, self.tcp.qd)), self.moving(), gap
+        )
+
+    def pose(self) -> tuple[float, ...]:
+        return self.tcp.pose()
+
+    def joints(self) -> tuple[float, ...]:
+        return tuple(map(float, self.tcp.joints()))
+
+    def clearance_m(self) -> float:
+        return self.snapshot().clearance_m
+
+    def watch_contact(self, on: bool) -> None:
+        self.commands.append(("watch_contact", (on,)))
+        self.watching = on
+
+    def move_j(self, q, speed, acceleration) -> None:
+        self.commands.append(("move_j", (tuple(q), speed, acceleration)))
+        self.tcp.move_j(tuple(q), speed, acceleration)
+
+    def speed_j(self, qd, acceleration) -> None:
+        self.commands.append(("speed_j", (tuple(qd), acceleration)))
+        self.tcp.speed_j(tuple(qd), acceleration)
+
+    def servo_j(self, q, gain) -> None:
+        self.commands.append(("servo_j", (tuple(q), gain)))
+        self.tcp.servo_j(tuple(q), gain)
+
+    def stop_j(self, deceleration) -> None:
+        self.commands.append(("stop_j", (deceleration,)))
+        self.tcp.stop_j(deceleration)
 
     def moving(self) -> bool:
         return self.tcp.mode != "idle"
@@ -134,14 +171,217 @@ def test_a_bad_target_is_a_runtime_error_that_ends_the_script(floats: list[float
     assert not script.keep_running and not arm.commands
 
 
-def test_commands_not_emulated_are_named_counted_and_answered_done() -> None:
+@pytest.mark.parametrize(("cmd", "name"), [(52, "FREEDRIVE_MODE"), (6, "FORCE_MODE"), (66, "DIRECT_TORQUE")])
+def test_commands_the_twin_cannot_honour_stop_the_program_and_never_answer_done(cmd: int, name: str) -> None:
     regs, arm = Registers(), KinematicArm()
     texts: list[str] = []
     script = ControlScript(regs, arm, on_text=texts.append)
-    _command(regs, 52)  # FREEDRIVE_MODE
+    _command(regs, cmd)
+    with pytest.raises(ScriptError, match=f"{name} is not emulated"):
+        script.cycle()
+    assert regs.output_int[0] == 1 and script.not_emulated == {name: 1} and not script.keep_running
+    assert texts == [f"command {name} is not emulated"] and not arm.commands
+
+
+def test_an_unknown_command_id_is_answered_done_and_logged_once_per_second_with_its_count(caplog) -> None:
+    regs, arm = Registers(), KinematicArm()
+    now = [0.0]
+    script = ControlScript(regs, arm, clock=lambda: now[0])
+    with caplog.at_level("ERROR", logger="twin.emulators.ur_script"):
+        for k in range(1000):  # 2 s of a 500 Hz client sending an id the script has no branch for
+            now[0] = k * 0.002
+            _command(regs, 5)
+            script.cycle()
+            assert regs.output_int[0] == 2
+            _command(regs, 0)
+            script.cycle()
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == 2 and "(5)" in lines[0] and "500 times since the last report" in lines[1]
+
+
+def _run_until_done(script: ControlScript, regs: Registers, arm: KinematicArm, limit_s: float = 20) -> float:
+    """Cycle the script (and the arm, 2 ms a cycle) until it signals done; the time it took."""
+    cycles = 0
+    while regs.output_int[0] != 2:
+        arm.advance(0.002)
+        script.cycle()
+        cycles += 1
+        assert cycles * 0.002 < limit_s, "never done"
+    _command(regs, 0)
     script.cycle()
-    assert regs.output_int[0] == 2 and script.not_emulated == {"FREEDRIVE_MODE": 1}
-    assert texts == ["command FREEDRIVE_MODE is not emulated"]
+    return cycles * 0.002
+
+
+def test_sync_movej_moves_every_joint_on_one_profile_to_the_target() -> None:
+    regs, arm = Registers(), KinematicArm()
+    script = ControlScript(regs, arm)
+    q0 = np.array(arm.joints())
+    target = q0 + np.array([0.4, -0.2, 0.1, 0.0, 0.3, -0.5])
+    _command(regs, 1, [*target, 1.05, 1.4], [0])
+    script.cycle()
+    assert script.blocked == "movej"
+    half: list[np.ndarray] = []
+    cycles = 0
+    while regs.output_int[0] != 2:
+        arm.advance(0.002)
+        script.cycle()
+        cycles += 1
+        if cycles == 200:
+            half.append(np.array(arm.joints()))
+    # the leading joint (0.5 rad) on UR's trapezoid at 1.05 rad/s, 1.4 rad/s^2: 2 sqrt(0.5 / 1.4) = 1.195 s
+    assert cycles * 0.002 == pytest.approx(2 * math.sqrt(0.5 / 1.4), abs=0.01)
+    np.testing.assert_allclose(arm.joints(), target, atol=1e-12)
+    fraction = (half[0] - q0)[target != q0] / (target - q0)[target != q0]
+    assert np.ptp(fraction) < 1e-12  # every joint the same share of its way at the same time
+    # the TCP the arm reports is the forward kinematics of its joints
+    np.testing.assert_allclose(pose_transform(arm.pose()), tcp_transform(target), atol=1e-9)
+
+
+def test_movej_ik_reaches_the_pose_on_the_solution_nearest_the_present_joints() -> None:
+    regs, arm = Registers(), KinematicArm()
+    script = ControlScript(regs, arm)
+    q0 = np.array(arm.joints())
+    pose = list(arm.pose())
+    pose[0] += 0.05
+    pose[2] += 0.1
+    _command(regs, 2, [*pose, 1.0, 2.0], [0])
+    script.cycle()
+    _run_until_done(script, regs, arm)
+    assert np.allclose(arm.pose()[:3], pose[:3], atol=1e-9)
+    assert np.max(np.abs(np.array(arm.joints()) - q0)) < 0.6  # a neighbouring solution, not a flip
+
+
+@pytest.mark.parametrize(
+    ("cmd", "floats", "why"),
+    [
+        (1, [0.0, 0.0, 4.0, 0.0, 0.0, 0.0, 1.0, 1.0], "joint limits"),  # the elbow's limit is pi
+        (2, [0.0, 0.0, 0.05, math.pi, 0.0, 0.0, 1.0, 1.0], "inverse kinematics"),  # inside the base
+        (11, [0.0, -1.57, 1.57, -1.57, -1.57, 0.0, 0.5, 0.5, 0.002, 0.5, 300.0], "lookahead"),
+    ],
+)
+def test_a_joint_command_the_controller_cannot_take_is_a_runtime_error(cmd, floats, why) -> None:
+    regs, arm = Registers(), KinematicArm()
+    script = ControlScript(regs, arm)
+    _command(regs, cmd, floats, [0])
+    with pytest.raises(ScriptError, match=why):
+        script.cycle()
+    assert not [c for c in arm.commands if c[0] != "watch_contact"]
+
+
+def test_servoj_tracks_a_500_hz_stream_with_the_lookahead_as_its_delay() -> None:
+    regs, arm = Registers(), KinematicArm()
+    script = ControlScript(regs, arm)
+    q = np.array(arm.joints())
+    errors = []
+    for k in range(1000):  # 2 s: joints 0 and 1 at 0.5 rad/s, as ur_rtde's servoj_example.py
+        _command(regs, 11, [*q, 0.5, 0.5, 0.002, 0.1, 300.0])
+        script.cycle()
+        assert regs.output_int[0] == 1  # realtime: ready at once
+        arm.advance(0.002)
+        if k > 500:
+            errors.append(q[:2] - np.array(arm.joints())[:2])
+        q = q + np.array([0.001, 0.001, 0, 0, 0, 0])
+    # the mean of the last 0.1 s of targets lags 0.05 s, 0.025 rad at 0.5 rad/s, plus the servo's own lag
+    lag = np.mean(errors, axis=0)
+    assert lag == pytest.approx([0.025 + 0.5 / 300] * 2, abs=2e-3)
+    _command(regs, 16, [10.0])  # servoStop: a stopL
+    script.cycle()
+    _run_until_done(script, regs, arm)
+    assert not arm.moving()
+
+
+def test_speedj_then_speed_stop_stops_in_joint_space() -> None:
+    regs, arm = Registers(), KinematicArm()
+    script = ControlScript(regs, arm)
+    q0 = np.array(arm.joints())
+    _command(regs, 9, [0.2, 0.0, 0.0, 0.0, 0.0, -0.1, 1.0, 0.0])
+    script.cycle()
+    arm.advance(1.0)
+    np.testing.assert_allclose(arm.tcp.qd, [0.2, 0, 0, 0, 0, -0.1], atol=1e-12)
+    _command(regs, 15, [2.0])
+    script.cycle()
+    assert script.blocked == "stopj"
+    _run_until_done(script, regs, arm)
+    moved = np.array(arm.joints()) - q0
+    # the leading joint: 0.2 s to 0.2 rad/s at 1 rad/s^2 (0.02 rad), 0.8 s at speed (0.16 rad), then
+    # 0.1 s to stop at 2 rad/s^2 (0.01 rad); the other joint on the same profile at half the speed
+    assert moved[0] == pytest.approx(0.19, abs=1e-3) and moved[5] == pytest.approx(-0.095, abs=1e-3)
+    assert np.all(moved[1:5] == 0.0)
+
+
+_PATH = """def rtde_control():
+    def exec_move_path():
+        textmsg("exec_move_path")
+        # inject move path
+\tsignal_async_progress(0)
+\tmovel(p[0.45,0,0.15,3.14159,0,0],a=1.2,v=0.25,r=0.02)
+\tsignal_async_progress(1)
+\tmovej([0.4,-3.6,1.7,0.4,-1.5708,1.9],a=1.4,v=1.05,r=0)
+    end
+end
+"""
+
+
+def test_move_path_is_read_from_the_uploaded_script_and_run_with_progress() -> None:
+    path = ur_script.parse_move_path(_PATH)
+    assert [e.move for e in path] == ["movel", "movej"] and path[0].blend == 0.02 and path[1].joints
+    regs, arm = Registers(), KinematicArm()
+    script = ControlScript(regs, arm, path=path)
+    _command(regs, 45, [], [1])  # asynchronously
+    script.cycle()
+    assert regs.output_int[0] == 2  # done at once: the path runs in the move thread
+    seen = []
+    for _ in range(5000):
+        arm.advance(0.002)
+        script.cycle()
+        reg = regs.output_int[2]
+        state = (bool(reg & 0x8000), reg & 0x7FFF)
+        if not seen or seen[-1] != state:
+            seen.append(state)
+        if not reg & 0x8000:
+            break
+    assert seen == [(True, 0), (True, 1), (False, 0)]  # running through entry 0, entry 1, then finished
+    np.testing.assert_allclose(arm.joints(), [0.4, -3.6, 1.7, 0.4, -1.5708, 1.9], atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    ["\tmovel(p[1,2,3],a=1,v=1,r=0)", "\tmovel(p[0,0,0,0,0,nan],a=1,v=1,r=0)", "\tpopup(\"hi\")"],
+)
+def test_a_path_that_is_not_ur_rtdes_path_code_is_refused(bad: str) -> None:
+    with pytest.raises(ScriptError, match="exec_move_path"):
+        ur_script.parse_move_path(f"# inject move path\n{bad}\n end\n")
+
+
+def test_move_until_contact_stops_and_returns_to_the_pose_of_first_contact() -> None:
+    regs, arm = Registers(), KinematicArm(floor_z=0.0123)
+    script = ControlScript(regs, arm)
+    start = arm.pose()
+    _command(regs, 51, [0.0, 0.0, -0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5])
+    script.cycle()
+    took = _run_until_done(script, regs, arm)
+    assert arm.pose()[2] == pytest.approx(0.0123, abs=1e-5)  # the clearance's zero, between two cycles
+    assert np.allclose(arm.pose()[:2], start[:2]) and took > (start[2] - 0.0123) / 0.1
+    assert [c[0] for c in arm.commands] == ["watch_contact", "speed_l", "watch_contact", "stop", "move_l"]
+
+
+def test_kinematics_queries_answer_from_the_ur5e_model() -> None:
+    regs, arm = Registers(), KinematicArm()
+    script = ControlScript(regs, arm)
+    q = list(arm.joints())
+    _command(regs, 44, [*q, 0.0, 0.0, 0.15, 0.0, 0.0, 0.0])  # get_forward_kin(q, tcp = the pads' centre)
+    script.cycle()
+    assert np.allclose(regs.output_double[:6], arm.pose(), atol=1e-9)
+    _command(regs, 0)
+    script.cycle()
+    _command(regs, 46, list(arm.pose()))  # get_inverse_kin: the present joints
+    script.cycle()
+    assert np.allclose(regs.output_double[:6], q, atol=1e-9)
+    _command(regs, 0)
+    script.cycle()
+    _command(regs, 60, [2.0, 0.0, 0.1, math.pi, 0.0, 0.0])  # out of reach: no solution
+    script.cycle()
+    assert regs.output_int[1] == 0
 
 
 def test_upper_range_registers_shift_every_read_and_write() -> None:

@@ -64,7 +64,7 @@ import numpy as np
 from twin.errors import TwinConfigError, TwinError, brief
 from twin.recording.foxglove import point_forces
 from twin.resources import urdf_path
-from twin.rig_geometry import pad_in_tool
+from twin.rig_geometry import TCP_OFFSET_M, pad_in_tool
 from twin.validate import is_loopback_host
 
 __all__ = [
@@ -77,7 +77,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-TCP_OFFSET_M = 0.15  # flange -> pad centre along the tool z axis (urdf/gripper_2f85_tac3d.urdf)
 HISTORY_S = 20.0
 
 #: titles of the panels, in the order they appear (the browser tests look them up by these)

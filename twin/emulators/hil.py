@@ -33,7 +33,7 @@ from twin.backend import Observation, make_backend
 from twin.emulators.robotiq_server import RobotiqSocketServer, check_listen_port
 from twin.emulators.tac3d_emulator import Tac3DEmulator, check_target_port
 from twin.emulators.twin_adapters import TwinArmControl, TwinArmReceive, twin_arm_factory
-from twin.emulators.ur_controller import ArmSnapshot
+from twin.emulators.ur_controller import ArmSnapshot, SnapshotArm
 from twin.emulators.ur_process import ControllerProcess
 from twin.errors import TwinError, brief
 
@@ -102,32 +102,47 @@ class TwinGripperModel:
             return int(s.position_register), int(s.obj), bool(s.velocity_mm_s != 0.0)
 
 
-class TwinArmDrive:
-    """The UR controller emulator's arm over the twin's TCP trajectory: the script's motions, and a snapshot
-    the controller cycle reads without the twin's lock (refreshed after every twin step and command, and
-    handed to ``on_snapshot``, the controller process's link, if set)."""
+class TwinArmDrive(SnapshotArm):
+    """The UR controller emulator's arm over the twin's arm (``sim.tcp``, a
+    :class:`~twin.sim.kinematics.TcpTrajectory`): the script's motions, and a snapshot the controller
+    cycle reads without the twin's lock (refreshed after every twin step and command, and handed to
+    ``on_snapshot``, the controller process's link, if set). The joint angles are the trajectory's, the
+    joint speeds their change between two twin steps. While a contact is watched (moveUntilContact) the
+    snapshot carries the gripper's clearance to the table or the object; a part that already touched when
+    the watch began counts only once it has come free."""
 
     def __init__(self, sim: Any, lock: threading.RLock) -> None:
         self._sim = sim
         self._lock = lock
         self.on_snapshot: Callable[[ArmSnapshot], None] | None = None
-        self._q: tuple[float, ...] = (0.0, -1.57, 1.57, -1.57, -1.57, 0.0)
+        self._q: tuple[float, ...] = tuple(float(x) for x in sim.tcp.joints())
         self._qd: tuple[float, ...] = (0.0,) * 6
         self._q_time = -1.0
+        self._watch: list[bool] | None = None  # per part and body: counts for the contact
         self._snap = ArmSnapshot((0.0,) * 6, (0.0,) * 6, self._q, self._qd, False)
         self.refresh()
 
     def refresh(self, obs: Observation | None = None) -> None:
-        """Take a new snapshot (``obs``: the twin's latest observation, for the joint angles)."""
+        """Take a new snapshot (``obs``: a new twin step's observation; the joint speeds change then)."""
         with self._lock:
             tcp = self._sim.tcp
+            q = tuple(float(x) for x in tcp.joints())
+            t = float(self._sim.time_s)
             if obs is not None:
-                q = tuple(float(x) for x in obs.arm.q)
-                t = float(self._sim.time_s)
-                if self._q_time >= 0 and t > self._q_time:
+                if tcp.joint_driven:
+                    self._qd = tuple(float(x) for x in tcp.qd)
+                elif self._q_time >= 0 and t > self._q_time:
                     self._qd = tuple((a - b) / (t - self._q_time) for a, b in zip(q, self._q, strict=True))
-                self._q, self._q_time = q, t
-            self._snap = ArmSnapshot(tcp.pose(), tcp.twist(), self._q, self._qd, tcp.mode != "idle")
+                if tcp.mode == "idle":
+                    self._qd = (0.0,) * 6
+                self._q_time = t
+            self._q = q
+            gap = float("inf")
+            if self._watch is not None:
+                gaps = self._sim.tool_clearances_m()
+                self._watch = [w or g > 0.0 for w, g in zip(self._watch, gaps, strict=True)]
+                gap = min([g for w, g in zip(self._watch, gaps, strict=True) if w], default=float("inf"))
+            self._snap = ArmSnapshot(tcp.pose(), tcp.twist(), self._q, self._qd, tcp.mode != "idle", gap)
             if self.on_snapshot is not None:
                 self.on_snapshot(self._snap)
 
@@ -137,24 +152,35 @@ class TwinArmDrive:
     def moving(self) -> bool:
         return self._snap.moving
 
-    def move_l(self, pose: Sequence[float], speed: float, acceleration: float) -> None:
+    def _apply(self, motion: Callable[..., None], *args: Any) -> None:
         with self._lock:
-            self._sim.tcp.move_l(tuple(pose), speed, acceleration)
+            motion(*args)
             self.refresh()
+
+    def move_l(self, pose: Sequence[float], speed: float, acceleration: float) -> None:
+        self._apply(self._sim.tcp.move_l, tuple(pose), speed, acceleration)
 
     def speed_l(self, xd: Sequence[float], acceleration: float) -> None:
-        with self._lock:
-            self._sim.tcp.speed_l(tuple(xd), acceleration, 0.0)  # until the next command, as in the script
-            self.refresh()
-
-    def servo_l(self, pose: Sequence[float], speed: float, acceleration: float, lookahead_s: float) -> None:
-        with self._lock:
-            self._sim.tcp.servo_l(tuple(pose), speed, acceleration, lookahead_s)
-            self.refresh()
+        self._apply(self._sim.tcp.speed_l, tuple(xd), acceleration, 0.0)  # until the next command
 
     def stop(self, deceleration: float) -> None:
+        self._apply(self._sim.tcp.stop, deceleration)
+
+    def move_j(self, q: Sequence[float], speed: float, acceleration: float) -> None:
+        self._apply(self._sim.tcp.move_j, tuple(q), speed, acceleration)
+
+    def speed_j(self, qd: Sequence[float], acceleration: float) -> None:
+        self._apply(self._sim.tcp.speed_j, tuple(qd), acceleration)
+
+    def servo_j(self, q: Sequence[float], gain: float) -> None:
+        self._apply(self._sim.tcp.servo_j, tuple(q), gain)
+
+    def stop_j(self, deceleration: float) -> None:
+        self._apply(self._sim.tcp.stop_j, deceleration)
+
+    def watch_contact(self, on: bool) -> None:
         with self._lock:
-            self._sim.tcp.stop(deceleration)
+            self._watch = [g > 0.0 for g in self._sim.tool_clearances_m()] if on else None
             self.refresh()
 
 

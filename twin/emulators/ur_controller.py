@@ -65,6 +65,7 @@ from twin.emulators.ur_script import (
     Registers,
     ScriptError,
     is_control_script,
+    parse_move_path,
     register_offsets,
 )
 from twin.errors import TwinError, brief
@@ -73,6 +74,7 @@ __all__ = [
     "RTDE_PORT",
     "ArmSnapshot",
     "ControllerArm",
+    "SnapshotArm",
     "URControllerEmulator",
 ]
 
@@ -86,6 +88,7 @@ _MAX_PENDING_BYTES = 256 * 1024
 _MAX_DASHBOARD_LINE = 1024
 _MAX_PROGRAM_BYTES = 1 << 20
 _CAPTURE_CHUNKS = 2000
+_QUICKACK: int | None = getattr(socket, "TCP_QUICKACK", None)
 #: how fast the arm halts on a protective stop and on a program stop [m/s^2]
 PROTECTIVE_STOP_DECEL = 10.0
 PROGRAM_STOP_DECEL = 4.0
@@ -125,19 +128,38 @@ STOPPED, PLAYING = 1, 2
 
 @dataclass(frozen=True, slots=True)
 class ArmSnapshot:
-    """The arm's state the controller reports (base frame; m, rad, m/s, rad/s)."""
+    """The arm's state the controller reports (base frame; m, rad, m/s, rad/s), and the gripper's
+    clearance to the table or the object while a contact is watched (inf otherwise)."""
 
     tcp_pose: tuple[float, ...]
     tcp_speed: tuple[float, ...]
     q: tuple[float, ...]
     qd: tuple[float, ...]
     moving: bool
+    clearance_m: float = float("inf")
 
 
 class ControllerArm(ArmDrive, Protocol):
     """The arm the controller serves: the script's motions plus a snapshot read without waiting."""
 
     def snapshot(self) -> ArmSnapshot: ...
+
+
+class SnapshotArm:
+    """The state queries of :class:`~twin.emulators.ur_script.ArmDrive` answered from :meth:`snapshot`
+    (a mixin for arms whose state is a snapshot)."""
+
+    def snapshot(self) -> ArmSnapshot:
+        raise NotImplementedError
+
+    def pose(self) -> tuple[float, ...]:
+        return self.snapshot().tcp_pose
+
+    def joints(self) -> tuple[float, ...]:
+        return self.snapshot().q
+
+    def clearance_m(self) -> float:
+        return self.snapshot().clearance_m
 
 
 _INT_REG = re.compile(r"(input|output)_int_register_(\d+)$")
@@ -254,6 +276,8 @@ class URControllerEmulator:
         self._late_by_s = 0.0
         self.lateness_s: deque[float] = deque(maxlen=20_000)  #: the latest cycles' lateness
         self.text_log: list[str] = []
+        #: the commands programs asked for that the emulator does not honour, by name (over all programs)
+        self.not_emulated: dict[str, int] = {}
         self._stop = threading.Event()
         self._services: list[TcpService] = []
 
@@ -437,6 +461,7 @@ class URControllerEmulator:
                 return False
             try:
                 offsets = register_offsets(text)
+                path = parse_move_path(text)
             except ScriptError as e:
                 self.counters["programs_refused"] += 1
                 self._text(f"program {self.program_name} not run: {e}", "ERROR")
@@ -447,6 +472,7 @@ class URControllerEmulator:
                 self.regs,
                 self.arm,
                 offsets=offsets,
+                path=path,
                 on_protective_stop=self.protective_stop,
                 on_watchdog=self._set_watchdog,
                 on_text=lambda t: self._text(t, "WARNING"),
@@ -463,6 +489,8 @@ class URControllerEmulator:
     def _end_program(self, *, decelerate: bool = True) -> None:
         if self.script is None:
             return
+        for name, n in self.script.not_emulated.items():
+            self.not_emulated[name] = self.not_emulated.get(name, 0) + n
         self.script = None
         self.runtime_state = STOPPED
         self._watchdog_hz = 0.0
@@ -533,6 +561,10 @@ class URControllerEmulator:
                 data = conn.recv(65536)
                 if not data:
                     break
+                # acknowledge at once (Linux clears the flag, so after every read): a delayed ACK held
+                # the next data package of a client that sends two in a row (RTDEIOInterface) for 40 ms
+                if _QUICKACK is not None:
+                    conn.setsockopt(socket.IPPROTO_TCP, _QUICKACK, 1)
                 c.record("in", data)
                 buf += data
                 while len(buf) >= wire.HEADER.size:
@@ -663,8 +695,8 @@ class URControllerEmulator:
             raise wire.RtdeProtocolError(
                 f"a data package for input recipe {payload[0]}, which it did not set up"
             )
-        if not c.started:
-            return  # the controller takes inputs only while synchronising
+        # inputs count whether or not the client has started its outputs (ur_rtde's RTDEIOInterface never
+        # sends a start: the RTDE guide's start concerns the output packages)
         values = recipe.unpack(payload)
         with self._lock:
             regs = self.regs
@@ -679,6 +711,22 @@ class URControllerEmulator:
                     regs.input_double[int(m.group(2))] = float(v)
                 else:
                     self.inputs_other[name] = v
+            self._set_digital_outputs(values)
+
+    def _set_digital_outputs(self, values: dict[str, Any]) -> None:
+        """The controller's digital outputs as a client sets them (RTDEIOInterface): each mask says which
+        bits its value sets; standard outputs are bits 0-7, configurable ones 8-15, the tool's 16-17."""
+        bits = int(self._values["actual_digital_output_bits"])
+        for name, shift, width in (
+            ("standard_digital_output", 0, 8),
+            ("configurable_digital_output", 8, 8),
+            ("tool_digital_output", 16, 2),
+        ):
+            mask = int(values.get(f"{name}_mask", 0)) & ((1 << width) - 1)
+            if mask:
+                value = int(values.get(name, 0))
+                bits = (bits & ~(mask << shift)) | ((value & mask) << shift)
+        self._values["actual_digital_output_bits"] = bits
 
     # ------------------------------------------------------------------------------------- dashboard
     def _serve_dashboard(self, conn: socket.socket, peer: tuple[str, int], stop: threading.Event) -> None:
@@ -828,7 +876,13 @@ class URControllerEmulator:
                 "safety_mode": SAFETY_MODES.get(self.safety_mode),
                 "runtime_state": RUNTIME_STATES.get(self.runtime_state),
                 "program": self.program_name,
-                "not_emulated": dict(self.script.not_emulated) if self.script is not None else {},
+                "not_emulated": {
+                    name: self.not_emulated.get(name, 0) + n
+                    for name, n in {
+                        **dict.fromkeys(self.not_emulated, 0),
+                        **(self.script.not_emulated if self.script is not None else {}),
+                    }.items()
+                },
                 "servers": {s.name: s.health() for s in self._services},
                 "failure": self.failure,
             }

@@ -37,6 +37,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from twin.child_process import connect_to_parent, end_child, start_child
+from twin.emulators.ur_controller import SnapshotArm
 from twin.errors import TwinError, brief, one_line
 
 __all__ = ["ControllerProcess", "RemoteArm"]
@@ -46,10 +47,12 @@ logger = logging.getLogger(__name__)
 _START_TIMEOUT_S = 30.0
 _CALL_TIMEOUT_S = 10.0
 _LOG_ENV = "TWIN_UR_CONTROLLER_LOG_LEVEL"
-_ARM_METHODS = ("move_l", "speed_l", "servo_l", "stop")
+_ARM_METHODS = frozenset(
+    {"move_l", "speed_l", "stop", "move_j", "speed_j", "servo_j", "stop_j", "watch_contact"}
+)
 
 
-class RemoteArm:
+class RemoteArm(SnapshotArm):
     """The controller's arm (:class:`~twin.emulators.ur_controller.ControllerArm`) in the child: motions go
     to the emulators' process, snapshots come back."""
 
@@ -80,11 +83,24 @@ class RemoteArm:
     def speed_l(self, xd: Any, acceleration: float) -> None:
         self._send("speed_l", tuple(xd), float(acceleration))
 
-    def servo_l(self, pose: Any, speed: float, acceleration: float, lookahead_s: float) -> None:
-        self._send("servo_l", tuple(pose), float(speed), float(acceleration), float(lookahead_s))
 
     def stop(self, deceleration: float) -> None:
         self._send("stop", float(deceleration))
+
+    def move_j(self, q: Any, speed: float, acceleration: float) -> None:
+        self._send("move_j", tuple(q), float(speed), float(acceleration))
+
+    def speed_j(self, qd: Any, acceleration: float) -> None:
+        self._send("speed_j", tuple(qd), float(acceleration))
+
+    def servo_j(self, q: Any, gain: float) -> None:
+        self._send("servo_j", tuple(q), float(gain))
+
+    def stop_j(self, deceleration: float) -> None:
+        self._send("stop_j", float(deceleration))
+
+    def watch_contact(self, on: bool) -> None:
+        self._send("watch_contact", bool(on))
 
 
 def _child_main() -> None:

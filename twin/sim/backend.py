@@ -46,7 +46,7 @@ from twin.backend import (
 from twin.config import Section, meta, parse
 from twin.errors import BackendStateError, TwinConfigError, brief
 from twin.objects import ObjectSpec, Schedule, ScheduleSpec, get_object, load_catalogue, parse_schedule
-from twin.rig_geometry import R_TOOL_PAD
+from twin.rig_geometry import R_TOOL_PAD, TCP_OFFSET_M
 from twin.sim import direct
 from twin.sim.kinematics import GripperServo, TcpTrajectory
 from twin.sim.patch import (
@@ -57,7 +57,7 @@ from twin.sim.patch import (
     PatchModel,
     compile_kernel,
 )
-from twin.sim.world import GRAVITY_M_S2, TABLE_CENTRE_XY_M, TCP_OFFSET_M, SimWorld
+from twin.sim.world import GRAVITY_M_S2, TABLE_CENTRE_XY_M, SimWorld
 from twin.validate import key_names
 
 __all__ = ["SENSOR_SERIALS", "GroundTruth", "SimBackend"]
@@ -623,6 +623,12 @@ class SimBackend(BackendBase):
         else:
             self.tcp.stop(a.acceleration)
 
+    def tool_clearances_m(self) -> tuple[float, ...]:
+        """The distances of the gripper's parts to the table and the object [m] at the present TCP and
+        opening (:meth:`SimWorld.tool_clearances_m`): what a UR controller's ``tool_contact`` senses
+        through its joint currents, read from the scene."""
+        return self.world.tool_clearances_m(self.tcp.pos, self.tcp.rot, self.servo.width_mm * 5e-4)
+
     def _flange(self) -> tuple[F64, tuple[float, ...]]:
         R = self.tcp.rot
         pos = self.tcp.pos - R[:, 2] * TCP_OFFSET_M
@@ -633,8 +639,9 @@ class SimBackend(BackendBase):
         return pos, quat
 
     def _update_display(self) -> None:
-        """Place the scene's gripper at the TCP with its opening, and the arm by IK (``update_arm_ik``);
-        only what moved since the last call: the arm at rest keeps its joint angles."""
+        """Place the scene's gripper at the TCP with its opening, and the arm at the trajectory's joint
+        angles (``update_arm_ik``: by inverse kinematics after a Cartesian motion); only what moved since
+        the last call: the arm at rest keeps its joint angles."""
         tcp = self.tcp
         pose = tcp.pos.tobytes() + tcp.rot.tobytes()
         width = self.servo.width_mm
@@ -646,7 +653,8 @@ class SimBackend(BackendBase):
         pos, quat = self._flange()
         self.world.set_gripper(pos, quat, width * 5e-4)
         if self.update_arm_ik:
-            self._q = self.world.arm_ik(pos, quat, self._q)
+            self._q = tcp.joints()
+            self.world.set_arm(self._q)
         self._shown = (pose, width)
 
     def _gripper_state(self) -> GripperState:

@@ -12,7 +12,25 @@ acceleration). Supported ur_rtde requests:
 * ``speedL``: reach a TCP twist at ``acceleration``; after ``time`` s (if > 0) it stops (stopL).
 * ``stop``: decelerate to rest at ``acceleration``.
 
-Limits: |v| <= 3 m/s (the paper's shake scenario needs 3.0 m/s and 3.0 m/s^2), |omega| <= pi rad/s.
+and in joint space, on the UR5e's kinematics (:mod:`twin.rig_geometry`; the TCP follows by forward
+kinematics):
+
+* ``moveJ``: to joint angles with a trapezoidal profile of the joint that moves farthest (``speed``
+  rad/s, ``acceleration`` rad/s^2), the others scaled so that all arrive together, as a UR controller's
+  ``movej`` does; it starts from the joints' speed along the new path;
+* ``speedJ``: reach joint speeds, the change bounded by ``acceleration`` on the joint that changes most;
+* ``servoJ``: track joint angles with a proportional ``gain`` [1/s] (the error decays as exp(-gain t)),
+  each joint bounded by its speed limit and its change of speed by ``JOINT_SERVO_ACCELERATION_RAD_S2``
+  (a UR controller's servoj ignores its speed and acceleration arguments; the smoothing of its
+  ``lookahead_time`` is the caller's, which sees every target);
+* ``stopJ``: the joints decelerate to rest at ``acceleration``.
+
+A joint at its position limit stops there. :meth:`TcpTrajectory.joints` gives the joint angles in every
+mode: those the joint modes integrate, or after a Cartesian motion the inverse kinematics' solution
+nearest the last known angles.
+
+Limits: |v| <= 3 m/s (the paper's shake scenario needs 3.0 m/s and 3.0 m/s^2), |omega| <= pi rad/s; each
+joint's speed <= pi rad/s.
 """
 
 from __future__ import annotations
@@ -31,47 +49,38 @@ from controllers.robotiq_units import (
     speed_from_register,
     width_mm_to_position,
 )
+from twin.rig_geometry import (
+    HOME_Q,
+    JOINT_LIMITS_RAD,
+    JOINT_SPEED_LIMIT_RAD_S,
+    TCP_OFFSET_M,
+    inverse_kinematics,
+    matrix_to_rotvec,
+    rotvec_to_matrix,
+    tcp_transform,
+)
+from twin.rig_geometry import vector_norm as _norm
 
-__all__ = ["GripperServo", "TcpTrajectory", "matrix_to_rotvec", "profile_at", "rotvec_to_matrix", "trapezoid"]
+__all__ = [
+    "JOINT_MODES",
+    "JOINT_SERVO_ACCELERATION_RAD_S2",
+    "GripperServo",
+    "TcpTrajectory",
+    "matrix_to_rotvec",
+    "profile_at",
+    "rotvec_to_matrix",
+    "trapezoid",
+]
 
 F64 = NDArray[np.float64]
 MAX_LIN_SPEED_M_S = 3.0
 MAX_ANG_SPEED_RAD_S = math.pi
-
-
-_I3 = np.eye(3)
-_I3.flags.writeable = False
-
-
-def _norm(v: F64) -> float:
-    """``numpy.linalg.norm`` of a vector, bit for bit (its sqrt of the dot product), without its
-    dispatch."""
-    v = np.asarray(v, dtype=np.float64)
-    return math.sqrt(v.dot(v))
-
-
-def rotvec_to_matrix(rv: F64) -> F64:
-    th = _norm(rv)
-    if th < 1e-12:
-        return np.eye(3)
-    k = np.asarray(rv, dtype=np.float64) / th
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return _I3 + math.sin(th) * K + (1.0 - math.cos(th)) * (K @ K)
-
-
-def matrix_to_rotvec(R: F64) -> F64:
-    c = (np.trace(R) - 1.0) / 2.0
-    th = math.acos(max(-1.0, min(1.0, c)))
-    if th < 1e-9:
-        return np.zeros(3)
-    if th > math.pi - 1e-6:
-        # axis from the symmetric part
-        M = (R + _I3) / 2.0
-        i = int(np.argmax(np.diag(M)))
-        k = M[:, i] / math.sqrt(max(M[i, i], 1e-300))
-        return k * th
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / (2.0 * math.sin(th))
-    return w * th
+#: the modes in which the joints drive the TCP
+JOINT_MODES = frozenset({"moveJ", "speedJ", "servoJ", "stopJ"})
+#: the bound on a joint's change of speed while it servos [rad/s^2] (ur_rtde's joint acceleration limit)
+JOINT_SERVO_ACCELERATION_RAD_S2 = 40.0
+_Q_LOW = np.array([lo for lo, _ in JOINT_LIMITS_RAD])
+_Q_HIGH = np.array([hi for _, hi in JOINT_LIMITS_RAD])
 
 
 def trapezoid(length: float, v0: float, vmax: float, amax: float) -> tuple[float, float, float, float]:
@@ -127,10 +136,39 @@ class TcpTrajectory:
         self._p: dict[str, Any] = {}  # mode parameters
         self._rv_of: F64 | None = None
         self._rv = np.zeros(3)
+        self.qd = np.zeros(6)  #: the joints' speeds in the joint modes [rad/s] (zeros otherwise)
+        self._q = np.array(HOME_Q, dtype=np.float64)  # the joint angles at (_q_pos, _q_rot)
+        self._q_pos: F64 | None = None
+        self._q_rot: F64 | None = None
 
     @property
     def mode(self) -> str:
         return self._mode
+
+    @property
+    def joint_driven(self) -> bool:
+        """Whether the joints drive the TCP (a joint mode): :attr:`qd` holds their speeds then."""
+        return self._mode in JOINT_MODES
+
+    def joints(self) -> F64:
+        """The joint angles [rad] at the present pose: integrated in the joint modes, else the inverse
+        kinematics' solution nearest the last known angles (computed once per pose; the last angles
+        when the pose has none). Read-only."""
+        if self._q_pos is not self.pos or self._q_rot is not self.rot:
+            T = np.eye(4)
+            T[:3, :3] = self.rot
+            T[:3, 3] = self.pos - TCP_OFFSET_M * self.rot[:, 2]
+            q = inverse_kinematics(T, self._q)
+            if q is not None:
+                self._q = q
+            self._q_pos, self._q_rot = self.pos, self.rot
+        return self._q
+
+    def _set_joints(self, q: F64) -> None:
+        """Put the arm at joint angles ``q`` (the TCP by forward kinematics)."""
+        T = tcp_transform(q)
+        self.pos, self.rot = T[:3, 3].copy(), T[:3, :3].copy()
+        self._q, self._q_pos, self._q_rot = q, self.pos, self.rot
 
     def rotvec(self) -> F64:
         """The rotation as a rotation vector (computed once per rotation: ``rot`` is replaced, never
@@ -252,6 +290,54 @@ class TcpTrajectory:
         self.at_rest = False
         self._p = dict(a=abs(acceleration) if acceleration > 0 else 10.0)
 
+    def move_j(self, q: tuple[float, ...] | F64, speed: float, acceleration: float) -> None:
+        """``movej``: to joint angles ``q`` (within the joint limits; the caller checks)."""
+        q0 = self.joints().copy()
+        dq = np.clip(np.asarray(q, dtype=np.float64), _Q_LOW, _Q_HIGH) - q0
+        length = float(np.max(np.abs(dq)))
+        if length < 1e-9:
+            self._mode, self.qd = "idle", np.zeros(6)
+            self.lin_vel, self.ang_vel = np.zeros(3), np.zeros(3)
+            return
+        u = dq / length  # the leading joint's component is +-1
+        speed = min(abs(speed), JOINT_SPEED_LIMIT_RAD_S)
+        v0 = min(max(float(self.qd @ u) / float(u @ u), 0.0), speed) if self._mode in JOINT_MODES else 0.0
+        self._mode = "moveJ"
+        self.at_rest = False
+        self._p = dict(q0=q0, u=u, L=length, prof=trapezoid(length, v0, speed, abs(acceleration)), v0=v0,
+                       a=abs(acceleration), t=0.0)  # fmt: skip
+
+    def speed_j(self, qd: tuple[float, ...] | F64, acceleration: float) -> None:
+        """``speedj``: to joint speeds ``qd`` (each bounded by the joint speed limit), until the next
+        request."""
+        self.joints()
+        if self._mode not in JOINT_MODES:
+            self.qd = np.zeros(6)
+        target = np.clip(np.asarray(qd, dtype=np.float64), -JOINT_SPEED_LIMIT_RAD_S, JOINT_SPEED_LIMIT_RAD_S)
+        self._mode = "speedJ"
+        self.at_rest = False
+        self._p = dict(qd=target, a=abs(acceleration))
+
+    def servo_j(self, q: tuple[float, ...] | F64, gain: float) -> None:
+        """``servoj``: track joint angles ``q`` with ``gain`` (see the module docstring)."""
+        self.joints()
+        if self._mode not in JOINT_MODES:
+            self.qd = np.zeros(6)
+        self._mode = "servoJ"
+        self.at_rest = False
+        self._p = dict(
+            q=np.clip(np.asarray(q, dtype=np.float64), _Q_LOW, _Q_HIGH), gain=max(float(gain), 1.0)
+        )
+
+    def stop_j(self, acceleration: float) -> None:
+        """``stopj``: the joints decelerate to rest (a Cartesian motion stops as :meth:`stop` does)."""
+        if self._mode not in JOINT_MODES:
+            self.stop(acceleration)
+            return
+        self._mode = "stopJ"
+        self.at_rest = False
+        self._p = dict(a=abs(acceleration) if acceleration > 0 else 10.0)
+
     # -- integration ----------------------------------------------------------------------------
     def update(self, dt: float) -> None:
         m = self._mode
@@ -262,6 +348,11 @@ class TcpTrajectory:
             self.at_rest = True
             return
         v_old = self.lin_vel.copy()
+        if m in JOINT_MODES:
+            self._update_joints(dt)
+            self.lin_acc = (self.lin_vel - v_old) / dt
+            self._acc_zero = False
+            return
         if m == "moveL":
             self._update_move(dt)
         elif m == "servoL":
@@ -284,6 +375,46 @@ class TcpTrajectory:
             self.rot = rotvec_to_matrix(self.ang_vel * dt) @ self.rot
         self.lin_acc = (self.lin_vel - v_old) / dt
         self._acc_zero = False
+
+    def _update_joints(self, dt: float) -> None:
+        """One step of a joint mode: the joints move, the TCP follows by forward kinematics."""
+        p, m = self._p, self._mode
+        q0 = self.joints()
+        if m == "moveJ":
+            p["t"] += dt
+            t_acc, t_cr, t_dec, vp = p["prof"]
+            s, sd = profile_at(p["t"], t_acc, t_cr, t_dec, vp, p["v0"], p["a"], p["L"])
+            q, self.qd = p["q0"] + p["u"] * s, p["u"] * sd
+            if s >= p["L"]:
+                self._mode, self.qd = "idle", np.zeros(6)
+        else:
+            if m == "speedJ":
+                target, acc = p["qd"], p["a"]
+            elif m == "servoJ":  # the speed that takes the error to exp(-gain dt) of itself in this step
+                target = (p["q"] - q0) * (-math.expm1(-p["gain"] * dt) / dt)
+                target = np.clip(target, -JOINT_SPEED_LIMIT_RAD_S, JOINT_SPEED_LIMIT_RAD_S)
+                acc = JOINT_SERVO_ACCELERATION_RAD_S2
+            else:  # stopJ
+                target, acc = np.zeros(6), p["a"]
+            change = target - self.qd
+            biggest = float(np.max(np.abs(change)))
+            if biggest > acc * dt:
+                change = change * (acc * dt / biggest)
+            self.qd = self.qd + change
+            q = q0 + self.qd * dt
+            if m == "stopJ" and not self.qd.any():
+                self._mode = "idle"
+        at_limit = (q <= _Q_LOW) | (q >= _Q_HIGH)
+        if at_limit.any():
+            q = np.clip(q, _Q_LOW, _Q_HIGH)
+            self.qd = np.where(at_limit, 0.0, self.qd)
+        pos0, rot0 = self.pos, self.rot
+        self._set_joints(q)
+        if self._mode == "idle":
+            self.lin_vel, self.ang_vel = np.zeros(3), np.zeros(3)
+        else:
+            self.lin_vel = (self.pos - pos0) / dt
+            self.ang_vel = matrix_to_rotvec(self.rot @ rot0.T) / dt
 
     def _track(self, v_des: F64, w_des: F64, acc: float, dt: float) -> None:
         self.lin_vel = self.lin_vel + _clip_norm(v_des - self.lin_vel, acc * dt)

@@ -15,6 +15,7 @@ from typing import NamedTuple
 import numpy as np
 import pybullet as pb
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
 
 from twin.errors import TwinConfigError
 from twin.objects import ObjectSpec
@@ -25,7 +26,6 @@ __all__ = ["BodyState", "SimWorld"]
 F64 = NDArray[np.float64]
 GRAVITY_M_S2 = 9.81
 #: flange (tool0) -> TCP (pad centre) along the tool z axis
-TCP_OFFSET_M = 0.15
 TABLE_CENTRE_XY_M = (0.45, 0.0)
 
 
@@ -90,7 +90,8 @@ class SimWorld:
         self.tool0_link = 6
         self.gui = gui
         self.object = -1
-        self._arm_q: F64 | None = None  # the joint angles arm_ik last set
+        self._arm_q: F64 | None = None  # the joint angles set_arm last set
+        self._tool_shapes: tuple[int, int] | None = None  # the gripper's shapes for tool_clearance_m
         self._place_object(spec, physics_hz, object_xy_m, object_yaw_rad, table_mu)
 
     def reset(
@@ -236,26 +237,44 @@ class SimWorld:
         pb.resetJointState(self.gripper, 0, half_width_m, physicsClientId=c)
         pb.resetJointState(self.gripper, 2, half_width_m, physicsClientId=c)
 
-    def arm_ik(self, flange_pos: F64, flange_quat: tuple[float, ...], q_seed: F64) -> F64:
-        """Joint angles (rad) putting tool0 at the flange pose; also sets the displayed arm."""
+    def set_arm(self, q: F64) -> None:
+        """Place the displayed arm at joint angles ``q`` [rad] (nothing to do when it is there)."""
+        if self._arm_q is not None and np.array_equal(q, self._arm_q):
+            return
         c = self.cid
-        if self._arm_q is None or not np.array_equal(q_seed, self._arm_q):  # else the arm is there
-            for j, qj in zip(self.arm_joints, q_seed, strict=True):
-                pb.resetJointState(self.arm, j, float(qj), physicsClientId=c)
-        q = pb.calculateInverseKinematics(
-            self.arm,
-            self.tool0_link,
-            flange_pos.tolist(),
-            flange_quat,
-            maxNumIterations=30,
-            residualThreshold=1e-6,
-            physicsClientId=c,
-        )
-        q = np.array(q[:6])
         for j, qj in zip(self.arm_joints, q, strict=True):
             pb.resetJointState(self.arm, j, float(qj), physicsClientId=c)
-        self._arm_q = q.copy()
-        return q
+        self._arm_q = np.array(q, dtype=np.float64)
+
+    def tool_clearances_m(
+        self, tcp_pos: F64, tcp_rot: F64, half_width_m: float, limit_m: float = 0.1
+    ) -> tuple[float, ...]:
+        """The distances [m] from the gripper's parts (left finger, right finger, body: the boxes and
+        cylinder of urdf/gripper_2f85_tac3d.urdf) to the table and to the object, six in that order, at a
+        TCP pose and half opening; negative where they overlap, ``limit_m`` where nothing is nearer. The
+        gripper has no collision shapes of its own (the pads touch the object through the tactile patch
+        model), so the query uses shapes made for it once."""
+        c = self.cid
+        if self._tool_shapes is None:
+            finger = pb.createCollisionShape(
+                pb.GEOM_BOX, halfExtents=[0.012, 0.004, 0.025], physicsClientId=c
+            )
+            body = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=0.038, height=0.11, physicsClientId=c)
+            self._tool_shapes = (finger, body)
+        finger, body = self._tool_shapes
+        y = half_width_m + 0.019
+        quat = Rotation.from_matrix(tcp_rot).as_quat().tolist()  # (x, y, z, w), as pybullet's
+        parts = ((finger, (0.0, y, -0.015)), (finger, (0.0, -y, -0.015)), (body, (0.0, 0.0, -0.095)))
+        out = []
+        for shape, offset in parts:
+            at = (tcp_pos + tcp_rot @ np.array(offset)).tolist()
+            for other in (self.table, self.object):
+                hits = pb.getClosestPoints(
+                    bodyA=-1, bodyB=other, distance=limit_m, collisionShapeA=shape,
+                    collisionShapePositionA=at, collisionShapeOrientationA=quat, physicsClientId=c,
+                )  # fmt: skip
+                out.append(min([limit_m, *(float(h[8]) for h in hits)]))
+        return tuple(out)
 
     def tool0_pose(self) -> tuple[F64, F64]:
         s = pb.getLinkState(

@@ -260,3 +260,35 @@ def test_joint_pd_torque_control(ems: Emulators, examples: Path, tmp_path: Path)
     assert "KeyboardInterrupt" in r.stdout and r.returncode != 0
     assert r.not_emulated == {"DIRECT_TORQUE": 1}
     assert np.max(np.abs(r.q - r.start_q)) < 1e-9  # the arm never moved
+
+
+def test_rtde_joint_and_tcp_outputs_agree(ems: Emulators) -> None:
+    """What ur_rtde's receive interface reads: the TCP pose is the forward kinematics of the joint angles
+    in the same package, at rest and during a moveJ."""
+    import rtde_control
+    import rtde_receive
+
+    from twin.rig_geometry import tcp_transform
+
+    ems.reset_world()
+    receive = rtde_receive.RTDEReceiveInterface("127.0.0.1")
+    control = rtde_control.RTDEControlInterface("127.0.0.1")
+    try:
+        q0 = receive.getActualQ()
+        target = [q0[0] + 0.3, *q0[1:]]
+        assert control.moveJ(target, 0.5, 1.0, True)
+        moving = 0
+        for _ in range(100):
+            got = receive.getActualQ(), receive.getTargetQ(), receive.getActualTCPPose(), receive.getActualQd()
+            if got[0] != receive.getActualQ():
+                continue  # a new package came in between the reads
+            q, q_target, pose, qd = got
+            assert q == q_target
+            np.testing.assert_allclose(pose_transform(pose), tcp_transform(q), atol=1e-9)
+            moving += any(abs(v) > 0.01 for v in qd)
+            time.sleep(0.01)
+        assert moving > 10  # the joint speeds are reported while it moves
+        control.stopScript()
+    finally:
+        control.disconnect()
+        receive.disconnect()

@@ -279,8 +279,9 @@ def test_rtde_joint_and_tcp_outputs_agree(ems: Emulators) -> None:
         assert control.moveJ(target, 0.5, 1.0, True)
         moving = 0
         for _ in range(100):
-            got = receive.getActualQ(), receive.getTargetQ(), receive.getActualTCPPose(), receive.getActualQd()
-            if got[0] != receive.getActualQ():
+            r = receive
+            got = r.getActualQ(), r.getTargetQ(), r.getActualTCPPose(), r.getActualQd()
+            if got[0] != r.getActualQ():
                 continue  # a new package came in between the reads
             q, q_target, pose, qd = got
             assert q == q_target

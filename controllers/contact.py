@@ -134,6 +134,9 @@ class SensorContact:
         point_tangential_n: per-point |f_t,i| [N], shape (N,), 0 outside the contact area.
         tangential_vectors: per-point f_t,i [N], shape (N, 3), sensor frame (all points).
         positions_mm: the frame's ``3D_Positions`` [mm], shape (N, 3), when it was given.
+        resultant_tangential_n: |sum_{i in C} f_t,i|, the contact's resultant shear [N]. Unlike F_t it
+            carries no bias from the sensor's noise (each |f_t,i| adds about 1.25 sigma of it; the
+            sum's noise is sigma sqrt(|C|) and averages out); it misses shear that cancels (torsion).
     """
 
     normal_force_n: float
@@ -143,6 +146,7 @@ class SensorContact:
     point_tangential_n: NDArray[np.float64]
     tangential_vectors: NDArray[np.float64] | None = None
     positions_mm: NDArray[np.float64] | None = None
+    resultant_tangential_n: float = 0.0
 
     @property
     def in_contact(self) -> bool:
@@ -192,13 +196,14 @@ def sensor_contact(
     pt = np.where(area, np.sqrt(np.einsum("ij,ij->i", f_tangential, f_tangential)), 0.0)
     fn = float(pn.sum())
     ft = float(pt.sum())
+    resultant = np.where(area[:, None], f_tangential, 0.0).sum(axis=0)
     state = ContactState.CONTACT if fn > contact_threshold_n else ContactState.NO_CONTACT
     pos = None
     if positions is not None:
         pos = _as_points("positions", positions)
         if pos.shape != f.shape:
             raise InvalidFrameError(f"positions {pos.shape} and forces {f.shape} differ in shape")
-    return SensorContact(fn, ft, state, pn, pt, f_tangential, pos)
+    return SensorContact(fn, ft, state, pn, pt, f_tangential, pos, math.sqrt(float(resultant @ resultant)))
 
 
 @dataclass(frozen=True, slots=True)

@@ -15,6 +15,13 @@ Phases (Johansson's): reach, load, lift, hold, replace, unload, release.
   Load ends when cf is inside the band, or when the law wants to open but the contact floor or
   the quantization memory (below) stops it: the grasp is then as gentle as it can be. It never
   ends on the first ``min_load_ticks`` frames of a contact.
+  The law's tangential load (``holding_load``) is the paper's F_t, the integral of the per-point
+  magnitudes, or the resultant shear |sum f_t,i| of each pad, its median over the last
+  ``holding_load_ticks`` ticks, cf taken on the pad with the least margin. F_t carries the
+  sensor's noise as a bias (each |f_t,i| adds about 1.25 sigma, a few tenths of a newton over a
+  contact area, where a light object's load is a tenth); the resultant carries it as a spread of
+  sigma sqrt(|C|) that the median narrows. The catch reflex's cues read F_t either way: they
+  look at changes, which the bias does not reach, and a fast one.
 * **unload** opens by ``unload_step_mm`` per tick; **release** opens to ``release_width_mm``.
 
 Lift, hold, replace, unload and release are requested by a task sequencer (a scenario or an
@@ -66,7 +73,7 @@ from typing import Any
 
 import numpy as np
 
-from controllers.contact import DEFAULT_CONTACT_THRESHOLD_N, GraspContact
+from controllers.contact import DEFAULT_CONTACT_THRESHOLD_N, GraspContact, contact_coefficient
 from controllers.errors import PhaseError, brief, require
 from controllers.robotiq_units import (
     FORCE_RANGE_N,
@@ -92,6 +99,9 @@ class Phase(Enum):
 
 
 CONTACT_DETECTION = ("threshold", "field")
+#: what the holding law reads as the tangential load: the paper's F_t (the integral of the per-point
+#: magnitudes), or the resultant shear |sum f_t,i| filtered over ``holding_load_ticks`` (no noise bias)
+HOLDING_LOADS = ("magnitudes", "resultant")
 _REGULATED = frozenset({Phase.LOAD, Phase.LIFT, Phase.HOLD, Phase.REPLACE})
 _HOLDING = frozenset({Phase.LIFT, Phase.HOLD, Phase.REPLACE})
 #: an opening step to a count whose grip, as last seen, is under this share of the present grip
@@ -147,6 +157,8 @@ class GraspConfig:
     catch_hold_ticks: int = 15
     catch_speed_mm_s: float = 150.0
     catch_stiffness_n_per_mm: float = 2.0
+    holding_load: str = "magnitudes"
+    holding_load_ticks: int = 8
 
     def __post_init__(self) -> None:
         require(0.0 < self.cf_target < 1.0, self, "cf_target", "in (0, 1)")
@@ -233,6 +245,15 @@ class GraspConfig:
             f"in [{SPEED_RANGE_MM_S[0]}, {SPEED_RANGE_MM_S[1]}] (the 2F-85's speed range)",
         )
         require(self.catch_stiffness_n_per_mm > 0.0, self, "catch_stiffness_n_per_mm", "> 0")
+        require(
+            self.holding_load in HOLDING_LOADS, self, "holding_load", f"one of {', '.join(HOLDING_LOADS)}"
+        )
+        require(
+            isinstance(self.holding_load_ticks, int) and self.holding_load_ticks >= 1,
+            self,
+            "holding_load_ticks",
+            "an int >= 1",
+        )
 
     def replace(self, **changes: Any) -> GraspConfig:
         """A copy with some fields changed (validated again)."""
@@ -295,6 +316,8 @@ class GraspController:
         self._grip_n = 0.0  # the grip's recent level (F_n median)
         self._follow_n = 0.0  # F_t's rise since the last tick, when out of its noise
         self._fast_ticks = 0  # ticks left at the catch speed
+        self._resultants: deque[tuple[float, ...]] = deque(maxlen=self.config.holding_load_ticks)
+        self._resultant_ratio = 0.0  # this tick's resultant over F_n, on the pad where it is largest
 
     # -- sequencing -------------------------------------------------------------------------
     def start(self, width_mm: float) -> None:
@@ -449,7 +472,7 @@ class GraspController:
             self._mark_loose(permanent=True)
             return c.reach_step_mm, None, None
         acting = contact.acting_sensor(mu_hat)
-        cf = contact.cf(mu_hat)
+        cf = contact.cf(mu_hat) if c.holding_load == "magnitudes" else self._resultant_cf(contact, mu_hat)
         assert cf is not None  # in contact
         self._force_at[width_mm_to_position(self.width_cmd_mm)] = contact.normal_force_n
         dx, in_band, loose = self._law(contact, cf)
@@ -475,6 +498,25 @@ class GraspController:
             events.append("load_done")
         return dx, cf, acting
 
+    def _resultant_cf(self, contact: GraspContact, mu_hat: float) -> float:
+        """cf from each pad's resultant shear, its median over the last ``holding_load_ticks`` ticks, on
+        the pad with the least margin (``holding_load: resultant``)."""
+        now = tuple(s.resultant_tangential_n for s in contact.sensors)
+        self._resultants.append(now)
+        # this tick's largest ratio of the resultant to its pad's grip: the slide cue and the catch
+        # step's restore read the present load, the law its median
+        self._resultant_ratio = max(
+            (r / s.normal_force_n for r, s in zip(now, contact.sensors, strict=True) if s.in_contact),
+            default=0.0,
+        )
+        loads = np.median(np.array(self._resultants), axis=0)
+        cfs = [
+            contact_coefficient(float(load), s.normal_force_n, mu_hat)
+            for load, s in zip(loads, contact.sensors, strict=True)
+            if s.in_contact
+        ]
+        return min(cfs)
+
     def _catch(self, contact: GraspContact, mu_hat: float, cf: float, dx: float, events: list[str]) -> float:
         """The catch reflex's say on this tick's closing travel ``dx`` (see :meth:`_catch_step`).
         The F_t history it reads runs through every regulated phase; it acts in the holding ones."""
@@ -482,6 +524,8 @@ class GraspController:
         rising = self._ratio_rising(contact)
         if self.phase not in _HOLDING:
             return dx
+        if c.holding_load == "resultant":  # a slide shows in this tick's load, not in its median
+            cf = min(1.0, max(0.0, 1.0 - self._resultant_ratio / mu_hat))
         if cf <= c.catch_cf or rising:
             dx = max(dx, self._catch_step(contact, mu_hat, cf, events))
         elif self._last_dx < 0.0 and self._load_kept < 1.0 - _REOPEN_LOAD_DROP and cf < c.cf_target:
@@ -536,7 +580,8 @@ class GraspController:
         """
         c = self.config
         fn = contact.normal_force_n
-        cf_raw = 1.0 - contact.tangential_force_n / (mu * fn)
+        ratio = self._resultant_ratio if c.holding_load == "resultant" else contact.tangential_force_n / fn
+        cf_raw = 1.0 - ratio / mu
         restore = (1.0 - cf_raw) / (1.0 - c.cf_target) - 1.0
         sliding = cf <= c.catch_cf
         # a load step: the grip the added tangential load needs at the believed mu and margin

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
-from frames import GRID, flat_normals, press, uniform_grip
+from frames import GRID, flat_normals, hertz_loads, press, uniform_grip
 
 from controllers import (
     ConfigError,
@@ -56,6 +58,30 @@ def test_integrals_are_of_magnitudes_not_vectors():
     assert s.normal_force_n == pytest.approx(2.0)
     assert s.force_ratio == pytest.approx(0.1)
     assert s.cf(0.4) == pytest.approx(1 - 0.1 / 0.4)
+
+
+def test_the_resultant_shear_is_the_vector_sum_and_carries_no_noise_bias():
+    # the two opposite points above: a resultant of 0 beside the paper's F_t of 0.2 N
+    s = sensor_contact(np.array([[0.1, 0, -1.0], [-0.1, 0, -1.0]]), flat_normals(2))
+    assert s.resultant_tangential_n == pytest.approx(0.0)
+    # a Hertz contact carrying 0.1 N of shear along x, with 3 mN of noise per component: over 2000
+    # frames F_t sits about 1.25 sigma per contact point above the shear (E|N(0, s^2 I_2)| =
+    # s sqrt(pi / 2)), the resultant on it within its spread s sqrt(|C|)
+    rng = np.random.default_rng(3)
+    loads = hertz_loads(4.0)
+    sigma, shear = 0.003, 0.1
+    area = loads > 0.002
+    n_area = int(area.sum())
+    ft, res = [], []
+    for _ in range(2000):
+        forces, normals = press(loads, np.where(area, shear / n_area, 0.0))
+        forces = forces + rng.normal(0.0, sigma, forces.shape) * np.array([1.0, 1.0, 0.0])
+        c = sensor_contact(forces, normals)
+        ft.append(c.tangential_force_n)
+        res.append(c.resultant_tangential_n)
+    assert np.mean(ft) - shear > 0.8 * sigma * math.sqrt(math.pi / 2) * n_area  # biased by the noise
+    assert abs(np.mean(res) - shear) < 0.1 * shear  # not biased: a spread of sigma sqrt(|C|) about it
+    assert np.std(res) == pytest.approx(sigma * math.sqrt(n_area), rel=0.15)
 
 
 def test_tilted_normals_split_by_hand():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from frames import uniform_grip
+from frames import hertz_loads, press, uniform_grip
 
 from controllers import (
     ConfigError,
@@ -473,3 +473,55 @@ def test_catch_stack_never_opens_over_a_cliff_it_has_seen():
     assert pos <= p0 and "short_hold" not in events
     p0, pos, events = run(on, 3.0, load_n=1.3)  # not a cliff: 3 N of 4 N
     assert pos <= p0 and "short_hold" not in events
+
+
+def _noisy_hertz_grip(rng: np.random.Generator, fn: float, shear: float, sigma: float):
+    """Both pads: a Hertz contact pressed with ``fn`` carrying ``shear`` along x, and ``sigma`` of noise
+    per tangential component."""
+    loads = hertz_loads(fn)
+    area = loads > 0.002
+    frames = []
+    for _ in range(2):
+        forces, normals = press(loads, np.where(area, shear / area.sum(), 0.0))
+        forces = forces + rng.normal(0.0, sigma, forces.shape) * np.array([1.0, 1.0, 0.0])
+        frames.append((forces, normals))
+    return grasp_contact(frames)
+
+
+@pytest.mark.parametrize("holding_load", ["magnitudes", "resultant"])
+def test_the_holding_law_on_the_resultant_shear_holds_a_noisy_contact_at_its_margin(holding_load):
+    """A grasp at its margin (cf 0.25 at the true load: 0.6 N of shear on 1 N at mu 0.8) with 3 mN of
+    noise per component. F_t reads about 0.55 N above the shear (1.25 sigma per contact point), so the
+    law on F_t sees the contact sliding and squeezes on every tick; on the resultant it holds."""
+    rng = np.random.default_rng(7)
+    cfg = GraspConfig(min_load_ticks=1, holding_load=holding_load)
+    c = _in_load(cfg)
+    c.request(Phase.LIFT, force=True)
+    c.request(Phase.HOLD)
+    start = c.width_cmd_mm
+    closing = []
+    for _ in range(30):
+        out = c.step(_noisy_hertz_grip(rng, 1.0, 0.6, 0.003), 0.8, c.width_cmd_mm)
+        closing.append(out.dx_mm)
+    if holding_load == "magnitudes":
+        assert min(closing) > 0.0 and start - c.width_cmd_mm > 10.0  # every tick a closing step
+    else:
+        # within one opening step of where it started (a noisy tick may take one), in the band
+        assert abs(start - c.width_cmd_mm) <= cfg.max_open_step_mm + 1e-9
+        assert out.cf == pytest.approx(0.25, abs=cfg.delta_cf)
+
+
+def test_on_the_resultant_a_slide_is_caught_on_its_first_tick_not_when_the_median_follows():
+    """The law reads the resultant's median over 8 ticks; the catch reflex's slide cue reads this tick's:
+    a load that jumps to the friction limit (0.8 N of shear on 1 N at mu 0.8) is caught at once."""
+    rng = np.random.default_rng(11)
+    cfg = GraspConfig(min_load_ticks=1, holding_load="resultant", catch_step_mm=4.0)
+    c = _in_load(cfg)
+    c.request(Phase.LIFT, force=True)
+    c.request(Phase.HOLD)
+    for _ in range(12):
+        out = c.step(_noisy_hertz_grip(rng, 1.0, 0.6, 0.001), 0.8, c.width_cmd_mm)
+    assert not _caught(out)
+    out = c.step(_noisy_hertz_grip(rng, 1.0, 0.8, 0.001), 0.8, c.width_cmd_mm)
+    assert "catch_slide" in out.events and out.dx_mm >= ru.MM_PER_COUNT - 1e-9
+    assert out.cf is not None and out.cf > cfg.catch_cf  # the law's own cf (the median) has not moved yet

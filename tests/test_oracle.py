@@ -151,7 +151,7 @@ def test_the_recommended_stack_against_the_oracle_on_held_out_trials(tmp_path) -
     """A small run of the held-out wetting suite with the recommended stack and the oracle, on a process
     pool: the per-trial grip over the oracle's comes with its tail, and the trials lost where the oracle
     held are counted (the README's columns)."""
-    from msgspec.structs import replace
+    from dataclasses import replace
 
     from twin.api import evaluate
     from twin.estimators import RECOMMENDED_STACK
@@ -171,3 +171,32 @@ def test_the_recommended_stack_against_the_oracle_on_held_out_trials(tmp_path) -
     if held:
         assert stack["grip_ratio_vs_oracle_max"] >= stack["grip_ratio_vs_oracle_geomean"] > 0
     assert "lost where the oracle held" in (tmp_path / "summary.md").read_text()
+
+
+def test_the_catch_stack_reads_the_resultant_and_a_low_quantile_unless_the_scenario_says_otherwise() -> None:
+    """The recommended controller's two defaults beside the paper's: its law on the resultant shear and
+    cf from the posterior's 5 % quantile; a scenario's grasp.holding_load and risk.mu_quantile win, and
+    the paper's and the risk-aware controllers keep the paper's F_t and 10 %."""
+    from dataclasses import replace
+
+    from twin.estimators import CATCH_MU_QUANTILE, make_stack
+
+    sc = load_scenario("pick_cup")
+
+    def stack(controller: str, scenario=sc):
+        return make_stack(scenario, estimator="field", controller=controller, contact_threshold_n=0.5,
+                          rng=np.random.default_rng(0))  # fmt: skip
+
+    catch = stack("catch")
+    assert catch.controller.config.holding_load == "resultant" and catch.mu_quantile == CATCH_MU_QUANTILE
+    assert stack("risk_aware").mu_quantile == 0.1 and stack("risk_aware").controller.config.holding_load == (
+        "magnitudes"
+    )
+    assert (
+        stack("paper").controller.config.holding_load == "magnitudes" and stack("paper").mu_quantile is None
+    )
+    own = replace(sc, grasp={**sc.grasp, "holding_load": "magnitudes"}, risk={"mu_quantile": 0.2})
+    assert (
+        stack("catch", own).controller.config.holding_load == "magnitudes"
+        and stack("catch", own).mu_quantile == 0.2
+    )

@@ -185,10 +185,16 @@ def _rows(cls: type, prefix: str) -> Iterator[tuple[str, str, str, str]]:
             default = json.dumps(msgspec.to_builtins(f.default_factory()))
         else:
             default = json.dumps(msgspec.to_builtins(f.default))
+        bounded = t
+        if isinstance(t, msgspec.inspect.UnionType):  # an optional value: its doc and bounds are the value's
+            for member in t.types:
+                inner, more = _unwrap(member, extras)
+                if not isinstance(inner, msgspec.inspect.NoneType):
+                    bounded, extras = inner, more
         bounds = [
-            f"{sym} {getattr(t, name)}"
+            f"{sym} {getattr(bounded, name)}"
             for name, sym in (("ge", ">="), ("gt", ">"), ("le", "<="), ("lt", "<"))
-            if getattr(t, name, None) is not None
+            if getattr(bounded, name, None) is not None
         ]
         unit = f" [{extras['unit']}]" if extras.get("unit") else ""
         desc = extras.get("description", "")

@@ -92,6 +92,8 @@ CATCH_STEP_MM = 4.0
 def _catch_controller(scenario: Scenario, cfg: Any) -> GraspController:
     if cfg.catch_step_mm <= 0.0:  # the scenario's own value wins
         cfg = cfg.replace(catch_step_mm=CATCH_STEP_MM)
+    if "holding_load" not in scenario.grasp:  # the resultant shear, unless the scenario says otherwise
+        cfg = cfg.replace(holding_load="resultant")
     return GraspController(cfg)
 
 
@@ -108,6 +110,10 @@ CONTROLLERS: dict[str, ControllerFactory] = {
 RECOMMENDED_STACK = ("field", "catch")
 #: controllers that form cf with a low posterior quantile of mu (the scenario's risk.mu_quantile)
 RISK_AWARE = frozenset({"risk_aware", "catch"})
+#: the ``catch`` controller's posterior quantile of mu unless the scenario sets one: its law on the
+#: resultant shear grips closer to the least force, so the estimate's upper tail is cut further
+#: (chosen on the tuning runs: standard at 2026, stress at 5, wet_stick at 77; docs/results.md)
+CATCH_MU_QUANTILE = 0.05
 #: controllers that read the simulator's ground truth (evaluation references): the runner hands
 #: them the truth before every step and refuses them on a backend without it
 TRUTH_CONTROLLERS: set[str] = set()
@@ -146,5 +152,7 @@ def make_stack(
     model = make_observation_model(estimator, **params)
     pf = ParticleFilter(model, scenario.filter_config(), rng=rng)
     ctl = factory(scenario, cfg)
-    q = scenario.risk_quantile() if controller in RISK_AWARE else None
+    q = None
+    if controller in RISK_AWARE:
+        q = scenario.risk_quantile(CATCH_MU_QUANTILE) if controller == "catch" else scenario.risk_quantile()
     return GraspStack(pf, ctl, mu_quantile=q)

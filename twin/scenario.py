@@ -123,8 +123,10 @@ class Scenario:
     def fixed_force_config(self) -> FixedForceConfig:
         return FixedForceConfig(**self.fixed_force)
 
-    def risk_quantile(self) -> float:
-        return float(self.risk.get("mu_quantile", DEFAULT_MU_QUANTILE))
+    def risk_quantile(self, default: float = DEFAULT_MU_QUANTILE) -> float:
+        """The scenario's ``risk.mu_quantile``, or ``default`` (the controller's) when it sets none."""
+        q = self.risk.get("mu_quantile")
+        return default if q is None else float(q)
 
 
 def _dataclass_params(raw: Any, key: str, cls: type, extra: tuple[str, ...] = ()) -> dict[str, Any]:
@@ -200,9 +202,18 @@ class StartSpec(Section, frozen=True):
 
 
 class RiskSpec(Section, frozen=True):
-    mu_quantile: Annotated[
-        float, meta("the risk-aware controller's posterior quantile of mu", ge=0, lt=1)
-    ] = DEFAULT_MU_QUANTILE
+    mu_quantile: (
+        Annotated[
+            float,
+            meta(
+                "the risk-aware controllers' posterior quantile of mu (unset: 0.1 for risk_aware, "
+                "0.05 for catch)",
+                ge=0,
+                lt=1,
+            ),
+        ]
+        | None
+    ) = None
 
 
 class ScenarioFile(Section, frozen=True):

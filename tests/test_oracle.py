@@ -151,7 +151,7 @@ def test_the_recommended_stack_against_the_oracle_on_held_out_trials(tmp_path) -
     """A small run of the held-out wetting suite with the recommended stack and the oracle, on a process
     pool: the per-trial grip over the oracle's comes with its tail, and the trials lost where the oracle
     held are counted (the README's columns)."""
-    from dataclasses import replace
+    from msgspec.structs import replace
 
     from twin.api import evaluate
     from twin.estimators import RECOMMENDED_STACK

@@ -217,9 +217,11 @@ def test_speedj_example(ems: Emulators, examples: Path, tmp_path: Path) -> None:
     r = run_example(ems, examples, "speedj_example.py", tmp_path)
     assert r.returncode == 0, r.stdout
     assert (np.max(np.abs(r.q - JOINT_Q), axis=1) <= 0.001).any()
-    # joint speeds ramped at 0.25 rad/s^2 for 2 s: 0.5 rad on joints 0 and 1, then speedStop
+    # joint speeds ramped by 0.0005 rad/s a loop for 1000 loops (2 s at 500 Hz: 0.5 rad on joints 0 and
+    # 1), then speedStop. The example's loop runs slower than 500 Hz on a loaded machine, and the ramp
+    # then lasts longer: 0.25 rad/s^2 x T^2 / 2 for T of 2.0-2.5 s
     moved = r.end_q - JOINT_Q
-    assert moved[0] == pytest.approx(0.5, abs=0.06) and moved[1] == pytest.approx(0.5, abs=0.06)
+    assert 0.48 < moved[0] < 0.7 and abs(moved[1] - moved[0]) < 1e-3
     assert np.max(np.abs(moved[2:])) < 1e-3
 
 

@@ -525,7 +525,7 @@ class GraspController:
         if self.phase not in _HOLDING:
             return dx
         if c.holding_load == "resultant":  # a slide shows in this tick's load, not in its median
-            cf = min(1.0, max(0.0, 1.0 - self._resultant_ratio / mu_hat))
+            cf = contact_coefficient(self._resultant_ratio, 1.0, mu_hat)
         if cf <= c.catch_cf or rising:
             dx = max(dx, self._catch_step(contact, mu_hat, cf, events))
         elif self._last_dx < 0.0 and self._load_kept < 1.0 - _REOPEN_LOAD_DROP and cf < c.cf_target:

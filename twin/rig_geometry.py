@@ -28,6 +28,7 @@ __all__ = [
     "R_TOOL_PAD",
     "TCP_OFFSET_M",
     "UR5E_DH",
+    "flange_of_tcp",
     "flange_transform",
     "inverse_kinematics",
     "matrix_to_rotvec",
@@ -130,6 +131,13 @@ def pose_transform(pose: Sequence[float]) -> F64:
 def transform_pose(T: F64) -> list[float]:
     """The UR pose [x, y, z, rx, ry, rz] of a 4x4 transform."""
     return [*map(float, T[:3, 3]), *map(float, matrix_to_rotvec(T[:3, :3]))]
+
+
+def flange_of_tcp(T: F64) -> F64:
+    """The flange's 4x4 transform under a TCP at ``T`` (the TCP is ``TCP_OFFSET_M`` along its z axis)."""
+    out = np.array(T, dtype=np.float64)
+    out[:3, 3] -= TCP_OFFSET_M * out[:3, 2]
+    return out
 
 
 def tcp_transform(q: Sequence[float] | F64) -> F64:

@@ -19,6 +19,8 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from twin.rig_geometry import HOME_Q
+
 __all__ = [
     "ROBOT_MODE_RUNNING",
     "SAFETY_MODE_NORMAL",
@@ -228,7 +230,7 @@ class TwinArmReceive:
     def getActualQ(self) -> list[float]:
         obs = self._observe() if self._observe is not None else None
         if obs is None:
-            return [0.0, -1.57, 1.57, -1.57, -1.57, 0.0]
+            return list(HOME_Q)
         return [float(x) for x in obs.arm.q]
 
     def getActualQd(self) -> list[float]:

@@ -52,7 +52,7 @@ import socket
 import struct
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -277,7 +277,7 @@ class URControllerEmulator:
         self.lateness_s: deque[float] = deque(maxlen=20_000)  #: the latest cycles' lateness
         self.text_log: list[str] = []
         #: the commands programs asked for that the emulator does not honour, by name (over all programs)
-        self.not_emulated: dict[str, int] = {}
+        self.not_emulated: Counter[str] = Counter()
         self._stop = threading.Event()
         self._services: list[TcpService] = []
 
@@ -489,8 +489,7 @@ class URControllerEmulator:
     def _end_program(self, *, decelerate: bool = True) -> None:
         if self.script is None:
             return
-        for name, n in self.script.not_emulated.items():
-            self.not_emulated[name] = self.not_emulated.get(name, 0) + n
+        self.not_emulated.update(self.script.not_emulated)
         self.script = None
         self.runtime_state = STOPPED
         self._watchdog_hz = 0.0
@@ -876,13 +875,9 @@ class URControllerEmulator:
                 "safety_mode": SAFETY_MODES.get(self.safety_mode),
                 "runtime_state": RUNTIME_STATES.get(self.runtime_state),
                 "program": self.program_name,
-                "not_emulated": {
-                    name: self.not_emulated.get(name, 0) + n
-                    for name, n in {
-                        **dict.fromkeys(self.not_emulated, 0),
-                        **(self.script.not_emulated if self.script is not None else {}),
-                    }.items()
-                },
+                "not_emulated": dict(
+                    Counter(self.not_emulated) + Counter(self.script.not_emulated if self.script else {})
+                ),
                 "servers": {s.name: s.health() for s in self._services},
                 "failure": self.failure,
             }

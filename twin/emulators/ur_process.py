@@ -83,7 +83,6 @@ class RemoteArm(SnapshotArm):
     def speed_l(self, xd: Any, acceleration: float) -> None:
         self._send("speed_l", tuple(xd), float(acceleration))
 
-
     def stop(self, deceleration: float) -> None:
         self._send("stop", float(deceleration))
 

@@ -63,7 +63,7 @@ import numpy as np
 
 from twin.rig_geometry import (
     JOINT_LIMITS_RAD,
-    TCP_OFFSET_M,
+    flange_of_tcp,
     flange_transform,
     inverse_kinematics,
     pose_transform,
@@ -518,13 +518,11 @@ class ControlScript:
                 raise ScriptError(f"{what}: a joint position outside the joint limits")
         return out
 
-    def _inverse(
-        self, pose: Sequence[float], what: str, seed: Sequence[float] | None = None
-    ) -> list[float] | None:
+    def _inverse(self, pose: Sequence[float], seed: Sequence[float] | None = None) -> list[float] | None:
         """``get_inverse_kin``: the joint angles for a TCP pose nearest ``seed`` (the present ones)."""
-        flange = pose_transform(pose)
-        flange[:3, 3] -= TCP_OFFSET_M * flange[:3, 2]
-        q = inverse_kinematics(flange, self.arm.joints() if seed is None else seed)
+        q = inverse_kinematics(
+            flange_of_tcp(pose_transform(pose)), self.arm.joints() if seed is None else seed
+        )
         return None if q is None else [float(x) for x in q]
 
     def entry_tcp(self, e: PathEntry) -> np.ndarray:
@@ -538,7 +536,7 @@ class ControlScript:
             if e.joints:
                 q = self._joints(e.target, what)
             else:
-                found = self._inverse(self.check_reach(e.target, what), what)
+                found = self._inverse(self.check_reach(e.target, what))
                 if found is None:
                     raise ScriptError(f"{what}: inverse kinematics failed")
                 q = found
@@ -562,7 +560,7 @@ class ControlScript:
             if cmd == 1:
                 q = self._joints(self._in_floats(0, 6), what)
             else:
-                found = self._inverse(self.check_reach(self._in_floats(0, 6), what), what)
+                found = self._inverse(self.check_reach(self._in_floats(0, 6), what))
                 if found is None:
                     raise ScriptError(f"{what}: inverse kinematics failed")
                 q = found
@@ -608,7 +606,7 @@ class ControlScript:
             pose = self.check_reach(self._in_floats(0, 6), "servol")
             _v, _a, _t, lookahead, gain = _finite(self._in_floats(6, 5), "servol")
             seed = self._servo[0] if self.is_servoing and self._servo is not None else None
-            found = self._inverse(pose, "servol", seed)
+            found = self._inverse(pose, seed)
             if found is None:
                 raise ScriptError("servol: inverse kinematics failed")
             self._servo_to(found, lookahead, gain)
@@ -634,7 +632,7 @@ class ControlScript:
         elif cmd in (36, 37):
             if cmd == 36:
                 pose = _finite(self._in_floats(0, 6), "is_within_safety_limits")
-                ok = math.hypot(pose[0], pose[1]) <= UR5E_REACH_M and self._inverse(pose, "") is not None
+                ok = math.hypot(pose[0], pose[1]) <= UR5E_REACH_M and self._inverse(pose) is not None
             else:
                 q = _finite(self._in_floats(0, 6), "is_within_safety_limits")
                 ok = all(lo <= qi <= hi for qi, (lo, hi) in zip(q, JOINT_LIMITS_RAD, strict=True))
@@ -648,18 +646,16 @@ class ControlScript:
                 self._out_floats(0, transform_pose(flange_transform(q) @ pose_transform(offset)))
         elif cmd == 46:
             pose = _finite(self._in_floats(0, 6), "get_inverse_kin")
-            solution = self._inverse(pose, "get_inverse_kin")
+            solution = self._inverse(pose)
             if solution is None:
                 raise ScriptError("get_inverse_kin: no solution for the pose")
             self._out_floats(0, solution)
         elif cmd in (60, 61):
             pose = _finite(self._in_floats(0, 6), "get_inverse_kin_has_solution")
             seed = _finite(self._in_floats(6, 6), "get_inverse_kin_has_solution") if cmd == 61 else None
-            self._out_int(1, int(self._inverse(pose, "", seed) is not None))
+            self._out_int(1, int(self._inverse(pose, seed) is not None))
         elif cmd == 58:
-            T = pose_transform(self.arm.pose())
-            T[:3, 3] -= TCP_OFFSET_M * T[:3, 2]
-            self._out_floats(0, transform_pose(T))
+            self._out_floats(0, transform_pose(flange_of_tcp(pose_transform(self.arm.pose()))))
         elif cmd == 47:
             self._out_int(1, 0 if self.arm.moving() else 1)
         elif cmd == 8:

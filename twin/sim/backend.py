@@ -46,7 +46,7 @@ from twin.backend import (
 from twin.config import Section, meta, parse
 from twin.errors import BackendStateError, TwinConfigError, brief
 from twin.objects import ObjectSpec, Schedule, ScheduleSpec, get_object, load_catalogue, parse_schedule
-from twin.rig_geometry import R_TOOL_PAD, TCP_OFFSET_M
+from twin.rig_geometry import HOME_Q, R_TOOL_PAD, TCP_OFFSET_M
 from twin.sim import direct
 from twin.sim.kinematics import GripperServo, TcpTrajectory
 from twin.sim.patch import (
@@ -256,7 +256,7 @@ class SimBackend(BackendBase):
         self._frames: tuple[TactileFrame, ...] = ()
         self._slip_sums = (0.0, 0.0)  # GroundTruth.slip_points_force_n at the last frame
         self._delivered_index = -1
-        self._q = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
+        self._q = np.array(HOME_Q)
         self._shown: tuple[bytes, float] = (b"", -1.0)  # the TCP pose and opening the scene shows
         self._gripper_shown: tuple[Any, Any] = (None, None)  # (inputs, GripperState) of the last read
         self._arm_shown: tuple[Any, ...] = (None, None, None, None)  # (pos, rot, pose, twist) at rest

@@ -53,7 +53,7 @@ from twin.rig_geometry import (
     HOME_Q,
     JOINT_LIMITS_RAD,
     JOINT_SPEED_LIMIT_RAD_S,
-    TCP_OFFSET_M,
+    flange_of_tcp,
     inverse_kinematics,
     matrix_to_rotvec,
     rotvec_to_matrix,
@@ -156,9 +156,8 @@ class TcpTrajectory:
         when the pose has none). Read-only."""
         if self._q_pos is not self.pos or self._q_rot is not self.rot:
             T = np.eye(4)
-            T[:3, :3] = self.rot
-            T[:3, 3] = self.pos - TCP_OFFSET_M * self.rot[:, 2]
-            q = inverse_kinematics(T, self._q)
+            T[:3, :3], T[:3, 3] = self.rot, self.pos
+            q = inverse_kinematics(flange_of_tcp(T), self._q)
             if q is not None:
                 self._q = q
             self._q_pos, self._q_rot = self.pos, self.rot

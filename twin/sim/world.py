@@ -25,7 +25,6 @@ __all__ = ["BodyState", "SimWorld"]
 
 F64 = NDArray[np.float64]
 GRAVITY_M_S2 = 9.81
-#: flange (tool0) -> TCP (pad centre) along the tool z axis
 TABLE_CENTRE_XY_M = (0.45, 0.0)
 
 
@@ -91,7 +90,7 @@ class SimWorld:
         self.gui = gui
         self.object = -1
         self._arm_q: F64 | None = None  # the joint angles set_arm last set
-        self._tool_shapes: tuple[int, int] | None = None  # the gripper's shapes for tool_clearance_m
+        self._tool_shapes: tuple[int, int] | None = None  # the gripper's shapes for tool_clearances_m
         self._place_object(spec, physics_hz, object_xy_m, object_yaw_rad, table_mu)
 
     def reset(

@@ -346,7 +346,7 @@ def test_move_path_is_read_from_the_uploaded_script_and_run_with_progress() -> N
 
 @pytest.mark.parametrize(
     "bad",
-    ["\tmovel(p[1,2,3],a=1,v=1,r=0)", "\tmovel(p[0,0,0,0,0,nan],a=1,v=1,r=0)", "\tpopup(\"hi\")"],
+    ["\tmovel(p[1,2,3],a=1,v=1,r=0)", "\tmovel(p[0,0,0,0,0,nan],a=1,v=1,r=0)", '\tpopup("hi")'],
 )
 def test_a_path_that_is_not_ur_rtdes_path_code_is_refused(bad: str) -> None:
     with pytest.raises(ScriptError, match="exec_move_path"):
@@ -501,9 +501,12 @@ def test_rtde_handshake_version_and_recipes(controller) -> None:
             stamps.append(struct.unpack(">d", p[1:9])[0])
             pose = struct.unpack(">6d", p[9:57])
         assert pose[:3] == pytest.approx((0.45, 0.0, 0.05))
-        steps = np.diff(stamps)
-        assert np.allclose(steps, 0.008)  # 125 Hz: every fourth 2 ms cycle
-        assert 40 <= len(stamps) <= 60
+        # 125 Hz: every fourth 2 ms cycle. A loaded host may run a cycle late and skip the ones it missed,
+        # as the controller's clock is the cycle count: the steps are whole multiples of 8 ms
+        cycles = np.diff(stamps) / 0.008
+        assert np.allclose(cycles, np.round(cycles)) and np.all(np.round(cycles) >= 1)
+        assert np.mean(np.round(cycles) == 1) > 0.8
+        assert 25 <= len(stamps) <= 60
         c.send("P")
         assert c.recv_kind("P") == b"\x01"
     finally:
@@ -651,6 +654,52 @@ def test_script_ports_run_ur_rtdes_script_only_and_bound_the_program(controller)
         assert ur.counters["programs_refused"] == 2
     finally:
         s.close()
+
+
+_CONTROL_SCRIPT = (
+    b'def rtde_control():\n  # HEADER_BEGIN\n  textmsg("RTDE Control Script Loaded")\n'
+    b"  def process_cmd(cmd):\n    return True\n  end\nend\n"
+)  # what the controller recognises as ur_rtde's script: its definition and markers
+
+
+def test_a_program_starts_after_the_rtde_inputs_sent_before_it(controller, monkeypatch) -> None:
+    """ur_rtde's movePath: stopScript (command 255 on the RTDE socket, until the program stops), a clear
+    (command 0, RTDE socket), the upload (script socket). The new program must find the clear, however
+    late the RTDE socket's thread reads it, or its first cycle stops it and ur_rtde waits forever."""
+    ur, _ = controller
+    read = ur._rtde_message
+
+    def slow_inputs(c, kind: int, payload: bytes):
+        if kind == ord("U") and payload[:1] == b"\x01":
+            time.sleep(0.1)  # the RTDE socket's thread, descheduled on a loaded machine
+        return read(c, kind, payload)
+
+    monkeypatch.setattr(ur, "_rtde_message", slow_inputs)
+
+    def until(done, limit_s: float = 2.0) -> bool:
+        end = time.monotonic() + limit_s
+        while not done() and time.monotonic() < end:
+            time.sleep(0.002)
+        return done()
+
+    c = RawRtde("127.0.0.1", ur.ports["rtde"])
+    s = socket.create_connection(("127.0.0.1", ur.ports["script"][0]), timeout=2.0)
+    try:
+        c.handshake()
+        c.send("I", b"input_int_register_0")
+        assert c.recv_kind("I") == b"\x01INT32"
+        s.sendall(_CONTROL_SCRIPT)
+        assert until(lambda: ur.runtime_state == 2)
+        c.send("U", struct.pack(">Bi", 1, 255))  # stopScript
+        assert until(lambda: ur.runtime_state == 1)
+        c.send("U", struct.pack(">Bi", 1, 0))  # the clear, and at once the next program
+        s.sendall(_CONTROL_SCRIPT)
+        assert until(lambda: ur.counters["programs_started"] == 2)
+        time.sleep(0.1)
+        assert ur.runtime_state == 2 and ur.counters["programs_stopped"] == 1
+    finally:
+        s.close()
+        c.close()
 
 
 def test_services_refuse_peers_outside_the_allowed_networks() -> None:

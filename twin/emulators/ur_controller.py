@@ -177,6 +177,7 @@ class _RtdeClient:
         self.inputs: dict[int, wire.Recipe] = {}
         self.started = False
         self.closed = False
+        self.reading = False  # bytes taken off the socket and not yet applied
         self.pending = bytearray()
         self.send_lock = threading.Lock()
         self.log: list[tuple[str, bytes]] | None = None  # the captured bytes, if capturing
@@ -263,6 +264,7 @@ class URControllerEmulator:
                 "programs_started",
                 "programs_refused",
                 "programs_stopped",
+                "unsettled_program_starts",
                 "script_errors",
                 "protective_stops",
                 "watchdog_stops",
@@ -557,6 +559,7 @@ class URControllerEmulator:
                 ready, _, _ = select.select([conn], [], [], 0.05)
                 if not ready:
                     continue
+                c.reading = True
                 data = conn.recv(65536)
                 if not data:
                     break
@@ -577,6 +580,7 @@ class URControllerEmulator:
                     reply = self._rtde_message(c, kind, payload)
                     if reply is not None:
                         c.send(reply)
+                c.reading = False
         except wire.RtdeProtocolError as e:
             self.counters["rtde_protocol_errors"] += 1
             logger.warning("RTDE: client %s broke the protocol (%s); connection closed", peer, e)
@@ -836,7 +840,27 @@ class URControllerEmulator:
                 self._text("a program over 1 MiB refused; connection closed", "ERROR")
                 return
             while (program := _take_program(buf)) is not None:
+                self._settle_inputs()
                 self.start_program(program)
+
+    def _settle_inputs(self, timeout_s: float = 0.2) -> None:
+        """Wait (bounded) until the RTDE inputs that reached the controller before a program are applied.
+        ur_rtde stops its script, clears the command register on the RTDE socket and then uploads the next
+        script on the script socket; read in the other order, the new script's first cycle finds the stop
+        command and ends, and the client waits for it to run forever. A UR controller compiles a program
+        for far longer than it takes to read an RTDE package; here two threads serve the two sockets."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            with self._lock:
+                clients = [c for c in self._clients if not c.closed]
+            try:
+                pending = [c for c in clients if c.reading or select.select([c.conn], [], [], 0)[0]]
+            except (OSError, ValueError):  # a connection closed meanwhile
+                pending = clients
+            if not pending:
+                return
+            time.sleep(0.001)
+        self.counters["unsettled_program_starts"] += 1
 
     # ---------------------------------------------------------------------------------------- health
     @property

@@ -90,6 +90,7 @@ def test_the_tac3d_emulator_mutes_restarts_and_jumps_a_sensor() -> None:
 
     port = free_ports(1)[0]
     with Tac3DReceiver(port=port, bind_ip="127.0.0.1", sensors=["L"]) as rx:
+
         def frames(sn: str) -> dict[str, Any]:
             return synthetic_tac3d_frame(sn, press_n=1.0)
 
@@ -196,7 +197,9 @@ def test_each_fault_kind_in_the_hold_keeps_the_rigs_promise(
     if case.needs_stop and kind != "sigint":
         assert case.stop_s is not None and case.stop_s <= 0.5
     assert case.unplanned_moves == 0
-    assert case.recording_ticks > 30
+    # a killed loop leaves the prefix up to its recorder's last cut (one each second of wall time); it
+    # is signalled a second into its hold, about two seconds into its run
+    assert case.recording_ticks > (10 if kind == "sigkill" else 30)
     if kind in FAULTS:
         assert case.recording_complete and case.fault_recorded
         assert case.finished or kind in ("left_dead", "protective_stop", "program_stopped", "rtde_drop")

@@ -14,6 +14,7 @@ import math
 import socket
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -174,6 +175,19 @@ def read_for(b: RealBackend, seconds: float) -> list[Any]:
     return out
 
 
+def read_until(
+    b: RealBackend, done: Callable[[dict[str, Any]], bool], timeout_s: float = 3.0
+) -> dict[str, Any]:
+    """Read until ``done(health)``; its health then. The timeout only bounds a failing test: when a reaction
+    comes is the interlock's business (its deadlines are tested on a clock of their own), and a loaded
+    machine delays the frames and the reads that a fixed wait would count on."""
+    end = time.monotonic() + timeout_s
+    while not done(h := b.health()):
+        assert time.monotonic() < end, f"not within {timeout_s} s: {h['interlock']}, holding={h['holding']}"
+        b.read()
+    return h
+
+
 # ------------------------------------------------------------------------------------------- lifecycle
 
 
@@ -328,24 +342,21 @@ def test_watchdog_holds_gripper_then_stops_arm_then_resumes(rig: Rig) -> None:
     assert rig.emulator is not None
     rig.emulator.close()  # the sensors stop sending
     n_sets = len(rig.server.sets())
-    read_for(b, 0.25)
-    h = b.health()
-    assert h["holding"] and h["counters"]["interlock_holds"] == 1
+    h = read_until(b, lambda h: h["holding"])
+    assert h["counters"]["interlock_holds"] == 1
     assert h["interlock"] and set(h["interlock"]) <= {"tactile_stale:left", "tactile_stale:right"}
     assert not h["arm_stopped"]
     assert not any(c[0] == "stopL" for c in rig.control.calls)  # not yet
     b.write(Command(GripperRequest(150, 50, 10)))
     assert len(rig.server.sets()) == n_sets  # held: no new POS
-    read_for(b, 0.35)
-    h = b.health()
+    h = read_until(b, lambda h: h["arm_stopped"])
     assert h["counters"]["interlock_arm_stops"] == 1 and rig.control.calls[-1][0] == "stopL"
     assert h["counters"]["interlock_tactile_silent"] == 2 and h["arm_stopped"]
     b.write(Command(arm=ArmMotion("moveL", (0.45, 0.0, 0.25, math.pi, 0, 0))))
     assert rig.control.calls[-1][0] == "stopL" and b.health()["counters"]["arm_refused"] == 1
     rig.start_emulator(first_index=100_000, init_frames=0)  # the cores come back
-    read_for(b, 0.3)
-    h = b.health()
-    assert not h["holding"] and h["counters"]["interlock_resumes"] == 1 and h["interlock"] == []
+    h = read_until(b, lambda h: not h["holding"])
+    assert h["counters"]["interlock_resumes"] == 1 and h["interlock"] == []
     b.write(Command(GripperRequest(150, 50, 10)))
     assert rig.server.sets()[-1].startswith("SET POS")
 
@@ -434,9 +445,8 @@ def test_arm_disconnect_reconnects(builtin_rig: Rig) -> None:
     b.write(Command(arm=ArmMotion("moveL", (0.45, 0.0, 0.2, math.pi, 0, 0))))
     c = b.health()["counters"]
     assert c["arm_disconnects"] == 1 and c["arm_refused"] == 1 and c["interlock_arm_lost"] == 1
-    read_for(b, 0.3)
-    h = b.health()
-    assert h["arm_connected"] and h["counters"]["arm_reconnects"] == 1 and h["interlock"] == []
+    h = read_until(b, lambda h: h["arm_connected"] and h["interlock"] == [])
+    assert h["counters"]["arm_reconnects"] == 1
     b.write(Command(arm=ArmMotion("moveL", (0.45, 0.0, 0.2, math.pi, 0, 0))))
     assert rig.control.calls[-1][0] == "moveL"  # the new link takes motions again
 
@@ -480,8 +490,7 @@ def test_nan_field_is_rejected_counted_and_held(rig: Rig) -> None:
         assert h["counters"]["tactile_invalid_frames"] > 0  # the SDK passes NaN; the backend rejects it
     assert h["holding"]  # no valid frame for 0.45 s: the watchdog holds the gripper
     rig.start_emulator(first_index=100_000, init_frames=0)
-    read_for(b, 0.2)
-    assert not b.health()["holding"]
+    read_until(b, lambda h: not h["holding"])  # valid frames again: it resumes
 
 
 def _send(port: int, datagrams: list[bytes]) -> None:
@@ -618,7 +627,7 @@ def test_a_gripper_fault_clearing_while_the_stream_is_stale_keeps_the_hold_and_t
     assert rig.control.calls[-1][0] == "stopL"
     assert rig.emulator is not None
     rig.emulator.close()  # and the sensors fall silent
-    read_for(b, 0.2)
+    read_until(b, lambda h: {"tactile_stale:left", "tactile_stale:right"} <= set(h["interlock"]))
     rig.server.inject_fault(0)  # the fault clears while the stream is still stale
     b.read()
     n = len(rig.server.sets())
@@ -630,9 +639,8 @@ def test_a_gripper_fault_clearing_while_the_stream_is_stale_keeps_the_hold_and_t
     assert {"tactile_stale:left", "tactile_stale:right"} <= set(h["interlock"])
     assert h["holding"] and h["gripper_mode"] == "frozen" and h["arm_stopped"]
     rig.start_emulator(first_index=100_000, init_frames=0)
-    read_for(b, 0.3)
-    h = b.health()
-    assert h["interlock"] == [] and not h["holding"] and not h["arm_stopped"]
+    h = read_until(b, lambda h: h["interlock"] == [])
+    assert not h["holding"] and not h["arm_stopped"]
     b.write(
         Command(GripperRequest(150, 50, 10), ArmMotion("moveL", (0.45, 0.0, 0.25, math.pi, 0, 0), speed=0.05))
     )
@@ -647,9 +655,9 @@ def test_the_stream_returning_does_not_resume_an_arm_that_a_lost_gripper_stopped
     assert rig.control.calls[-1][0] == "stopL"
     assert rig.emulator is not None
     rig.emulator.close()
-    read_for(b, 0.25)
+    read_until(b, lambda h: {"tactile_stale:left", "tactile_stale:right"} <= set(h["interlock"]))
     rig.start_emulator(first_index=100_000, init_frames=0)  # the frames come back, the gripper does not
-    read_for(b, 0.3)
+    read_until(b, lambda h: h["interlock"] == ["gripper_lost"])
     n_calls = len(rig.control.calls)
     b.write(Command(arm=ArmMotion("moveL", (0.45, 0.0, 0.25, math.pi, 0, 0), speed=0.05)))
     assert len(rig.control.calls) == n_calls and b.health()["counters"]["arm_refused"] == 1
@@ -783,4 +791,3 @@ def test_the_hold_and_the_stop_come_when_configured_after_the_last_fresh_frame(
     # in control ticks: a tick a period while the reads wait at most a period, else as the timeout allows
     assert held_at[1] - last_tick <= math.ceil(stale_s / min(period, frame_timeout_s)) + 1
     assert stopped_at[1] - held_at[1] <= math.ceil((stop_s - stale_s) / min(period, frame_timeout_s)) + 1
-

@@ -13,6 +13,7 @@ the others' coverage includes every command it sends.
 
 from __future__ import annotations
 
+import ctypes
 import importlib.metadata
 import math
 import signal
@@ -79,6 +80,7 @@ class Run:
     t: np.ndarray  # [s] since the start
     q: np.ndarray  # (n, 6) joint angles
     pose: np.ndarray  # (n, 6) TCP poses
+    qd: np.ndarray  # (n, 6) joint speeds
     start_q: np.ndarray
     start_pose: np.ndarray
     not_emulated: dict[str, int]
@@ -92,20 +94,32 @@ class Run:
         return self.pose[-1]
 
 
+def _without_realtime_scheduling() -> None:
+    """In the example's process before it starts: drop CAP_SYS_NICE from its capabilities, so that it runs
+    as an unprivileged user's does. Run as root, ``realtime_control_example.py`` would take SCHED_FIFO and
+    spin in ur_rtde's ``waitPeriod`` above the emulator, which a UR controller (a machine of its own)
+    never shares two cores with."""
+    pr_capbset_drop, cap_sys_nice = 24, 23  # <linux/prctl.h>, <linux/capability.h>
+    libc = ctypes.CDLL(None, use_errno=True)
+    # EPERM: an unprivileged user, whom the scheduler refuses SCHED_FIFO anyway
+    if libc.prctl(pr_capbset_drop, cap_sys_nice, 0, 0, 0) != 0 and ctypes.get_errno() != 1:
+        raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP, CAP_SYS_NICE)")
+
+
 def run_example(ems: Emulators, folder: Path, name: str, cwd: Path) -> Run:
     """Run ``name`` from the twin's start pose; the arm is sampled until the script ends and the arm rests."""
     ems.reset_world()
     arm = ems.arm_drive
     assert arm is not None and ems.ur is not None
     before = dict(ems.ur.health()["not_emulated"])
-    samples: list[tuple[float, tuple[float, ...], tuple[float, ...]]] = []
+    samples: list[tuple[float, tuple[float, ...], tuple[float, ...], tuple[float, ...]]] = []
     stop = threading.Event()
     t0 = time.monotonic()
 
     def sample() -> None:
         while not stop.is_set():
             s = arm.snapshot()
-            samples.append((time.monotonic() - t0, s.q, s.tcp_pose))
+            samples.append((time.monotonic() - t0, s.q, s.tcp_pose, s.qd))
             time.sleep(0.005)
 
     start = arm.snapshot()
@@ -117,12 +131,18 @@ def run_example(ems: Emulators, folder: Path, name: str, cwd: Path) -> Run:
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
+        preexec_fn=_without_realtime_scheduling,
     )
     try:
         if name in INTERRUPTED:
             time.sleep(INTERRUPTED[name])
             proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=120)
+        try:
+            out, _ = proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            script = ems.ur.script
+            state = {k: v for k, v in vars(script).items() if not k.startswith("__")} if script else None
+            pytest.fail(f"{name} did not end: the controller {ems.ur.health()}, its script {state}")
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -135,8 +155,8 @@ def run_example(ems: Emulators, folder: Path, name: str, cwd: Path) -> Run:
     sampler.join()
     after = ems.ur.health()["not_emulated"]
     refused = {k: v - before.get(k, 0) for k, v in after.items() if v - before.get(k, 0)}
-    t, q, pose = (np.array(x) for x in zip(*samples, strict=True))
-    return Run(proc.returncode, out, t, q, pose, np.array(start.q), np.array(start.tcp_pose), refused)
+    t, q, pose, qd = (np.array(x) for x in zip(*samples, strict=True))
+    return Run(proc.returncode, out, t, q, pose, qd, np.array(start.q), np.array(start.tcp_pose), refused)
 
 
 def _near_pose(a: np.ndarray, b: np.ndarray, mm: float = 0.5, rad: float = 0.001) -> bool:
@@ -216,13 +236,15 @@ def test_servoj_example(ems: Emulators, examples: Path, tmp_path: Path) -> None:
 def test_speedj_example(ems: Emulators, examples: Path, tmp_path: Path) -> None:
     r = run_example(ems, examples, "speedj_example.py", tmp_path)
     assert r.returncode == 0, r.stdout
-    assert (np.max(np.abs(r.q - JOINT_Q), axis=1) <= 0.001).any()
-    # joint speeds ramped by 0.0005 rad/s a loop for 1000 loops (2 s at 500 Hz: 0.5 rad on joints 0 and
-    # 1), then speedStop. The example's loop runs slower than 500 Hz on a loaded machine, and the ramp
-    # then lasts longer: 0.25 rad/s^2 x T^2 / 2 for T of 2.0-2.5 s
+    reached = np.max(np.abs(r.q - JOINT_Q), axis=1) <= 0.001
+    assert reached.any()
+    # joint speeds ramped by 0.0005 rad/s a loop for 1000 loops to 0.5 rad/s, then speedStop: 2 s and
+    # 0.5 rad on joints 0 and 1 at 500 Hz. On a loaded machine the example's loop runs slower than 500 Hz
+    # and the ramp lasts longer (its step is per loop), so the distance grows; the top speed does not
     moved = r.end_q - JOINT_Q
-    assert 0.48 < moved[0] < 0.7 and abs(moved[1] - moved[0]) < 1e-3
+    assert 0.48 < moved[0] < 1.0 and abs(moved[1] - moved[0]) < 1e-3
     assert np.max(np.abs(moved[2:])) < 1e-3
+    assert 0.49 < r.qd[np.argmax(reached) :, 0].max() <= 0.5 + 1e-9  # after the moveJ there
 
 
 def test_forcemode_example(ems: Emulators, examples: Path, tmp_path: Path) -> None:
@@ -242,8 +264,15 @@ def test_io_example(ems: Emulators, examples: Path, tmp_path: Path) -> None:
 def test_record_data_example(ems: Emulators, examples: Path, tmp_path: Path) -> None:
     r = run_example(ems, examples, "record_data_example.py", tmp_path)
     assert r.returncode == 0 and "Data recording stopped" in r.stdout, r.stdout
-    rows = (tmp_path / "robot_data.csv").read_text().splitlines()
-    assert 500 * 2 < len(rows) - 1 < 500 * 4  # 3 s at 500 Hz
+    lines = (tmp_path / "robot_data.csv").read_text().splitlines()
+    assert lines[0].startswith("timestamp,target_q_0")
+    stamps = np.array([float(ln.split(",", 1)[0]) for ln in lines[1:]])
+    # about 3 s at 500 Hz: ur_rtde's recorder writes the latest package on a 500 Hz clock of its own (the
+    # same package twice when the next is late), the controller sends one per 2 ms cycle
+    assert 500 * 1 < len(stamps) < 500 * 4 and 2.0 < stamps[-1] - stamps[0] < 3.5
+    steps = np.diff(stamps) / 0.002
+    assert np.allclose(steps, np.round(steps), atol=1e-3) and np.all(np.round(steps) >= 0)
+    assert np.median(steps) == pytest.approx(1.0)
 
 
 def test_realtime_control_example(ems: Emulators, examples: Path, tmp_path: Path) -> None:

@@ -19,14 +19,14 @@ def test_version(capsys) -> None:
 
 
 def test_help_lists_the_registered_names(capsys) -> None:
-    from twin.estimators import CONTROLLERS, register_controller
+    from twin.estimators import CONTROLLERS, register_controller, unregister_controller
 
-    register_controller("probe_controller", CONTROLLERS["paper"])
+    register_controller("probe_controller", CONTROLLERS["paper"].factory)
     try:
         assert main(["run", "--help"]) == 0
         text = " ".join(capsys.readouterr().out.split())
     finally:
-        CONTROLLERS.pop("probe_controller")
+        unregister_controller("probe_controller")
     for name in ("cup_watering", "shake", "field", "paper", "catch", "probe_controller"):
         assert name in text
 

@@ -19,24 +19,14 @@ from twin.evaluation.run import pair_with_oracle, run_suite
 ORACLE = Method("paper", "oracle")
 
 
-@pytest.fixture
-def oracle_registered(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Suites that list the oracle parse whether or not its controller is registered in this tree
-    (stood in for by the paper's controller when it is not)."""
-    from twin.estimators import CONTROLLERS
-
-    if "oracle" not in CONTROLLERS:
-        monkeypatch.setitem(CONTROLLERS, "oracle", CONTROLLERS["paper"])
-
-
 # -- the suites ------------------------------------------------------------------------------------
-def test_every_packaged_suite_runs_the_oracle(oracle_registered: None) -> None:
+def test_every_packaged_suite_runs_the_oracle() -> None:
     assert ORACLE in DEFAULT_METHODS
     for name in ("smoke", "standard", "stress"):
         assert ORACLE in load_suite(name).methods, name
 
 
-def test_stress_suite_is_a_harsher_held_out_distribution(oracle_registered: None) -> None:
+def test_stress_suite_is_a_harsher_held_out_distribution() -> None:
     std, st = load_suite("standard"), load_suite("stress")
     assert st.trials == 24 and st.held_out and st.tuning_seed is None
     assert not std.held_out and std.tuning_seed == std.seed
@@ -206,7 +196,7 @@ def test_seeds_arguments_are_checked(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert "--seeds: each seed once" in capsys.readouterr().err
 
 
-def test_rows_carry_the_oracle_pairing(tmp_path: Path, oracle_registered: None) -> None:
+def test_rows_carry_the_oracle_pairing(tmp_path: Path) -> None:
     """In this process (workers=1), so that a stand-in oracle registered here is the one run."""
     methods = [{"estimator": "paper", "controller": "paper"}, {"estimator": "paper", "controller": "oracle"}]
     suite = parse_suite({**TINY, "trials": 1, "methods": methods})

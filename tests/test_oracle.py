@@ -3,14 +3,17 @@ without any, and on the twin it is the floor of gentleness the other methods are
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from controllers import GraspController
 from twin.backend import BackendBase, make_backend
 from twin.errors import TwinConfigError
-from twin.estimators import CONTROLLERS, TRUTH_CONTROLLERS
+from twin.estimators import CONTROLLERS, register_controller, unregister_controller
 from twin.evaluation import OracleController
 from twin.runner import Runner
 from twin.scenario import backend_config, load_scenario
@@ -19,10 +22,63 @@ from twin.scenario import backend_config, load_scenario
 def test_the_oracle_is_registered_as_reading_ground_truth_and_lives_outside_controllers() -> None:
     import twin.evaluation.oracle as oracle_module
 
-    assert "oracle" in CONTROLLERS and "oracle" in TRUTH_CONTROLLERS
     # the references, and no controller a rig can run, read the truth
-    assert TRUTH_CONTROLLERS == {"oracle", "catch_true_mu"}
+    assert {n for n, e in CONTROLLERS.items() if e.reads_truth} == {"oracle", "catch_true_mu"}
     assert "controllers" not in Path(oracle_module.__file__).parts[-2:]
+
+
+def test_the_references_are_known_before_the_evaluation_is_imported() -> None:
+    code = (
+        "import sys, twin.estimators as e\n"
+        "print(e.reads_truth('oracle'), e.reads_truth('catch_true_mu'), 'twin.evaluation' in sys.modules)"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert r.stdout.split() == ["True", "True", "False"]
+
+
+def test_a_taken_controller_name_is_refused_unless_replaced() -> None:
+    def mine(scenario, cfg):
+        return GraspController(cfg)
+
+    catch = CONTROLLERS["catch"]
+    with pytest.raises(ValueError, match=r"controller catch is registered already \(by twin.estimators\)"):
+        register_controller("catch", mine)
+    with pytest.raises(ValueError, match="controller oracle is registered already"):
+        register_controller("oracle", mine)  # a rig controller cannot take a reference's name quietly
+    assert CONTROLLERS["catch"] == catch and CONTROLLERS["oracle"].reads_truth
+    try:
+        register_controller("mine", mine, mu_quantile=0.2)
+        register_controller("mine", mine, mu_quantile=0.2)  # the same entry again: a module imported twice
+        with pytest.raises(ValueError, match="registered already"):
+            register_controller("mine", mine, mu_quantile=0.3)
+        register_controller("mine", mine, mu_quantile=0.3, replace=True)
+        assert CONTROLLERS["mine"].mu_quantile == 0.3
+    finally:
+        unregister_controller("mine")
+    assert "mine" not in CONTROLLERS
+    with pytest.raises(TypeError):
+        CONTROLLERS["other"] = catch  # type: ignore[index]  # the registry is read-only
+    with pytest.raises(ValueError, match="mu_quantile in"):
+        register_controller("bad", mine, mu_quantile=1.5)
+    with pytest.raises(ValueError, match="built in"):
+        unregister_controller("oracle")
+
+
+def test_a_controllers_quantile_is_its_entrys_unless_the_scenario_sets_one() -> None:
+    from twin.estimators import make_stack
+
+    register_controller("q20", lambda scenario, cfg: GraspController(cfg), mu_quantile=0.2)
+    rng = np.random.default_rng(0)
+
+    def quantile(controller: str, *over: tuple[str, float]) -> float | None:
+        sc = load_scenario("pick_cup", list(over))
+        stack = make_stack(sc, estimator="paper", controller=controller, contact_threshold_n=0.5, rng=rng)
+        return stack.mu_quantile
+
+    got = quantile("q20"), quantile("catch"), quantile("risk_aware"), quantile("paper")
+    assert got == (0.2, 0.05, 0.1, None)
+    assert quantile("q20", ("risk.mu_quantile", 0.3)) == quantile("catch", ("risk.mu_quantile", 0.3)) == 0.3
+    unregister_controller("q20")
 
 
 class _NoTruth(BackendBase):
@@ -73,7 +129,6 @@ def test_the_oracle_needs_the_truth_every_tick() -> None:
     from controllers import GraspConfig
 
     c = OracleController(GraspConfig())
-    assert c.needs_truth
     with pytest.raises(RuntimeError, match="observe_truth"):
         from frames import uniform_grip
 
@@ -93,7 +148,7 @@ def test_the_true_mu_reference_is_the_catch_controller_forming_cf_with_the_true_
     from twin.estimators import make_stack
 
     sc = load_scenario("pick_cup")
-    ref = CONTROLLERS["catch_true_mu"](sc, sc.grasp_config(0.5))
+    ref = CONTROLLERS["catch_true_mu"].factory(sc, sc.grasp_config(0.5))
     rng = np.random.default_rng(0)
     catch = make_stack(sc, estimator="paper", controller="catch", contact_threshold_n=0.5, rng=rng).controller
     assert ref.config == catch.config and ref.config.catch_step_mm > 0.0  # the reflex, as configured

@@ -7,15 +7,19 @@
   0.1 by default) and ``fixed_force`` (the baseline: a set normal force, no estimation in the
   loop; the filter still runs so that its estimate is logged), ``catch`` (``risk_aware`` with
   the catch reflex: a closing step within the tick, sized to what a load step, a slide or an
-  opening that slipped needs, see :meth:`controllers.GraspController._catch_step`); more
-  register themselves with :func:`register_controller` (the evaluation's ground-truth
-  ``oracle`` does).
+  opening that slipped needs, see :meth:`controllers.GraspController._catch_step`), and the
+  evaluation's references that read the simulator's ground truth, ``oracle`` and ``catch_true_mu``
+  (:mod:`twin.evaluation.oracle`, imported when one is made); more with :func:`register_controller`.
+
+A controller is one :class:`ControllerEntry`: its factory, whether it reads the truth and the posterior
+quantile of mu it forms cf with.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -31,18 +35,19 @@ from controllers import (
 )
 from controllers.baseline import FixedForceController
 from twin.policy import is_policy_name, policy_factory
-from twin.scenario import Scenario
+from twin.scenario import DEFAULT_MU_QUANTILE, Scenario
 
 __all__ = [
     "CATCH_STEP_MM",
     "CONTROLLERS",
     "ESTIMATORS",
     "RECOMMENDED_STACK",
-    "RISK_AWARE",
-    "TRUTH_CONTROLLERS",
+    "ControllerEntry",
     "GraspStack",
     "make_stack",
+    "reads_truth",
     "register_controller",
+    "unregister_controller",
 ]
 
 
@@ -97,38 +102,96 @@ def _catch_controller(scenario: Scenario, cfg: Any) -> GraspController:
     return GraspController(cfg)
 
 
+def _oracle(scenario: Scenario, cfg: Any) -> GraspController:
+    from twin.evaluation.oracle import oracle_controller
+
+    return oracle_controller(scenario, cfg)
+
+
+def _true_mu_catch(scenario: Scenario, cfg: Any) -> GraspController:
+    from twin.evaluation.oracle import TrueMuController
+
+    return TrueMuController(_catch_controller(scenario, cfg).config)
+
+
 ControllerFactory = Callable[[Scenario, Any], GraspController]
-CONTROLLERS: dict[str, ControllerFactory] = {
-    "paper": _paper_controller,
-    "risk_aware": _paper_controller,
-    "fixed_force": _fixed_force_controller,
-    "catch": _catch_controller,
-}
-#: the (estimator, controller) pair the evaluation recommends (docs/results.md), chosen on the tuning
-#: runs (standard at its seed and at 101, smoke, stress at 5) and reported on held-out seeds and
-#: the stress suite at its own seed
-RECOMMENDED_STACK = ("field", "catch")
-#: controllers that form cf with a low posterior quantile of mu (the scenario's risk.mu_quantile)
-RISK_AWARE = frozenset({"risk_aware", "catch"})
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerEntry:
+    """A controller by name.
+
+    Attributes:
+        factory: ``factory(scenario, grasp_config)`` makes the controller of a run.
+        reads_truth: the runner calls its ``observe_truth(truth)`` before every step and refuses it on a
+            backend without ground truth (evaluation references only).
+        mu_quantile: cf is formed with this posterior quantile of mu unless the scenario's
+            ``risk.mu_quantile`` sets one; None: with the posterior mean (the paper's estimate).
+    """
+
+    factory: ControllerFactory
+    reads_truth: bool = False
+    mu_quantile: float | None = None
+
+
 #: the ``catch`` controller's posterior quantile of mu unless the scenario sets one: its law on the
 #: resultant shear grips closer to the least force, so the estimate's upper tail is cut further
 #: (chosen on the tuning runs: standard at 2026, stress at 5, wet_stick at 77; docs/results.md)
 CATCH_MU_QUANTILE = 0.05
-#: controllers that read the simulator's ground truth (evaluation references): the runner hands
-#: them the truth before every step and refuses them on a backend without it
-TRUTH_CONTROLLERS: set[str] = set()
+
+_CONTROLLERS: dict[str, ControllerEntry] = {
+    "paper": ControllerEntry(_paper_controller),
+    "risk_aware": ControllerEntry(_paper_controller, mu_quantile=DEFAULT_MU_QUANTILE),
+    "fixed_force": ControllerEntry(_fixed_force_controller),
+    "catch": ControllerEntry(_catch_controller, mu_quantile=CATCH_MU_QUANTILE),
+    "oracle": ControllerEntry(_oracle, reads_truth=True),
+    "catch_true_mu": ControllerEntry(_true_mu_catch, reads_truth=True),
+}
+_BUILT_IN = frozenset(_CONTROLLERS)
+#: the registered controllers by name (read-only: :func:`register_controller` adds one)
+CONTROLLERS = MappingProxyType(_CONTROLLERS)
+#: the (estimator, controller) pair the evaluation recommends (docs/results.md), chosen on the tuning
+#: runs (standard at its seed and at 101, smoke, stress at 5) and reported on held-out seeds and
+#: the stress suite at its own seed
+RECOMMENDED_STACK = ("field", "catch")
 ESTIMATORS = OBSERVATION_MODELS
 
 
-def register_controller(name: str, factory: ControllerFactory, *, needs_truth: bool = False) -> None:
-    """Add a controller by name (``factory(scenario, grasp_config)``). A controller that
-    ``needs_truth`` gets ``observe_truth(truth)`` before every step and runs only on a backend
-    with ground truth."""
-    CONTROLLERS[name] = factory
-    if needs_truth:
-        TRUTH_CONTROLLERS.add(name)
-    else:
-        TRUTH_CONTROLLERS.discard(name)
+def register_controller(
+    name: str,
+    factory: ControllerFactory,
+    *,
+    reads_truth: bool = False,
+    mu_quantile: float | None = None,
+    replace: bool = False,
+) -> None:
+    """Add a controller by name (see :class:`ControllerEntry` for the arguments). A name that is taken
+    is refused unless ``replace``; registering the same entry again (a module imported twice) is a no-op."""
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ValueError(f"a controller's name is an identifier; got {name!r:.60}")
+    if mu_quantile is not None and not 0.0 < mu_quantile < 1.0:
+        raise ValueError(f"controller {name}: mu_quantile in (0, 1); got {mu_quantile!r:.30}")
+    entry = ControllerEntry(factory, reads_truth=reads_truth, mu_quantile=mu_quantile)
+    old = _CONTROLLERS.get(name)
+    if old is not None and old != entry and not replace:
+        where = getattr(old.factory, "__module__", "?")
+        raise ValueError(
+            f"controller {name} is registered already (by {where}); pass replace=True to replace it"
+        )
+    _CONTROLLERS[name] = entry
+
+
+def unregister_controller(name: str) -> None:
+    """Remove a controller that :func:`register_controller` added (a built-in one is refused)."""
+    if name in _BUILT_IN:
+        raise ValueError(f"controller {name} is built in")
+    _CONTROLLERS.pop(name, None)
+
+
+def reads_truth(controller: str) -> bool:
+    """Whether ``controller`` reads the simulator's ground truth (a policy by path never does)."""
+    entry = _CONTROLLERS.get(controller)
+    return entry is not None and entry.reads_truth
 
 
 def make_stack(
@@ -139,11 +202,10 @@ def make_stack(
     contact_threshold_n: float,
     rng: np.random.Generator,
 ) -> GraspStack:
-    if controller in CONTROLLERS:
-        factory = CONTROLLERS[controller]
-    elif is_policy_name(controller):
-        factory = policy_factory(controller)
-    else:
+    entry = _CONTROLLERS.get(controller)
+    if entry is None and is_policy_name(controller):
+        entry = ControllerEntry(policy_factory(controller))
+    if entry is None:
         raise UnknownNameError("controller", controller, list(CONTROLLERS))
     cfg = scenario.grasp_config(contact_threshold_n)
     params: dict[str, Any] = scenario.model_params(estimator)
@@ -151,8 +213,6 @@ def make_stack(
         params.setdefault("cf_target", cfg.cf_target)
     model = make_observation_model(estimator, **params)
     pf = ParticleFilter(model, scenario.filter_config(), rng=rng)
-    ctl = factory(scenario, cfg)
-    q = None
-    if controller in RISK_AWARE:
-        q = scenario.risk_quantile(CATCH_MU_QUANTILE) if controller == "catch" else scenario.risk_quantile()
+    ctl = entry.factory(scenario, cfg)
+    q = None if entry.mu_quantile is None else scenario.risk_quantile(entry.mu_quantile)
     return GraspStack(pf, ctl, mu_quantile=q)

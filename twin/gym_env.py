@@ -141,11 +141,11 @@ class GentleGraspEnv(gym.Env[np.ndarray, np.ndarray]):
         self._thread = None
 
     def _run_episode(self, scenario: Any, seed: int, bridge: _Bridge) -> None:
-        from twin.estimators import CONTROLLERS
+        from twin.estimators import register_controller, unregister_controller
         from twin.runner import Runner
 
         name = f"_gym_{id(self)}"
-        CONTROLLERS[name] = lambda sc, cfg: PolicyController(cfg, bridge)
+        register_controller(name, lambda sc, cfg: PolicyController(cfg, bridge))
         try:
             runner = Runner(self._backend, scenario, estimator=self.estimator, controller=name, seed=seed)
             result = runner.run()
@@ -155,7 +155,7 @@ class GentleGraspEnv(gym.Env[np.ndarray, np.ndarray]):
         except BaseException as e:  # handed to the agent's thread
             bridge.observations.put(("error", e))
         finally:
-            CONTROLLERS.pop(name, None)
+            unregister_controller(name)
 
     def _next(self) -> tuple[str, Any]:
         assert self._bridge is not None

@@ -44,7 +44,7 @@ from twin.backend import (
     frame_forces_normals,
 )
 from twin.errors import TwinConfigError, brief
-from twin.estimators import ESTIMATORS, RECOMMENDED_STACK, TRUTH_CONTROLLERS, GraspStack, make_stack
+from twin.estimators import ESTIMATORS, RECOMMENDED_STACK, GraspStack, make_stack, reads_truth
 from twin.scenario import Scenario
 from twin.sequencer import Sequencer
 
@@ -181,7 +181,7 @@ class Runner:
 
     def run(self) -> RunResult:
         b = self.backend
-        if self.controller_name in TRUTH_CONTROLLERS and not isinstance(b, GroundTruthSource):
+        if reads_truth(self.controller_name) and not isinstance(b, GroundTruthSource):
             raise TwinConfigError(  # before anything is activated or moves
                 f"controller {brief(self.controller_name)} reads ground truth (an evaluation reference); "
                 f"backend {brief(getattr(b, 'name', type(b).__name__))} has none"
@@ -225,7 +225,7 @@ class Runner:
         obs = self._calibrate(b.read())
         estimator_name = self.estimator_name
         stack = self._build_stack(self._contact_threshold())
-        reads_truth = self.controller_name in TRUTH_CONTROLLERS
+        feed_truth = reads_truth(self.controller_name)
         if self.point_noise_n is not None and hasattr(stack.filter.model, "point_noise_n"):
             if "point_noise_n" not in sc.model_params(estimator_name):  # the scenario's value wins
                 model = stack.filter.model
@@ -257,7 +257,7 @@ class Runner:
             if contact is not None:
                 estimate = stack.update(contact)
             mu_ctl = stack.mu_for_control(estimate)
-            if reads_truth:
+            if feed_truth:
                 stack.controller.observe_truth(truth_source.ground_truth())  # type: ignore[union-attr,attr-defined]
             out = stack.controller.step(contact, mu_ctl, obs.gripper.width_mm)
             st = seq.tick(t, out, obs.arm)

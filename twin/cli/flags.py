@@ -21,9 +21,9 @@ def _names(kind: str, *, truth: bool = True) -> str:
 
         return ", ".join(sorted(ESTIMATORS))
     if kind == "controller":
-        from twin.estimators import CONTROLLERS, TRUTH_CONTROLLERS
+        from twin.estimators import CONTROLLERS
 
-        return ", ".join(sorted(n for n in CONTROLLERS if truth or n not in TRUTH_CONTROLLERS))
+        return ", ".join(sorted(n for n, e in CONTROLLERS.items() if truth or not e.reads_truth))
     from twin.scenario import list_scenarios
 
     return ", ".join(list_scenarios())
@@ -35,7 +35,7 @@ def stack_name(kind: str, *, truth: bool = True) -> Callable[[str], str]:
 
     def check(text: str) -> str:
         from twin.errors import TwinError
-        from twin.estimators import CONTROLLERS, ESTIMATORS, TRUTH_CONTROLLERS
+        from twin.estimators import CONTROLLERS, ESTIMATORS, reads_truth
         from twin.policy import is_policy_name, load_policy
 
         known = ESTIMATORS if kind == "estimator" else CONTROLLERS
@@ -50,7 +50,7 @@ def stack_name(kind: str, *, truth: bool = True) -> Callable[[str], str]:
                 f"unknown {kind} {brief(text)}; known: {_names(kind, truth=truth)} "
                 "(your own: --plugin MODULE, or a policy as policy:MODULE:NAME; docs/api.md)"
             )
-        if not truth and text in TRUTH_CONTROLLERS:
+        if not truth and reads_truth(text):
             raise argparse.ArgumentTypeError(
                 f"controller {brief(text)} reads ground truth (an evaluation reference); this command has "
                 "none"

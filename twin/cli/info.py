@@ -15,7 +15,7 @@ def register_cli(sub: Any) -> None:
 
 def cmd_list(args: argparse.Namespace) -> int:
     from twin.backend import registered_backends
-    from twin.estimators import CONTROLLERS, ESTIMATORS, RECOMMENDED_STACK, TRUTH_CONTROLLERS
+    from twin.estimators import CONTROLLERS, ESTIMATORS, RECOMMENDED_STACK, reads_truth
     from twin.evaluation.suite import list_suites, load_suite
     from twin.objects import load_catalogue
     from twin.scenario import list_scenarios
@@ -23,7 +23,7 @@ def cmd_list(args: argparse.Namespace) -> int:
     est, ctl = RECOMMENDED_STACK
 
     def mark(name: str, recommended: str) -> str:
-        if name in TRUTH_CONTROLLERS:
+        if reads_truth(name):
             return f"{name} (evaluation only: reads ground truth)"
         return f"{name} (recommended)" if name == recommended else name
 

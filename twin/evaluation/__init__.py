@@ -1,6 +1,6 @@
 """The evaluation suite: randomized trials for every method, their metrics, the summary per method
 and the figures (``python -m twin evaluate``, twin.evaluation.run), and the ground-truth ``oracle``
-controller they are measured against (registered on import)."""
+controller they are measured against (:mod:`twin.evaluation.oracle`)."""
 
 from __future__ import annotations
 

@@ -29,9 +29,9 @@ from typing import Any
 from controllers import GraspContact, GraspController
 from controllers.grasp import Phase
 from controllers.robotiq_units import MM_PER_COUNT, width_mm_to_position
-from twin.estimators import CATCH_STEP_MM, CONTROLLERS, register_controller
+from twin.estimators import CATCH_STEP_MM
 
-__all__ = ["OracleController", "TrueMuController"]
+__all__ = ["OracleController", "TrueMuController", "oracle_controller"]
 
 #: the stiffness (N per mm of closing) assumed before two positions have been seen in contact: a
 #: soft one, so that the oracle tries the next looser count when the margin may allow it (a count
@@ -43,8 +43,6 @@ STIFFNESS_RANGE_N_PER_MM = (0.2, 200.0)
 class OracleController(GraspController):
     """A :class:`~controllers.GraspController` whose holding law reads the ground truth (see the
     module docstring). :meth:`observe_truth` must be called before every :meth:`step`."""
-
-    needs_truth = True
 
     def __init__(self, config: Any = None) -> None:
         super().__init__(config)
@@ -124,8 +122,6 @@ class TrueMuController(GraspController):
     """A :class:`~controllers.GraspController` that forms cf with the true mu, whatever the
     estimator says. :meth:`observe_truth` must be called before every :meth:`step`."""
 
-    needs_truth = True
-
     def __init__(self, config: Any = None) -> None:
         super().__init__(config)
         self._mu: float | None = None
@@ -140,17 +136,11 @@ class TrueMuController(GraspController):
         return super().step(contact, self._mu, width_mm)
 
 
-def _true_mu_catch(scenario: Any, cfg: Any) -> GraspController:
-    return TrueMuController(CONTROLLERS["catch"](scenario, cfg).config)
-
-
-def _oracle(scenario: Any, cfg: Any) -> GraspController:
+def oracle_controller(scenario: Any, cfg: Any) -> GraspController:
+    """The ``oracle`` controller of a run (:data:`twin.estimators.CONTROLLERS` makes it by name)."""
     # the same closing bound as the catch reflex of the recommended stack, so that the oracle is
     # the floor of what a controller with that step bound can do
     if cfg.catch_step_mm <= 0.0:
         cfg = cfg.replace(catch_step_mm=CATCH_STEP_MM)
     return OracleController(cfg)
 
-
-register_controller("oracle", _oracle, needs_truth=True)
-register_controller("catch_true_mu", _true_mu_catch, needs_truth=True)

@@ -100,7 +100,7 @@ def _expand(methods: tuple[Method, ...], axes: dict[str, list[Any]]) -> tuple[Me
     yardstick the others are paired with)."""
     import itertools
 
-    from twin.estimators import TRUTH_CONTROLLERS
+    from twin.estimators import reads_truth
 
     for key, values in axes.items():
         if not values or len(values) > MAX_AXIS_VALUES:
@@ -108,7 +108,7 @@ def _expand(methods: tuple[Method, ...], axes: dict[str, list[Any]]) -> tuple[Me
     combos = list(itertools.product(*axes.values()))
     out: list[Method] = []
     for m in methods:
-        if m.controller == ORACLE_CONTROLLER or m.controller in TRUTH_CONTROLLERS:
+        if reads_truth(m.controller):
             out.append(m)
             continue
         out.extend(

@@ -485,11 +485,7 @@ def summarise(
         ]
         out["max_slip_mm"] = max(slips) if slips else 0.0
         out["mu_abs_err_median"] = _median([abs(r["mu_hat"] - r["gt_mu"]) for r in holding])
-        ratios = []
-        for r in hold:
-            fmin = r.get("gt_min_normal_force_n")
-            fn = r.get("gt_normal_force_n", r["fn_n"])
-            if fmin and fmin > 0 and math.isfinite(fn):
-                ratios.append(fn / fmin)
-        out["grip_ratio_median"] = _median(ratios)
+        from twin.evaluation.metrics import grip_ratios
+
+        out["grip_ratio_median"] = _median(grip_ratios(hold))
     return out

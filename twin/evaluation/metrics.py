@@ -141,6 +141,18 @@ def _carried(r: dict[str, Any]) -> bool:
     return r.get("phase") in _HOLDING and bool(r.get("gt_held", True)) and not r.get("gt_dropped")
 
 
+def grip_ratios(hold: Iterable[dict[str, Any]]) -> list[float]:
+    """The grip ratio's samples: the measured grip over the least holding force, ``fn_n /
+    gt_min_normal_force_n``, on each of the ``hold`` rows that has both (the runner's summary takes
+    their median, a trial's metrics their IQR)."""
+    out = []
+    for r in hold:
+        need, fn = r.get("gt_min_normal_force_n"), r.get("fn_n")
+        if need and need > 0 and fn is not None and math.isfinite(fn):
+            out.append(fn / need)
+    return out
+
+
 def _suffices(r: dict[str, Any]) -> bool | None:
     """Whether the grip reaches the least holding force (None when either is unknown). The grip is
     the true normal force of the weaker pad where the row has it (``gt_normal_force_n_*``): the
@@ -370,13 +382,7 @@ def trial_metrics(
     out: dict[str, Any] = {k: summary.get(k) for k in _RUN_KEYS}
     hold = [r for r in rows if r["phase"] == "hold"]
     holding = [r for r in rows if r["phase"] in _HOLDING]
-    ratios = []
-    for r in hold:
-        fmin = r.get("gt_min_normal_force_n")
-        fn = r.get("fn_n")
-        if fmin and fmin > 0 and fn is not None and math.isfinite(fn):
-            ratios.append(fn / fmin)
-    out["grip_ratio_iqr"] = _iqr(ratios)
+    out["grip_ratio_iqr"] = _iqr(grip_ratios(hold))
     out["resolution_limited_fraction"] = _resolution_limited_fraction(rows, hold)
     rel = []
     in_band = []

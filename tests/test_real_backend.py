@@ -349,9 +349,9 @@ def test_watchdog_holds_gripper_then_stops_arm_then_resumes(rig: Rig) -> None:
     assert not any(c[0] == "stopL" for c in rig.control.calls)  # not yet
     b.write(Command(GripperRequest(150, 50, 10)))
     assert len(rig.server.sets()) == n_sets  # held: no new POS
-    h = read_until(b, lambda h: h["arm_stopped"])
+    h = read_until(b, lambda h: h["counters"]["interlock_tactile_silent"] == 2)  # both sensors, silent
     assert h["counters"]["interlock_arm_stops"] == 1 and rig.control.calls[-1][0] == "stopL"
-    assert h["counters"]["interlock_tactile_silent"] == 2 and h["arm_stopped"]
+    assert h["arm_stopped"]
     b.write(Command(arm=ArmMotion("moveL", (0.45, 0.0, 0.25, math.pi, 0, 0))))
     assert rig.control.calls[-1][0] == "stopL" and b.health()["counters"]["arm_refused"] == 1
     rig.start_emulator(first_index=100_000, init_frames=0)  # the cores come back

@@ -94,11 +94,13 @@ class Run:
         return self.pose[-1]
 
 
-def _without_realtime_scheduling() -> None:
-    """In the example's process before it starts: drop CAP_SYS_NICE from its capabilities, so that it runs
-    as an unprivileged user's does. Run as root, ``realtime_control_example.py`` would take SCHED_FIFO and
-    spin in ur_rtde's ``waitPeriod`` above the emulator, which a UR controller (a machine of its own)
-    never shares two cores with."""
+def _as_a_users_process() -> None:
+    """In the example's process before it starts: Ctrl-C delivered as a terminal delivers it (a test run
+    in the background, or under nohup, ignores SIGINT, and its children would inherit that), and
+    CAP_SYS_NICE dropped from its capabilities, so that it runs as an unprivileged user's does. Run as
+    root, ``realtime_control_example.py`` would take SCHED_FIFO and spin in ur_rtde's ``waitPeriod``
+    above the emulator, which a UR controller (a machine of its own) never shares two cores with."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
     pr_capbset_drop, cap_sys_nice = 24, 23  # <linux/prctl.h>, <linux/capability.h>
     libc = ctypes.CDLL(None, use_errno=True)
     # EPERM: an unprivileged user, whom the scheduler refuses SCHED_FIFO anyway
@@ -131,7 +133,7 @@ def run_example(ems: Emulators, folder: Path, name: str, cwd: Path) -> Run:
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
-        preexec_fn=_without_realtime_scheduling,
+        preexec_fn=_as_a_users_process,
     )
     try:
         if name in INTERRUPTED:
@@ -140,9 +142,7 @@ def run_example(ems: Emulators, folder: Path, name: str, cwd: Path) -> Run:
         try:
             out, _ = proc.communicate(timeout=120)
         except subprocess.TimeoutExpired:
-            script = ems.ur.script
-            state = {k: v for k, v in vars(script).items() if not k.startswith("__")} if script else None
-            pytest.fail(f"{name} did not end: the controller {ems.ur.health()}, its script {state}")
+            pytest.fail(f"{name} did not end; the controller's health: {ems.ur.health()}")
     finally:
         if proc.poll() is None:
             proc.kill()

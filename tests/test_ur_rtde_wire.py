@@ -307,7 +307,9 @@ def test_the_backend_reconnects_after_a_dropped_rtde_connection(hil) -> None:
     ems, backend = hil
     _tick(backend)
     ems.fault("drop_rtde")
-    assert wait_for(lambda: (_tick(backend, 1), backend.health()["counters"]["arm_reconnects"])[1] >= 1, 5.0)
+    # a new pair of interfaces (a driver process of its own, which uploads the script again), with
+    # backoff: a few seconds on a loaded machine
+    assert wait_for(lambda: (_tick(backend, 1), backend.health()["counters"]["arm_reconnects"])[1] >= 1, 15.0)
     stamp = _tick(backend).arm.timestamp_s
     time.sleep(0.1)
     assert _tick(backend).arm.timestamp_s > stamp  # fresh data from the controller again

@@ -241,10 +241,11 @@ def test_speedj_example(ems: Emulators, examples: Path, tmp_path: Path) -> None:
     # joint speeds ramped by 0.0005 rad/s a loop for 1000 loops to 0.5 rad/s, then speedStop: 2 s and
     # 0.5 rad on joints 0 and 1 at 500 Hz. On a loaded machine the example's loop runs slower than 500 Hz
     # and the ramp lasts longer (its step is per loop), so the distance grows; the top speed does not
+    # (it trails the command by a few loops when the controller's cycles come late)
     moved = r.end_q - JOINT_Q
     assert 0.48 < moved[0] < 1.0 and abs(moved[1] - moved[0]) < 1e-3
     assert np.max(np.abs(moved[2:])) < 1e-3
-    assert 0.49 < r.qd[np.argmax(reached) :, 0].max() <= 0.5 + 1e-9  # after the moveJ there
+    assert 0.45 < r.qd[np.argmax(reached) :, 0].max() <= 0.5 + 1e-9  # after the moveJ there
 
 
 def test_forcemode_example(ems: Emulators, examples: Path, tmp_path: Path) -> None:

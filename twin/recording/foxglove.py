@@ -27,15 +27,13 @@ from typing import Any
 import numpy as np
 
 from controllers import InvalidFrameError, split_normal_tangential
-from twin.rig_geometry import PAD_FRAMES, pad_in_tool
+from twin.rig_geometry import PAD_FRAMES, TCP_OFFSET_M, pad_in_tool
 
 __all__ = ["FOXGLOVE_SCHEMAS", "FRAMES", "foxglove_messages", "point_forces"]
 
 #: the frames ``/tf`` publishes (``object`` on the twin only; ``base_link`` and ``gripper_base`` are the
 #: URDFs' root links)
 FRAMES = ("base", "tool", "pad_left", "pad_right", "base_link", "gripper_base", "object")
-#: the gripper URDF's base to the TCP (the pads' centre), along the tool's z [m]
-GRIPPER_BASE_TO_TCP_M = 0.15
 FIELD_TOPICS = ("/tactile/left/field", "/tactile/right/field")
 #: the point clouds' positions are rounded to this [mm]
 CLOUD_GRID_MM = 0.05
@@ -202,10 +200,10 @@ def foxglove_messages(snap: Any, log_time_ns: int) -> list[tuple[str, dict[str, 
     for side, pad in enumerate(PAD_FRAMES):
         t, r = pad_in_tool(side, width_mm)
         tfs.append(_tf(stamp, "tool", pad, t.tolist(), _quat_from_matrix(r)))
-    # the URDFs' root links on the tree: the arm's base at the base, the gripper's 0.15 m behind the TCP
+    # the URDFs' root links on the tree: the arm's base at the base, the gripper's at the flange
     ident = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
     tfs.append(_tf(stamp, "base", "base_link", (0.0, 0.0, 0.0), ident))
-    tfs.append(_tf(stamp, "tool", "gripper_base", (0.0, 0.0, -GRIPPER_BASE_TO_TCP_M), ident))
+    tfs.append(_tf(stamp, "tool", "gripper_base", (0.0, 0.0, -TCP_OFFSET_M), ident))  # at the flange
     truth = getattr(snap, "truth", None)
     obj = getattr(truth, "object_pos_m", None)
     if obj is not None and all(map(math.isfinite, obj)):

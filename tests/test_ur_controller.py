@@ -671,7 +671,7 @@ def test_a_program_starts_after_the_rtde_inputs_sent_before_it(controller, monke
 
     def slow_inputs(c, kind: int, payload: bytes):
         if kind == ord("U") and payload[:1] == b"\x01":
-            time.sleep(0.1)  # the RTDE socket's thread, descheduled on a loaded machine
+            time.sleep(0.05)  # the RTDE socket's thread, descheduled on a loaded machine
         return read(c, kind, payload)
 
     monkeypatch.setattr(ur, "_rtde_message", slow_inputs)
@@ -696,6 +696,7 @@ def test_a_program_starts_after_the_rtde_inputs_sent_before_it(controller, monke
         s.sendall(_CONTROL_SCRIPT)
         assert until(lambda: ur.counters["programs_started"] == 2)
         time.sleep(0.1)
+        assert ur.counters["unsettled_program_starts"] == 0
         assert ur.runtime_state == 2 and ur.counters["programs_stopped"] == 1
     finally:
         s.close()

@@ -34,6 +34,7 @@ from controllers import (
     make_observation_model,
 )
 from controllers.baseline import FixedForceController
+from twin.errors import brief
 from twin.policy import is_policy_name, policy_factory
 from twin.scenario import DEFAULT_MU_QUANTILE, Scenario
 
@@ -166,17 +167,18 @@ def register_controller(
     replace: bool = False,
 ) -> None:
     """Add a controller by name (see :class:`ControllerEntry` for the arguments). A name that is taken
-    is refused unless ``replace``; registering the same entry again (a module imported twice) is a no-op."""
+    is refused unless ``replace``; registering the very same entry again is a no-op."""
     if not isinstance(name, str) or not name.isidentifier():
-        raise ValueError(f"a controller's name is an identifier; got {name!r:.60}")
+        raise ValueError(f"a controller's name is an identifier; got {brief(name)}")
+    shown = brief(name, quote=False)
     if mu_quantile is not None and not 0.0 < mu_quantile < 1.0:
-        raise ValueError(f"controller {name}: mu_quantile in (0, 1); got {mu_quantile!r:.30}")
+        raise ValueError(f"controller {shown}: mu_quantile in (0, 1); got {brief(mu_quantile)}")
     entry = ControllerEntry(factory, reads_truth=reads_truth, mu_quantile=mu_quantile)
     old = _CONTROLLERS.get(name)
     if old is not None and old != entry and not replace:
-        where = getattr(old.factory, "__module__", "?")
+        where = brief(getattr(old.factory, "__module__", "?"), quote=False)
         raise ValueError(
-            f"controller {name} is registered already (by {where}); pass replace=True to replace it"
+            f"controller {shown} is registered already (by {where}); pass replace=True to replace it"
         )
     _CONTROLLERS[name] = entry
 
@@ -184,7 +186,7 @@ def register_controller(
 def unregister_controller(name: str) -> None:
     """Remove a controller that :func:`register_controller` added (a built-in one is refused)."""
     if name in _BUILT_IN:
-        raise ValueError(f"controller {name} is built in")
+        raise ValueError(f"controller {brief(name, quote=False)} is built in")
     _CONTROLLERS.pop(name, None)
 
 

@@ -843,7 +843,7 @@ class URControllerEmulator:
                 self._settle_inputs()
                 self.start_program(program)
 
-    def _settle_inputs(self, timeout_s: float = 0.2) -> None:
+    def _settle_inputs(self, timeout_s: float = 0.5) -> None:
         """Wait (bounded) until the RTDE inputs that reached the controller before a program are applied.
         ur_rtde stops its script, clears the command register on the RTDE socket and then uploads the next
         script on the script socket; read in the other order, the new script's first cycle finds the stop

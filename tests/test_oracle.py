@@ -67,7 +67,6 @@ def test_a_taken_controller_name_is_refused_unless_replaced() -> None:
 def test_a_controllers_quantile_is_its_entrys_unless_the_scenario_sets_one() -> None:
     from twin.estimators import make_stack
 
-    register_controller("q20", lambda scenario, cfg: GraspController(cfg), mu_quantile=0.2)
     rng = np.random.default_rng(0)
 
     def quantile(controller: str, *over: tuple[str, float]) -> float | None:
@@ -75,10 +74,14 @@ def test_a_controllers_quantile_is_its_entrys_unless_the_scenario_sets_one() -> 
         stack = make_stack(sc, estimator="paper", controller=controller, contact_threshold_n=0.5, rng=rng)
         return stack.mu_quantile
 
-    got = quantile("q20"), quantile("catch"), quantile("risk_aware"), quantile("paper")
-    assert got == (0.2, 0.05, 0.1, None)
-    assert quantile("q20", ("risk.mu_quantile", 0.3)) == quantile("catch", ("risk.mu_quantile", 0.3)) == 0.3
-    unregister_controller("q20")
+    register_controller("q20", lambda scenario, cfg: GraspController(cfg), mu_quantile=0.2)
+    try:
+        got = quantile("q20"), quantile("catch"), quantile("risk_aware"), quantile("paper")
+        assert got == (0.2, 0.05, 0.1, None)
+        q30 = ("risk.mu_quantile", 0.3)
+        assert quantile("q20", q30) == quantile("catch", q30) == 0.3
+    finally:
+        unregister_controller("q20")
 
 
 class _NoTruth(BackendBase):

@@ -891,6 +891,7 @@ class URControllerEmulator:
 
     def health(self) -> dict[str, Any]:
         with self._lock:
+            refused = self.not_emulated + self.script.not_emulated if self.script else self.not_emulated
             return {
                 **self.counters,
                 "lateness": self.lateness(),
@@ -899,9 +900,7 @@ class URControllerEmulator:
                 "safety_mode": SAFETY_MODES.get(self.safety_mode),
                 "runtime_state": RUNTIME_STATES.get(self.runtime_state),
                 "program": self.program_name,
-                "not_emulated": dict(
-                    Counter(self.not_emulated) + Counter(self.script.not_emulated if self.script else {})
-                ),
+                "not_emulated": dict(refused),
                 "servers": {s.name: s.health() for s in self._services},
                 "failure": self.failure,
             }

@@ -54,7 +54,7 @@ import logging
 import math
 import re
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -389,7 +389,7 @@ class ControlScript:
         self.payload: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self.tcp_offset: tuple[float, ...] = (0.0,) * 6
         self.commands = 0  #: commands processed
-        self.not_emulated: dict[str, int] = {}  #: commands refused (or unknown), by name
+        self.not_emulated: Counter[str] = Counter()  #: commands refused (or unknown), by name
         # the script's start: reset_async_progress(); signal_ready()
         self._write_async_progress(-1)
         self._out_int(0, READY_FOR_CMD)
@@ -547,7 +547,7 @@ class ControlScript:
 
     def _refuse(self, cmd: int) -> None:
         name = COMMAND_NAMES[cmd]
-        self.not_emulated[name] = self.not_emulated.get(name, 0) + 1
+        self.not_emulated[name] += 1
         self._log(name, f"ur_rtde command {cmd} ({name}) is not emulated; the program stops")
         self._on_text(f"command {name} is not emulated")
         raise ScriptError(f"{name} is not emulated by the twin's controller")
